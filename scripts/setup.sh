@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# The README's two commands:
+#   bash scripts/setup.sh run    install, build (Release), start the main job
+#   bash scripts/setup.sh test   install, build (Release, warnings as errors), run every test
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+mode=${1:-}
+case "$mode" in
+  run | test) ;;
+  *)
+    echo "usage: bash scripts/setup.sh run|test" >&2
+    exit 2
+    ;;
+esac
+
+bash scripts/install-deps.sh
+jobs=$(nproc 2>/dev/null || echo 2)
+
+if [[ $mode == run ]]; then
+  cmake --preset release
+  cmake --build --preset release -j "$jobs"
+  shift
+  exec bash scripts/main-job.sh build/release "$@"
+fi
+
+cmake --preset ci
+cmake --build --preset ci -j "$jobs"
+bash scripts/check-format.sh
+ctest --preset ci -j "$jobs" --timeout 600

@@ -1,0 +1,1080 @@
+// The rigid-body step: broad phase (sweep and prune), narrow phase (contact points from the
+// shapes, closest points on Embree BVHs), a soft-step sequential-impulse solver with substeps
+// (warm starting, Coulomb friction, restitution, speculative contacts against tunnelling),
+// islands and sleeping. Single-threaded and ordered by slot: the same inputs give the same bits.
+#include <algorithm>
+#include <cmath>
+#include <numeric>
+
+#include <glm/geometric.hpp>
+#include <glm/matrix.hpp>
+
+#include "contact_cache.hpp"
+#include "vw/geometry/closest.hpp"
+#include "world_impl.hpp"
+
+namespace vw {
+namespace {
+
+constexpr float kLinearSlop = 0.005f;  // m: touching, and the tolerance of face tests
+constexpr float kMaxAngularSpeed = 100.0f;
+constexpr std::uint32_t kSideB = 0x80000000u;
+
+std::uint64_t pair_key(std::uint32_t a, std::uint32_t b) {
+  return (std::uint64_t{a} << 32) | b;
+}
+
+// --- closest points on Embree scenes --------------------------------------------------------
+
+struct ClosestQuery {
+  const World::Impl* world = nullptr;
+  const MeshData* mesh = nullptr;  // query in this mesh's frame; null: the static scene
+  Vec3 p{0.0f};
+  bool found = false;
+  float dist2 = 0;
+  Vec3 point{0.0f};
+  Vec3 normal{0.0f};  // the triangle's outward (CCW) unit normal
+  bool on_face = false;
+  std::uint32_t geom = 0, prim = 0;
+  // Collect mode: the closest triangle of every geometry within the radius (a ball in a
+  // corner touches the floor and the wall).
+  std::vector<ClosestQuery>* per_geom = nullptr;
+};
+
+bool closest_callback(RTCPointQueryFunctionArguments* args) {
+  auto* q = static_cast<ClosestQuery*>(args->userPtr);
+  Vec3 a, b, c;
+  if (q->mesh) {
+    const Triangle& t = q->mesh->mesh.triangles[args->primID];
+    a = q->mesh->mesh.vertices[t[0]];
+    b = q->mesh->mesh.vertices[t[1]];
+    c = q->mesh->mesh.vertices[t[2]];
+  } else {
+    const std::uint32_t slot = q->world->static_geom_to_slot[args->geomID];
+    const Slot& s = q->world->slots[slot];
+    const Triangle& t = q->world->meshes[s.mesh.slot()].mesh.triangles[args->primID];
+    a = s.world_vertices[t[0]];
+    b = s.world_vertices[t[1]];
+    c = s.world_vertices[t[2]];
+  }
+  const TriangleClosest cp = closest_point_on_triangle(q->p, a, b, c);
+  const Vec3 d = q->p - cp.point;
+  const float d2 = glm::dot(d, d);
+  if (q->per_geom) {
+    if (d2 > args->query->radius * args->query->radius) return false;
+    ClosestQuery* slot = nullptr;
+    for (ClosestQuery& g : *q->per_geom) {
+      if (g.geom == args->geomID) slot = &g;
+    }
+    if (!slot) {
+      q->per_geom->push_back(ClosestQuery{});
+      slot = &q->per_geom->back();
+      slot->geom = args->geomID;
+    }
+    if (slot->found && (d2 > slot->dist2 || (d2 == slot->dist2 && args->primID >= slot->prim))) {
+      return false;
+    }
+    const Vec3 n = glm::cross(b - a, c - a);
+    const float len = glm::length(n);
+    if (len < 1e-12f) return false;
+    slot->found = true;
+    slot->dist2 = d2;
+    slot->point = cp.point;
+    slot->normal = n / len;
+    slot->on_face = cp.feature == TriangleFeature::Face;
+    slot->prim = args->primID;
+    return false;
+  }
+  // Ties go to the lower (geometry, triangle): the answer must not depend on traversal order.
+  if (q->found && (d2 > q->dist2 ||
+                   (d2 == q->dist2 && (args->geomID > q->geom ||
+                                       (args->geomID == q->geom && args->primID >= q->prim))))) {
+    return false;
+  }
+  const Vec3 n = glm::cross(b - a, c - a);
+  const float len = glm::length(n);
+  if (len < 1e-12f) return false;
+  q->found = true;
+  q->dist2 = d2;
+  q->point = cp.point;
+  q->normal = n / len;
+  q->on_face = cp.feature == TriangleFeature::Face;
+  q->geom = args->geomID;
+  q->prim = args->primID;
+  const float r = std::sqrt(d2);
+  if (r < args->query->radius) {
+    args->query->radius = r;
+    return true;
+  }
+  return false;
+}
+
+bool closest_on(RTCScene scene, ClosestQuery& q, float radius) {
+  RTCPointQuery pq;
+  pq.x = q.p.x;
+  pq.y = q.p.y;
+  pq.z = q.p.z;
+  pq.radius = radius;
+  pq.time = 0;
+  RTCPointQueryContext ctx;
+  rtcInitPointQueryContext(&ctx);
+  rtcPointQuery(scene, &pq, &ctx, closest_callback, &q);
+  return q.found;
+}
+
+// --- solver data ------------------------------------------------------------------------------
+
+struct SolverBody {
+  std::uint32_t slot;
+  Vec3 x, x0;  // centre of mass now and at the step's start
+  Quat q, q0;
+  Vec3 v, w;
+  float inv_mass;
+  Mat3 inv_inertia;
+  bool dynamic;
+  bool touched = false;  // had a contact point this step
+};
+
+struct ContactPoint {
+  Vec3 anchor_a, anchor_b;  // from each centre of mass at the step's start (world axes)
+  float base_separation;    // s0 - dot(pb0 - pa0, n): current s = dot(pb - pa, n) + this
+  float normal_mass, tangent_mass[2];
+  float normal_impulse = 0, tangent_impulse[2] = {0, 0}, max_normal_impulse = 0;
+  float relative_velocity = 0;
+  FeatureKey key;
+};
+
+struct Manifold {
+  std::uint32_t a, b;  // solver body indices; b == kNone against stationary geometry
+  std::uint32_t slot_a, slot_b;
+  Vec3 n, t1, t2;  // n from A to B
+  float friction, restitution;
+  std::uint32_t first, count;
+  bool touching = false;
+};
+
+// Points found by the shape tests before they become solver contacts.
+struct RawPoint {
+  Vec3 pa, pb;  // on A's and on B's surface, world
+  float s;      // separation along n
+  std::uint32_t feature;
+  Vec3 n;  // for per-point shapes the normal may differ point by point
+};
+
+void tangents(const Vec3& n, Vec3& t1, Vec3& t2) {
+  t1 = std::fabs(n.x) < 0.57735f ? glm::normalize(glm::cross(n, Vec3(1, 0, 0)))
+                                 : glm::normalize(glm::cross(n, Vec3(0, 1, 0)));
+  t2 = glm::cross(n, t1);
+}
+
+float bound_radius(const MeshData& m) {
+  return m.radius;
+}
+
+}  // namespace
+
+void World::Impl::dynamics_init() {}
+
+void World::Impl::dynamics_forget(std::uint32_t slot) {
+  // The removed model's neighbours lose their support: wake them.
+  for (std::uint64_t k : contacts->touching) {
+    const auto a = static_cast<std::uint32_t>(k >> 32), b = static_cast<std::uint32_t>(k);
+    if (a == slot && b < slots.size() && slots[b].alive && slots[b].kind == ModelKind::Dynamic) {
+      wake(b);
+    }
+    if (b == slot && a < slots.size() && slots[a].alive && slots[a].kind == ModelKind::Dynamic) {
+      wake(a);
+    }
+  }
+  std::erase_if(contacts->impulses, [slot](const CachedImpulse& c) {
+    return static_cast<std::uint32_t>(c.key.pair >> 32) == slot ||
+           static_cast<std::uint32_t>(c.key.pair) == slot;
+  });
+  std::erase_if(contacts->touching, [slot](std::uint64_t k) {
+    return static_cast<std::uint32_t>(k >> 32) == slot || static_cast<std::uint32_t>(k) == slot;
+  });
+  std::erase(sweep_order, slot);
+}
+
+namespace {
+
+// Everything one step needs, gathered so that the phases below read as a table of contents.
+struct Step {
+  World::Impl& w;
+  float dt;
+  std::vector<SolverBody> bodies;
+  std::vector<std::uint32_t> body_of;                          // slot -> solver body, or kNone
+  std::vector<std::pair<std::uint32_t, std::uint32_t>> pairs;  // slots, a < b
+  std::vector<Manifold> manifolds;
+  std::vector<ContactPoint> points;
+  std::vector<RawPoint> raw;
+
+  double clock() const { return w.def.clock ? w.def.clock() : 0.0; }
+
+  Vec3 com(std::uint32_t slot) const { return w.states[slot].pose.apply(w.slots[slot].com_local); }
+
+  bool awake_dynamic(std::uint32_t slot) const {
+    const Slot& s = w.slots[slot];
+    return s.alive && s.kind == ModelKind::Dynamic && !s.sleeping;
+  }
+  bool moving_kinematic(std::uint32_t slot) const {
+    const Slot& s = w.slots[slot];
+    const BodyState& st = w.states[slot];
+    return s.alive && s.kind == ModelKind::Kinematic &&
+           (glm::dot(st.v, st.v) > 0 || glm::dot(st.w, st.w) > 0);
+  }
+
+  // How far a body's surface can travel this step: for speculative contacts and the AABBs.
+  float reach(std::uint32_t slot) const {
+    const BodyState& st = w.states[slot];
+    const MeshData& m = w.meshes[w.slots[slot].mesh.slot()];
+    return (glm::length(st.v) + glm::length(st.w) * bound_radius(m)) * dt;
+  }
+
+  void kinematic_velocities() {
+    for (std::uint32_t i = 0; i < w.slots.size(); ++i) {
+      Slot& s = w.slots[i];
+      if (!s.alive || s.kind != ModelKind::Kinematic) continue;
+      BodyState& st = w.states[i];
+      if (!s.has_target) {
+        if (s.target_driven) st.v = Vec3(0.0f), st.w = Vec3(0.0f);
+        s.target_driven = false;
+        continue;
+      }
+      s.target_driven = true;
+      const Vec3 c0 = st.pose.apply(s.com_local), c1 = s.target.apply(s.com_local);
+      st.v = (c1 - c0) / dt;
+      Quat dq = s.target.q * conjugate(st.pose.q);
+      if (dq.a < 0) dq = -dq;
+      const AxisAngle aa = to_axis_angle(dq);
+      st.w = aa.axis_defined ? aa.axis * (aa.angle / dt) : Vec3(0.0f);
+    }
+  }
+
+  // Sweep and prune on x over the movable models' swept AABBs.
+  void broad_phase() {
+    struct Box {
+      Vec3 lo, hi;
+    };
+    std::vector<Box> boxes(w.slots.size());
+    auto& order = w.sweep_order;
+    order.clear();
+    for (std::uint32_t i = 0; i < w.slots.size(); ++i) {
+      const Slot& s = w.slots[i];
+      if (!s.alive || s.kind == ModelKind::Stationary) continue;
+      const MeshData& m = w.meshes[s.mesh.slot()];
+      const Pose& pose = w.states[i].pose;
+      const Mat3 r = to_matrix(pose.q);
+      const Vec3 c = pose.apply(0.5f * (m.aabb_min + m.aabb_max));
+      const Vec3 h = 0.5f * (m.aabb_max - m.aabb_min);
+      Vec3 e{0.0f};
+      for (int k = 0; k < 3; ++k) e += glm::abs(r[k]) * h[k];
+      const float grow = w.def.contact_margin + reach(i);
+      boxes[i] = {c - e - grow, c + e + grow};
+      order.push_back(i);
+    }
+    std::sort(order.begin(), order.end(), [&](std::uint32_t a, std::uint32_t b) {
+      return boxes[a].lo.x < boxes[b].lo.x || (boxes[a].lo.x == boxes[b].lo.x && a < b);
+    });
+    pairs.clear();
+    for (std::size_t i = 0; i < order.size(); ++i) {
+      const std::uint32_t a = order[i];
+      for (std::size_t j = i + 1; j < order.size(); ++j) {
+        const std::uint32_t b = order[j];
+        if (boxes[b].lo.x > boxes[a].hi.x) break;
+        if (boxes[a].hi.y < boxes[b].lo.y || boxes[b].hi.y < boxes[a].lo.y) continue;
+        if (boxes[a].hi.z < boxes[b].lo.z || boxes[b].hi.z < boxes[a].lo.z) continue;
+        const bool da = w.slots[a].kind == ModelKind::Dynamic;
+        const bool db = w.slots[b].kind == ModelKind::Dynamic;
+        if (!da && !db) continue;  // kinematic against kinematic: nobody moves in response
+        const bool active =
+            awake_dynamic(a) || awake_dynamic(b) || moving_kinematic(a) || moving_kinematic(b);
+        if (!active) continue;
+        pairs.emplace_back(std::min(a, b), std::max(a, b));
+      }
+    }
+    std::sort(pairs.begin(), pairs.end());
+  }
+
+  // --- shape tests: each appends RawPoints with normals from A to B -------------------------
+
+  // A point p of A (world) against B's surface given by a closest-point query.
+  void point_against(const ClosestQuery& q, const Vec3& p, float limit, std::uint32_t feature,
+                     const Pose* b_pose) {
+    if (!q.found) return;
+    Vec3 qp = q.point, nt = q.normal;
+    if (b_pose) {
+      qp = b_pose->apply(qp);
+      nt = b_pose->apply_direction(nt);
+    }
+    const float d = std::sqrt(q.dist2);
+    const float signed_d = glm::dot(p - qp, nt);
+    Vec3 n;
+    float s;
+    if (q.on_face || d < 1e-6f || signed_d < 0) {
+      n = -nt;  // B's outward normal, reversed: from A into B
+      s = signed_d;
+    } else {
+      n = (qp - p) / d;
+      s = d;
+    }
+    if (s > limit) return;
+    raw.push_back({p, qp, s, feature, n});
+  }
+
+  void sphere_against_mesh(const MeshData& ma, const Pose& pa, const MeshData& mb, const Pose* pb,
+                           float limit, bool swap) {
+    const Vec3 c = pa.apply(ma.com);
+    ClosestQuery q;
+    q.world = &w;
+    q.mesh = pb ? &mb : nullptr;
+    q.p = pb ? pb->to_local(c) : c;
+    closest_on(pb ? mb.blas : w.static_scene, q, ma.radius + limit);
+    if (!q.found) return;
+    const std::size_t before = raw.size();
+    point_against(q, c, ma.radius + limit, 0, pb);
+    if (raw.size() == before) return;
+    RawPoint& r = raw.back();
+    r.s -= ma.radius;
+    r.pa = c + r.n * ma.radius;
+    if (r.s > limit) {
+      raw.pop_back();
+      return;
+    }
+    if (swap) {
+      std::swap(r.pa, r.pb);
+      r.n = -r.n;
+    }
+  }
+
+  void sphere_sphere(const MeshData& ma, const Pose& pa, const MeshData& mb, const Pose& pb,
+                     float limit) {
+    const Vec3 ca = pa.apply(ma.com), cb = pb.apply(mb.com);
+    const Vec3 d = cb - ca;
+    const float len = glm::length(d);
+    const float s = len - ma.radius - mb.radius;
+    if (s > limit) return;
+    const Vec3 n = len > 1e-9f ? d / len : Vec3(0, 1, 0);
+    raw.push_back({ca + n * ma.radius, cb - n * mb.radius, s, 0, n});
+  }
+
+  // Points of A against a non-convex (or any) B through closest points on B's BVH.
+  void points_against_mesh(const MeshData& ma, const Pose& pa, const MeshData& mb, const Pose* pb,
+                           float limit, std::uint32_t side, bool swap) {
+    for (std::uint32_t i = 0; i < ma.points.size(); ++i) {
+      const Vec3 p = pa.apply(ma.points[i]);
+      ClosestQuery q;
+      q.world = &w;
+      q.mesh = pb ? &mb : nullptr;
+      q.p = pb ? pb->to_local(p) : p;
+      if (!closest_on(pb ? mb.blas : w.static_scene, q, limit + kLinearSlop)) continue;
+      const std::size_t before = raw.size();
+      point_against(q, p, limit, side | i, pb);
+      if (swap && raw.size() > before) {
+        RawPoint& r = raw.back();
+        std::swap(r.pa, r.pb);
+        r.n = -r.n;
+      }
+    }
+  }
+
+  // Convex against convex: the face axis of greatest separation gives one normal for the whole
+  // manifold; points of each body near the other's face become contacts.
+  void convex_convex(const MeshData& ma, const Pose& pa, const MeshData& mb, const Pose& pb,
+                     float limit) {
+    auto face_separation = [](const MeshData& ref, const Pose& rp, const MeshData& inc,
+                              const Pose& ip, std::size_t& best_plane) {
+      const Pose to_ref = rp.inverse() * ip;
+      std::vector<Vec3> pts(inc.points.size());
+      for (std::size_t i = 0; i < pts.size(); ++i) pts[i] = to_ref.apply(inc.points[i]);
+      float best = -1e30f;
+      for (std::size_t k = 0; k < ref.planes.size(); ++k) {
+        const Vec3 n(ref.planes[k]);
+        float lo = 1e30f;
+        for (const Vec3& p : pts) lo = std::min(lo, glm::dot(n, p) + ref.planes[k].w);
+        if (lo > best) best = lo, best_plane = k;
+      }
+      return best;
+    };
+    std::size_t plane_a = 0, plane_b = 0;
+    const float sep_b = face_separation(mb, pb, ma, pa, plane_b);
+    if (sep_b > limit) return;
+    const float sep_a = face_separation(ma, pa, mb, pb, plane_a);
+    if (sep_a > limit) return;
+    const bool ref_is_b = sep_b >= sep_a - 0.1f * kLinearSlop;
+    const MeshData& ref = ref_is_b ? mb : ma;
+    const MeshData& inc = ref_is_b ? ma : mb;
+    const Pose& rp = ref_is_b ? pb : pa;
+    const Pose& ip = ref_is_b ? pa : pb;
+    const Vec4 rplane = ref.planes[ref_is_b ? plane_b : plane_a];
+    const Vec3 n_ref_local(rplane);
+    const Vec3 n_ref = rp.apply_direction(n_ref_local);
+    const Vec3 n = ref_is_b ? -n_ref : n_ref;  // from A to B
+    const std::uint32_t inc_side = ref_is_b ? 0 : kSideB, ref_side = ref_is_b ? kSideB : 0;
+    const std::size_t first = raw.size();
+
+    auto inside_others = [](const MeshData& m, const Vec3& p, const Vec3& skip) {
+      for (const Vec4& pl : m.planes) {
+        if (glm::dot(Vec3(pl), skip) > 0.999f) continue;
+        if (glm::dot(Vec3(pl), p) + pl.w > kLinearSlop) return false;
+      }
+      return true;
+    };
+    // Incident points near the reference face.
+    const Pose inc_to_ref = rp.inverse() * ip;
+    for (std::uint32_t i = 0; i < inc.points.size(); ++i) {
+      const Vec3 p = inc_to_ref.apply(inc.points[i]);
+      const float d = glm::dot(n_ref_local, p) + rplane.w;
+      if (d > limit || !inside_others(ref, p, n_ref_local)) continue;
+      const Vec3 on_inc = ip.apply(inc.points[i]);
+      const Vec3 on_ref = rp.apply(p - d * n_ref_local);
+      if (ref_is_b) {
+        raw.push_back({on_inc, on_ref, d, inc_side | i, n});
+      } else {
+        raw.push_back({on_ref, on_inc, d, inc_side | i, n});
+      }
+    }
+    // Reference points near the incident body's most opposed face.
+    const Vec3 n_in_inc = ip.inverse().apply_direction(-n_ref);
+    std::size_t opposed = 0;
+    float most = -2;
+    for (std::size_t k = 0; k < inc.planes.size(); ++k) {
+      const float c = glm::dot(Vec3(inc.planes[k]), n_in_inc);
+      if (c > most) most = c, opposed = k;
+    }
+    const Vec4 iplane = inc.planes[opposed];
+    const Pose ref_to_inc = ip.inverse() * rp;
+    for (std::uint32_t i = 0; i < ref.points.size(); ++i) {
+      const Vec3 u = ref_to_inc.apply(ref.points[i]);
+      const float d = glm::dot(Vec3(iplane), u) + iplane.w;
+      if (d > limit || !inside_others(inc, u, Vec3(iplane))) continue;
+      const Vec3 on_ref = rp.apply(ref.points[i]);
+      bool duplicate = false;
+      for (std::size_t k = first; k < raw.size() && !duplicate; ++k) {
+        const Vec3 other = ref_is_b ? raw[k].pb : raw[k].pa;
+        duplicate = glm::distance(other, on_ref) < 2 * kLinearSlop;
+      }
+      if (duplicate) continue;
+      const Vec3 on_inc = ip.apply(u - d * Vec3(iplane));
+      if (ref_is_b) {
+        raw.push_back({on_inc, on_ref, d, ref_side | i, n});
+      } else {
+        raw.push_back({on_ref, on_inc, d, ref_side | i, n});
+      }
+    }
+  }
+
+  // At most four points per manifold: an extreme one, the farthest from it, and the two that
+  // span the largest area with them. Redundant points only make Gauss-Seidel lopsided.
+  void reduce() {
+    if (raw.size() <= 4) return;
+    // Start from an extreme point along a tangent, not the deepest: depths flicker by
+    // microns from step to step, and a changing choice would lose the warm start.
+    Vec3 t1, t2;
+    tangents(raw[0].n, t1, t2);
+    std::size_t keep[4];
+    keep[0] = 0;
+    for (std::size_t i = 1; i < raw.size(); ++i) {
+      const float di = glm::dot(raw[i].pa, t1), dk = glm::dot(raw[keep[0]].pa, t1);
+      if (di < dk - 1e-5f || (di < dk + 1e-5f && raw[i].feature < raw[keep[0]].feature)) {
+        keep[0] = i;
+      }
+    }
+    const Vec3 p0 = raw[keep[0]].pa;
+    float best = -1;
+    keep[1] = keep[0];
+    for (std::size_t i = 0; i < raw.size(); ++i) {
+      const float d = glm::distance(raw[i].pa, p0);
+      if (d > best) best = d, keep[1] = i;
+    }
+    const Vec3 p1 = raw[keep[1]].pa;
+    const Vec3 n = raw[keep[0]].n;
+    float most = 0, least = 0;
+    keep[2] = keep[3] = keep[0];
+    for (std::size_t i = 0; i < raw.size(); ++i) {
+      const float area = glm::dot(glm::cross(p1 - p0, raw[i].pa - p0), n);
+      if (area > most) most = area, keep[2] = i;
+      if (area < least) least = area, keep[3] = i;
+    }
+    std::vector<RawPoint> out;
+    for (std::size_t k = 0; k < 4; ++k) {
+      bool dup = false;
+      for (std::size_t j = 0; j < k; ++j) dup |= keep[j] == keep[k];
+      if (!dup) out.push_back(raw[keep[k]]);
+    }
+    raw = std::move(out);
+  }
+
+  // Appends a manifold for slots a, b (b may be a stationary model) from the raw points.
+  void emit(std::uint32_t slot_a, std::uint32_t slot_b, bool b_static) {
+    if (raw.empty()) return;
+    reduce();
+    const Material& ma = w.slots[slot_a].material;
+    const Material& mb = w.slots[slot_b].material;
+    Manifold m;
+    m.slot_a = slot_a;
+    m.slot_b = slot_b;
+    m.a = body_of[slot_a];
+    m.b = b_static ? kNone : body_of[slot_b];
+    m.friction = std::sqrt(ma.friction * mb.friction);
+    m.restitution = std::max(ma.restitution, mb.restitution);
+    // One normal per manifold: the deepest point's (convex pairs share one already).
+    std::size_t deepest = 0;
+    for (std::size_t i = 1; i < raw.size(); ++i) {
+      if (raw[i].s < raw[deepest].s) deepest = i;
+    }
+    m.n = raw[deepest].n;
+    tangents(m.n, m.t1, m.t2);
+    m.first = static_cast<std::uint32_t>(points.size());
+    const std::uint64_t key = pair_key(slot_a, slot_b);
+    for (const RawPoint& r : raw) {
+      // A point whose own normal disagrees strongly with the manifold's is another contact
+      // region (e.g. a body in a corner): keep it, measured along the manifold normal.
+      ContactPoint c;
+      const float s = glm::dot(r.pb - r.pa, m.n);
+      const float sep = glm::dot(r.n, m.n) > 0.7f ? r.s : s;
+      c.key = {key, r.feature};
+      const Vec3 mid = 0.5f * (r.pa + r.pb);
+      const Vec3 xa = bodies[m.a].x0;
+      const Vec3 xb = m.b == kNone ? mid : bodies[m.b].x0;
+      c.anchor_a = mid - xa;
+      c.anchor_b = mid - xb;
+      c.base_separation = sep - glm::dot((xb + c.anchor_b) - (xa + c.anchor_a), m.n);
+      if (sep < kLinearSlop) m.touching = true;
+      points.push_back(c);
+    }
+    m.count = static_cast<std::uint32_t>(points.size()) - m.first;
+    manifolds.push_back(m);
+    raw.clear();
+  }
+
+  void pair_contacts(std::uint32_t a, std::uint32_t b) {
+    const MeshData& ma = w.meshes[w.slots[a].mesh.slot()];
+    const MeshData& mb = w.meshes[w.slots[b].mesh.slot()];
+    const Pose& pa = w.states[a].pose;
+    const Pose& pb = w.states[b].pose;
+    const float limit = w.def.contact_margin + reach(a) + reach(b);
+    raw.clear();
+    const ShapeKind sa = ma.shape, sb = mb.shape;
+    if (sa == ShapeKind::Sphere && sb == ShapeKind::Sphere) {
+      sphere_sphere(ma, pa, mb, pb, limit);
+    } else if (sa == ShapeKind::Sphere) {
+      sphere_against_mesh(ma, pa, mb, &pb, limit, false);
+    } else if (sb == ShapeKind::Sphere) {
+      sphere_against_mesh(mb, pb, ma, &pa, limit, true);
+    } else if (sa == ShapeKind::Convex && sb == ShapeKind::Convex) {
+      convex_convex(ma, pa, mb, pb, limit);
+    } else {
+      points_against_mesh(ma, pa, mb, &pb, limit, 0, false);
+      points_against_mesh(mb, pb, ma, &pa, limit, kSideB, true);
+    }
+    emit(a, b, false);
+  }
+
+  void static_contacts(std::uint32_t a) {
+    if (!w.static_scene || w.static_geom_to_slot.empty()) return;
+    const MeshData& ma = w.meshes[w.slots[a].mesh.slot()];
+    const Pose& pa = w.states[a].pose;
+    const float limit = w.def.contact_margin + reach(a);
+    // One query rules out a body far from all stationary geometry.
+    ClosestQuery near;
+    near.world = &w;
+    near.p = pa.apply(ma.com);
+    if (!closest_on(w.static_scene, near, ma.radius + limit)) return;
+    raw.clear();
+    if (ma.shape == ShapeKind::Sphere) {
+      std::vector<ClosestQuery> hits;
+      ClosestQuery all;
+      all.world = &w;
+      all.p = near.p;
+      all.per_geom = &hits;
+      closest_on(w.static_scene, all, ma.radius + limit);
+      std::sort(hits.begin(), hits.end(),
+                [](const ClosestQuery& x, const ClosestQuery& y) { return x.geom < y.geom; });
+      for (const ClosestQuery& hit : hits) {
+        point_against(hit, near.p, ma.radius + limit, 0, nullptr);
+        if (raw.empty()) continue;
+        RawPoint& r = raw.back();
+        r.s -= ma.radius;
+        r.pa = near.p + r.n * ma.radius;
+        if (r.s > limit) {
+          raw.clear();
+          continue;
+        }
+        emit(a, w.static_geom_to_slot[hit.geom], true);
+      }
+      return;
+    }
+    // Each point's manifold goes with the stationary model it touches.
+    std::vector<std::pair<std::uint32_t, RawPoint>> found;
+    for (std::uint32_t i = 0; i < ma.points.size(); ++i) {
+      const Vec3 p = pa.apply(ma.points[i]);
+      ClosestQuery q;
+      q.world = &w;
+      q.p = p;
+      if (!closest_on(w.static_scene, q, limit + kLinearSlop)) continue;
+      raw.clear();
+      point_against(q, p, limit, i, nullptr);
+      if (!raw.empty()) found.emplace_back(w.static_geom_to_slot[q.geom], raw.back());
+    }
+    raw.clear();
+    std::stable_sort(found.begin(), found.end(),
+                     [](const auto& x, const auto& y) { return x.first < y.first; });
+    for (std::size_t i = 0; i < found.size();) {
+      const std::uint32_t s = found[i].first;
+      for (; i < found.size() && found[i].first == s; ++i) raw.push_back(found[i].second);
+      emit(a, s, true);
+    }
+  }
+
+  void add_body(std::uint32_t slot) {
+    if (body_of[slot] != kNone) return;
+    const Slot& s = w.slots[slot];
+    const BodyState& st = w.states[slot];
+    SolverBody b;
+    b.slot = slot;
+    b.x = b.x0 = st.pose.apply(s.com_local);
+    b.q = b.q0 = st.pose.q;
+    b.v = st.v;
+    b.w = st.w;
+    b.dynamic = s.kind == ModelKind::Dynamic;
+    b.inv_mass = b.dynamic ? s.inv_mass : 0.0f;
+    b.inv_inertia = b.dynamic ? w.inv_inertia_world(slot) : Mat3(0.0f);
+    body_of[slot] = static_cast<std::uint32_t>(bodies.size());
+    bodies.push_back(b);
+  }
+
+  // Wakes the sleeping islands that an awake or moving body touches (islands are the touching
+  // pairs remembered from the last step).
+  bool wake_touched() {
+    std::vector<std::uint32_t> to_wake;
+    for (auto [a, b] : pairs) {
+      const bool sa = w.slots[a].sleeping, sb = w.slots[b].sleeping;
+      if (sa == sb) continue;
+      const std::uint32_t sleeper = sa ? a : b;
+      raw.clear();
+      const std::size_t m0 = manifolds.size(), p0 = points.size();
+      add_body(a);
+      add_body(b);
+      pair_contacts(a, b);
+      bool touch = false;
+      for (std::size_t i = m0; i < manifolds.size(); ++i) touch |= manifolds[i].count > 0;
+      manifolds.resize(m0);
+      points.resize(p0);
+      if (touch) to_wake.push_back(sleeper);
+    }
+    if (to_wake.empty()) return false;
+    // Flood over the remembered touching pairs.
+    while (!to_wake.empty()) {
+      const std::uint32_t s = to_wake.back();
+      to_wake.pop_back();
+      if (!w.slots[s].sleeping) continue;
+      w.wake(s);
+      for (std::uint64_t k : w.contacts->touching) {
+        const auto a = static_cast<std::uint32_t>(k >> 32), b = static_cast<std::uint32_t>(k);
+        const std::uint32_t other = a == s ? b : b == s ? a : kNone;
+        if (other != kNone && other < w.slots.size() && w.slots[other].alive &&
+            w.slots[other].sleeping) {
+          to_wake.push_back(other);
+        }
+      }
+    }
+    return true;
+  }
+
+  void narrow_phase() {
+    body_of.assign(w.slots.size(), kNone);
+    bodies.clear();
+    if (wake_touched()) broad_phase();
+    body_of.assign(w.slots.size(), kNone);
+    bodies.clear();
+    manifolds.clear();
+    points.clear();
+    for (std::uint32_t i = 0; i < w.slots.size(); ++i) {
+      if (awake_dynamic(i) || (w.slots[i].alive && w.slots[i].kind == ModelKind::Kinematic)) {
+        add_body(i);
+      }
+    }
+    for (auto [a, b] : pairs) {
+      if (w.slots[a].sleeping || w.slots[b].sleeping) continue;
+      pair_contacts(a, b);
+    }
+    for (std::uint32_t i = 0; i < w.slots.size(); ++i) {
+      if (awake_dynamic(i)) static_contacts(i);
+    }
+  }
+
+  // --- the solver ------------------------------------------------------------------------------
+
+  void prepare(float h) {
+    // Warm starting: the cache is sorted by key; look each point up.
+    const auto& cache = w.contacts->impulses;
+    for (Manifold& m : manifolds) {
+      SolverBody& A = bodies[m.a];
+      const SolverBody* B = m.b == kNone ? nullptr : &bodies[m.b];
+      const float ma = A.inv_mass, mb = B ? B->inv_mass : 0.0f;
+      const Mat3 ia = A.inv_inertia, ib = B ? B->inv_inertia : Mat3(0.0f);
+      for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
+        ContactPoint& c = points[k];
+        auto eff = [&](const Vec3& dir) {
+          const Vec3 ra = glm::cross(c.anchor_a, dir), rb = glm::cross(c.anchor_b, dir);
+          const float kk = ma + mb + glm::dot(ra, ia * ra) + glm::dot(rb, ib * rb);
+          return kk > 0 ? 1.0f / kk : 0.0f;
+        };
+        c.normal_mass = eff(m.n);
+        c.tangent_mass[0] = eff(m.t1);
+        c.tangent_mass[1] = eff(m.t2);
+        const Vec3 vb = B ? B->v + glm::cross(B->w, c.anchor_b) : Vec3(0.0f);
+        c.relative_velocity = glm::dot(vb - (A.v + glm::cross(A.w, c.anchor_a)), m.n);
+        auto it = std::lower_bound(
+            cache.begin(), cache.end(), c.key,
+            [](const CachedImpulse& x, const FeatureKey& key) { return x.key < key; });
+        if (it != cache.end() && it->key == c.key) {
+          c.normal_impulse = it->normal;
+          c.tangent_impulse[0] = glm::dot(it->tangent, m.t1);
+          c.tangent_impulse[1] = glm::dot(it->tangent, m.t2);
+        }
+      }
+    }
+    (void)h;
+  }
+
+  // Bodies with a contact (even a speculative one) this step; the others are in free flight.
+  void mark_touched() {
+    for (const Manifold& m : manifolds) {
+      if (m.count == 0) continue;
+      bodies[m.a].touched = true;
+      if (m.b != kNone) bodies[m.b].touched = true;
+    }
+  }
+
+  void apply(Manifold& m, const ContactPoint& c, const Vec3& impulse) {
+    SolverBody& A = bodies[m.a];
+    A.v -= A.inv_mass * impulse;
+    A.w -= A.inv_inertia * glm::cross(c.anchor_a, impulse);
+    if (m.b != kNone) {
+      SolverBody& B = bodies[m.b];
+      B.v += B.inv_mass * impulse;
+      B.w += B.inv_inertia * glm::cross(c.anchor_b, impulse);
+    }
+  }
+
+  void warm_start() {
+    for (Manifold& m : manifolds) {
+      for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
+        const ContactPoint& c = points[k];
+        apply(m, c,
+              c.normal_impulse * m.n + c.tangent_impulse[0] * m.t1 + c.tangent_impulse[1] * m.t2);
+      }
+    }
+  }
+
+  float separation(const Manifold& m, const ContactPoint& c) const {
+    const SolverBody& A = bodies[m.a];
+    const Vec3 pa = A.x + rotate(A.q * conjugate(A.q0), c.anchor_a);
+    Vec3 pb;
+    if (m.b == kNone) {
+      pb = A.x0 + c.anchor_a;  // the stationary side stays where it was
+    } else {
+      const SolverBody& B = bodies[m.b];
+      pb = B.x + rotate(B.q * conjugate(B.q0), c.anchor_b);
+    }
+    return glm::dot(pb - pa, m.n) + c.base_separation;
+  }
+
+  void solve(float h, bool use_bias) {
+    const float hz = std::min(w.def.contact_hertz, 0.25f / h);
+    const float omega = 2 * kPi * hz, zeta = w.def.contact_damping;
+    const float a1 = 2 * zeta + h * omega, a2 = h * omega * a1, a3 = 1 / (1 + a2);
+    const float bias_rate = omega / a1, mass_scale = a2 * a3, impulse_scale = a3;
+    for (Manifold& m : manifolds) {
+      SolverBody& A = bodies[m.a];
+      SolverBody* B = m.b == kNone ? nullptr : &bodies[m.b];
+      float total_normal = 0;
+      for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
+        ContactPoint& c = points[k];
+        const float s = separation(m, c);
+        float bias = 0, ms = 1, is = 0;
+        if (s > 0) {
+          bias = s / h;  // speculative: may close the gap, not more
+        } else if (use_bias) {
+          bias = std::max(bias_rate * s, -w.def.max_push_speed);
+          ms = mass_scale;
+          is = impulse_scale;
+        }
+        const Vec3 vb = B ? B->v + glm::cross(B->w, c.anchor_b) : Vec3(0.0f);
+        const float vn = glm::dot(vb - (A.v + glm::cross(A.w, c.anchor_a)), m.n);
+        // Until the contact first pushes, remember the approach speed: restitution bounces
+        // with the speed at impact, not the speed at the start of the step.
+        if (use_bias && c.max_normal_impulse == 0) c.relative_velocity = vn;
+        float impulse = -c.normal_mass * ms * (vn + bias) - is * c.normal_impulse;
+        const float next = std::max(c.normal_impulse + impulse, 0.0f);
+        impulse = next - c.normal_impulse;
+        c.normal_impulse = next;
+        c.max_normal_impulse = std::max(c.max_normal_impulse, impulse);
+        total_normal += next;
+        apply(m, c, impulse * m.n);
+      }
+      (void)total_normal;
+      for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
+        ContactPoint& c = points[k];
+        const Vec3 vb = B ? B->v + glm::cross(B->w, c.anchor_b) : Vec3(0.0f);
+        const Vec3 dv = vb - (A.v + glm::cross(A.w, c.anchor_a));
+        const float limit = m.friction * c.normal_impulse;
+        float l1 = c.tangent_impulse[0] - c.tangent_mass[0] * glm::dot(dv, m.t1);
+        float l2 = c.tangent_impulse[1] - c.tangent_mass[1] * glm::dot(dv, m.t2);
+        const float len = std::sqrt(l1 * l1 + l2 * l2);
+        if (len > limit && len > 0) {  // Coulomb's cone
+          l1 *= limit / len;
+          l2 *= limit / len;
+        }
+        const float d1 = l1 - c.tangent_impulse[0], d2 = l2 - c.tangent_impulse[1];
+        c.tangent_impulse[0] = l1;
+        c.tangent_impulse[1] = l2;
+        apply(m, c, d1 * m.t1 + d2 * m.t2);
+      }
+    }
+  }
+
+  void restitution() {
+    for (Manifold& m : manifolds) {
+      if (m.restitution == 0) continue;
+      SolverBody& A = bodies[m.a];
+      SolverBody* B = m.b == kNone ? nullptr : &bodies[m.b];
+      for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
+        ContactPoint& c = points[k];
+        if (c.relative_velocity > -w.def.restitution_threshold || c.max_normal_impulse == 0) {
+          continue;
+        }
+        const Vec3 vb = B ? B->v + glm::cross(B->w, c.anchor_b) : Vec3(0.0f);
+        const float vn = glm::dot(vb - (A.v + glm::cross(A.w, c.anchor_a)), m.n);
+        float impulse = -c.normal_mass * (vn + m.restitution * c.relative_velocity);
+        const float next = std::max(c.normal_impulse + impulse, 0.0f);
+        impulse = next - c.normal_impulse;
+        c.normal_impulse = next;
+        apply(m, c, impulse * m.n);
+      }
+    }
+  }
+
+  void drive_held(float h) {
+    for (std::uint32_t i = 0; i < w.slots.size(); ++i) {
+      const Slot& hand = w.slots[i];
+      if (!hand.alive || hand.holding == kNone || body_of[i] == kNone) continue;
+      const std::uint32_t bi = body_of[hand.holding];
+      if (bi == kNone) continue;
+      const SolverBody& H = bodies[body_of[i]];
+      SolverBody& B = bodies[bi];
+      // Where the hand carries the body by the end of this substep.
+      const Vec3 hx = H.x + H.v * h;
+      Quat hq = H.q;
+      integrate_rotation(hq, H.w, h);
+      const Pose hand_pose{hq, hx - rotate(hq, w.slots[i].com_local)};
+      const Pose target = hand_pose * hand.hold_offset;
+      const Vec3 tx = target.apply(w.slots[hand.holding].com_local);
+      Vec3 v = (tx - B.x) / h;
+      const float speed = glm::length(v);
+      if (speed > 20.0f) v *= 20.0f / speed;
+      Quat dq = target.q * conjugate(B.q);
+      if (dq.a < 0) dq = -dq;
+      const AxisAngle aa = to_axis_angle(dq);
+      Vec3 om = aa.axis_defined ? aa.axis * (aa.angle / h) : Vec3(0.0f);
+      const float spin = glm::length(om);
+      if (spin > 30.0f) om *= 30.0f / spin;
+      B.v = v;
+      B.w = om;
+    }
+  }
+
+  static void integrate_rotation(Quat& q, const Vec3& om, float h) {
+    const Quat dq = Quat{0, om.x, om.y, om.z} * q;
+    q = normalize_fast({q.a + 0.5f * h * dq.a, q.b + 0.5f * h * dq.b, q.c + 0.5f * h * dq.c,
+                        q.d + 0.5f * h * dq.d});
+  }
+
+  void integrate_velocities(float h) {
+    const Vec3 g = w.def.gravity;
+    for (SolverBody& b : bodies) {
+      if (!b.dynamic) continue;
+      b.v += g * h;
+    }
+  }
+
+  void integrate_positions(float h) {
+    const Vec3 g = w.def.gravity;
+    const float vmax = w.def.max_linear_speed;
+    for (SolverBody& b : bodies) {
+      if (b.dynamic) {
+        const float speed = glm::length(b.v);
+        if (speed > vmax) b.v *= vmax / speed;
+        const float spin = glm::length(b.w);
+        if (spin > kMaxAngularSpeed) b.w *= kMaxAngularSpeed / spin;
+      }
+      // A body that touches nothing integrates gravity exactly (x += v0 h + g h^2 / 2), so free
+      // flight follows the parabola; touching bodies use semi-implicit Euler, as the solver.
+      const bool free = b.dynamic && !b.touched && w.slots[b.slot].held_by == kNone;
+      b.x += (free ? b.v - 0.5f * h * g : b.v) * h;
+      integrate_rotation(b.q, b.w, h);
+    }
+  }
+
+  void store_and_events() {
+    ContactCache& cache = *w.contacts;
+    cache.impulses.clear();
+    std::vector<std::uint64_t> touching;
+    for (const Manifold& m : manifolds) {
+      for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
+        const ContactPoint& c = points[k];
+        cache.impulses.push_back(
+            {c.key, c.normal_impulse, c.tangent_impulse[0] * m.t1 + c.tangent_impulse[1] * m.t2});
+      }
+      if (m.touching) {
+        touching.push_back(pair_key(std::min(m.slot_a, m.slot_b), std::max(m.slot_a, m.slot_b)));
+      }
+    }
+    std::sort(cache.impulses.begin(), cache.impulses.end(),
+              [](const CachedImpulse& x, const CachedImpulse& y) { return x.key < y.key; });
+    std::sort(touching.begin(), touching.end());
+    touching.erase(std::unique(touching.begin(), touching.end()), touching.end());
+    // Pairs of sleeping bodies keep touching while they sleep.
+    for (std::uint64_t k : cache.touching) {
+      const auto a = static_cast<std::uint32_t>(k >> 32), b = static_cast<std::uint32_t>(k);
+      const bool keep = a < w.slots.size() && b < w.slots.size() && w.slots[a].alive &&
+                        w.slots[b].alive &&
+                        (w.slots[a].sleeping || w.slots[a].kind == ModelKind::Stationary) &&
+                        (w.slots[b].sleeping || w.slots[b].kind == ModelKind::Stationary);
+      if (keep) touching.push_back(k);
+    }
+    std::sort(touching.begin(), touching.end());
+    touching.erase(std::unique(touching.begin(), touching.end()), touching.end());
+    auto event = [this](std::uint64_t k) {
+      return ContactEvent{w.id_of(static_cast<std::uint32_t>(k >> 32)),
+                          w.id_of(static_cast<std::uint32_t>(k))};
+    };
+    std::vector<std::uint64_t> diff;
+    std::set_difference(touching.begin(), touching.end(), cache.touching.begin(),
+                        cache.touching.end(), std::back_inserter(diff));
+    for (std::uint64_t k : diff) w.begun.push_back(event(k));
+    diff.clear();
+    std::set_difference(cache.touching.begin(), cache.touching.end(), touching.begin(),
+                        touching.end(), std::back_inserter(diff));
+    for (std::uint64_t k : diff) {
+      const auto a = static_cast<std::uint32_t>(k >> 32), b = static_cast<std::uint32_t>(k);
+      if (a < w.slots.size() && b < w.slots.size() && w.slots[a].alive && w.slots[b].alive) {
+        w.ended.push_back(event(k));
+      }
+    }
+    cache.touching = std::move(touching);
+  }
+
+  void write_back() {
+    for (const SolverBody& b : bodies) {
+      Slot& s = w.slots[b.slot];
+      BodyState& st = w.states[b.slot];
+      Pose next{b.q, b.x - rotate(b.q, s.com_local)};
+      if (s.kind == ModelKind::Kinematic && s.has_target) {
+        next = s.target;  // exactly where it was sent
+        s.has_target = false;
+      }
+      const bool moved = !(next.p == st.pose.p && next.q == st.pose.q);
+      st.pose = next;
+      st.v = b.v;
+      st.w = b.w;
+      if (s.kind == ModelKind::Kinematic && !moved) st.v = Vec3(0.0f), st.w = Vec3(0.0f);
+      if (moved) {
+        s.moved_since_commit = true;
+        w.moved.push_back(w.id_of(b.slot));
+      }
+    }
+  }
+
+  // Islands of touching dynamic bodies fall asleep together once all of them have been slow
+  // for sleep_time; one held or fast body, or a moving kinematic one, keeps its island awake.
+  void sleep() {
+    const std::size_t n = bodies.size();
+    std::vector<std::uint32_t> parent(n);
+    std::iota(parent.begin(), parent.end(), 0u);
+    auto root = [&parent](std::uint32_t x) {
+      while (parent[x] != x) x = parent[x] = parent[parent[x]];
+      return x;
+    };
+    std::vector<std::uint8_t> keep_awake(n, 0);
+    for (const Manifold& m : manifolds) {
+      if (!m.touching || m.b == kNone) continue;
+      const bool da = bodies[m.a].dynamic, db = bodies[m.b].dynamic;
+      if (da && db) {
+        parent[root(m.a)] = root(m.b);
+      } else if (da && !db && moving_kinematic(bodies[m.b].slot)) {
+        keep_awake[m.a] = 1;
+      } else if (db && !da && moving_kinematic(bodies[m.a].slot)) {
+        keep_awake[m.b] = 1;
+      }
+    }
+    std::vector<float> island_min(n, 1e30f);
+    for (std::uint32_t i = 0; i < n; ++i) {
+      SolverBody& b = bodies[i];
+      if (!b.dynamic) continue;
+      Slot& s = w.slots[b.slot];
+      const BodyState& st = w.states[b.slot];
+      const bool slow =
+          glm::length(st.v) < w.def.sleep_linear && glm::length(st.w) < w.def.sleep_angular;
+      s.sleep_timer = slow && !keep_awake[i] && s.held_by == kNone ? s.sleep_timer + dt : 0.0f;
+      island_min[root(i)] = std::min(island_min[root(i)], s.sleep_timer);
+    }
+    for (std::uint32_t i = 0; i < n; ++i) {
+      SolverBody& b = bodies[i];
+      if (!b.dynamic || island_min[root(i)] < w.def.sleep_time) continue;
+      Slot& s = w.slots[b.slot];
+      s.sleeping = true;
+      w.states[b.slot].v = Vec3(0.0f);
+      w.states[b.slot].w = Vec3(0.0f);
+      w.slept.push_back(w.id_of(b.slot));
+    }
+  }
+};
+
+}  // namespace
+
+void World::Impl::dynamics_step(float dt) {
+  Step st{*this, dt, {}, {}, {}, {}, {}, {}};
+  const double t0 = st.clock();
+  st.kinematic_velocities();
+  const double t1 = st.clock();
+  if (static_dirty || top_dirty) embree_commit();  // models added since the last step
+  const double t2 = st.clock();
+  st.broad_phase();
+  const double t3 = st.clock();
+  st.narrow_phase();
+  const double t4 = st.clock();
+
+  const int substeps = std::max(1, def.substeps);
+  const float h = dt / static_cast<float>(substeps);
+  st.prepare(h);
+  st.mark_touched();
+  for (int i = 0; i < substeps; ++i) {
+    st.integrate_velocities(h);
+    st.drive_held(h);
+    st.warm_start();
+    for (int k = 0; k < std::max(1, def.solve_iterations); ++k) st.solve(h, true);
+    st.integrate_positions(h);
+    for (int k = 0; k < def.relax_iterations; ++k) st.solve(h, false);
+  }
+  st.restitution();
+  const double t5 = st.clock();
+  st.write_back();
+  st.store_and_events();
+  st.sleep();
+  const double t6 = st.clock();
+  embree_commit();
+  const double t7 = st.clock();
+
+  profile.integrate = t1 - t0;
+  profile.broadphase = t3 - t2;
+  profile.narrowphase = t4 - t3;
+  profile.solve = t5 - t4;
+  profile.sleep = t6 - t5;
+  profile.commit = (t2 - t1) + (t7 - t6);
+  profile.total = t7 - t0;
+}
+
+}  // namespace vw
