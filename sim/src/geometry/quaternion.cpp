@@ -11,36 +11,11 @@ float Quat::norm() const {
   return std::sqrt(a * a + b * b + c * c + d * d);
 }
 
-Quat operator*(const Quat& q1, const Quat& q2) {
-  // (3.33)
-  return {q1.a * q2.a - q1.b * q2.b - q1.c * q2.c - q1.d * q2.d,
-          q1.a * q2.b + q2.a * q1.b + q1.c * q2.d - q2.c * q1.d,
-          q1.a * q2.c + q2.a * q1.c + q2.b * q1.d - q1.b * q2.d,
-          q1.a * q2.d + q2.a * q1.d + q1.b * q2.c - q2.b * q1.c};
-}
-
-Quat operator-(const Quat& q) {
-  return {-q.a, -q.b, -q.c, -q.d};
-}
-
-float dot(const Quat& q1, const Quat& q2) {
-  return q1.a * q2.a + q1.b * q2.b + q1.c * q2.c + q1.d * q2.d;
-}
-
-Quat conjugate(const Quat& q) {
-  return {q.a, -q.b, -q.c, -q.d};
-}
-
 Result<Quat> normalize(const Quat& q) {
   const float n = q.norm();
   if (!std::isfinite(n)) return fail("quaternion has a non-finite component");
   if (n < 1e-12f) return fail("quaternion is zero: it represents no rotation");
   return Quat{q.a / n, q.b / n, q.c / n, q.d / n};
-}
-
-Quat normalize_fast(const Quat& q) {
-  const float inv = 1.0f / q.norm();
-  return {q.a * inv, q.b * inv, q.c * inv, q.d * inv};
 }
 
 Quat canonical(const Quat& q) {
@@ -133,12 +108,6 @@ Quat from_matrix(const Mat3& r) {
 Vec3 rotate_sandwich(const Quat& q, const Vec3& p) {
   const Quat r = q * Quat{0, p.x, p.y, p.z} * conjugate(q);
   return r.vector();
-}
-
-Vec3 rotate(const Quat& q, const Vec3& p) {
-  const Vec3 v = q.vector();
-  const Vec3 t = 2.0f * glm::cross(v, p);
-  return p + q.a * t + glm::cross(v, t);
 }
 
 Quat slerp(const Quat& q0, const Quat& q1_in, float t) {

@@ -4,6 +4,8 @@
 // islands and sleeping. Single-threaded and ordered by slot: the same inputs give the same bits.
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
+#include <cstdlib>
 #include <numeric>
 
 #include <glm/geometric.hpp>
@@ -39,7 +41,38 @@ struct ClosestQuery {
   // Collect mode: the closest triangle of every geometry within the radius (a ball in a
   // corner touches the floor and the wall).
   std::vector<ClosestQuery>* per_geom = nullptr;
+  // Gather mode: every triangle within the radius, for many points near one place.
+  struct Candidate {
+    std::uint32_t geom, prim;
+    Vec3 a, b, c, n;
+  };
+  std::vector<Candidate>* gather = nullptr;
 };
+
+// The closest of a gathered set of triangles to p, within radius: the answer a full query
+// would give (same tie-break), without walking the BVH again for each point.
+bool closest_among(const std::vector<ClosestQuery::Candidate>& cands, ClosestQuery& q,
+                   float radius) {
+  for (const auto& t : cands) {
+    if (std::fabs(glm::dot(q.p - t.a, t.n)) > radius) continue;  // its plane is already too far
+    const TriangleClosest cp = closest_point_on_triangle(q.p, t.a, t.b, t.c);
+    const Vec3 d = q.p - cp.point;
+    const float d2 = glm::dot(d, d);
+    if (d2 > radius * radius) continue;
+    if (q.found && (d2 > q.dist2 || (d2 == q.dist2 && (t.geom > q.geom ||
+                                                       (t.geom == q.geom && t.prim >= q.prim))))) {
+      continue;
+    }
+    q.found = true;
+    q.dist2 = d2;
+    q.point = cp.point;
+    q.normal = t.n;
+    q.on_face = cp.feature == TriangleFeature::Face;
+    q.geom = t.geom;
+    q.prim = t.prim;
+  }
+  return q.found;
+}
 
 bool closest_callback(RTCPointQueryFunctionArguments* args) {
   auto* q = static_cast<ClosestQuery*>(args->userPtr);
@@ -60,6 +93,13 @@ bool closest_callback(RTCPointQueryFunctionArguments* args) {
   const TriangleClosest cp = closest_point_on_triangle(q->p, a, b, c);
   const Vec3 d = q->p - cp.point;
   const float d2 = glm::dot(d, d);
+  if (q->gather) {
+    if (d2 > args->query->radius * args->query->radius) return false;
+    const Vec3 n = glm::cross(b - a, c - a);
+    const float len = glm::length(n);
+    if (len >= 1e-12f) q->gather->push_back({args->geomID, args->primID, a, b, c, n / len});
+    return false;
+  }
   if (q->per_geom) {
     if (d2 > args->query->radius * args->query->radius) return false;
     ClosestQuery* slot = nullptr;
@@ -128,6 +168,7 @@ struct SolverBody {
   std::uint32_t slot;
   Vec3 x, x0;  // centre of mass now and at the step's start
   Quat q, q0;
+  Quat dq = Quat::identity();  // q * q0^-1: the rotation so far this step
   Vec3 v, w;
   float inv_mass;
   Mat3 inv_inertia;
@@ -135,8 +176,15 @@ struct SolverBody {
   bool touched = false;  // had a contact point this step
 };
 
+// One row of the contact Jacobian: the angular parts r x d for each body and their images
+// under the inverse inertia, computed once per step.
+struct Jacobian {
+  Vec3 ra, rb, ia, ib;
+};
+
 struct ContactPoint {
   Vec3 anchor_a, anchor_b;  // from each centre of mass at the step's start (world axes)
+  Jacobian j[3];            // along n, t1, t2
   float base_separation;    // s0 - dot(pb0 - pa0, n): current s = dot(pb - pa, n) + this
   float normal_mass, tangent_mass[2];
   float normal_impulse = 0, tangent_impulse[2] = {0, 0}, max_normal_impulse = 0;
@@ -173,8 +221,6 @@ float bound_radius(const MeshData& m) {
 
 }  // namespace
 
-void World::Impl::dynamics_init() {}
-
 void World::Impl::dynamics_forget(std::uint32_t slot) {
   // The removed model's neighbours lose their support: wake them.
   for (std::uint64_t k : contacts->touching) {
@@ -199,15 +245,58 @@ void World::Impl::dynamics_forget(std::uint32_t slot) {
 namespace {
 
 // Everything one step needs, gathered so that the phases below read as a table of contents.
-struct Step {
-  World::Impl& w;
-  float dt;
+}  // namespace
+
+// The step's working arrays, kept by the world between steps so that a step allocates nothing
+// once the world has settled in.
+struct SweepBox {
+  Vec3 lo, hi;
+};
+
+struct DynamicsScratch {
+  std::vector<SweepBox> boxes;
   std::vector<SolverBody> bodies;
   std::vector<std::uint32_t> body_of;                          // slot -> solver body, or kNone
   std::vector<std::pair<std::uint32_t, std::uint32_t>> pairs;  // slots, a < b
   std::vector<Manifold> manifolds;
   std::vector<ContactPoint> points;
-  std::vector<RawPoint> raw;
+  std::vector<RawPoint> raw, near;
+  std::vector<ClosestQuery::Candidate> gathered;
+};
+
+void DynamicsScratchDeleter::operator()(DynamicsScratch* s) const {
+  delete s;
+}
+
+namespace {
+
+struct Step {
+  Step(World::Impl& world, float step_dt)
+      : w(world),
+        dt(step_dt),
+        bodies(world.scratch->bodies),
+        body_of(world.scratch->body_of),
+        pairs(world.scratch->pairs),
+        manifolds(world.scratch->manifolds),
+        points(world.scratch->points),
+        raw(world.scratch->raw),
+        near_points(world.scratch->near),
+        gathered(world.scratch->gathered) {
+    bodies.clear();
+    manifolds.clear();
+    points.clear();
+    raw.clear();
+  }
+  World::Impl& w;
+  float dt;
+  std::vector<SolverBody>& bodies;
+  std::vector<std::uint32_t>& body_of;
+  std::vector<std::pair<std::uint32_t, std::uint32_t>>& pairs;
+  std::vector<Manifold>& manifolds;
+  std::vector<ContactPoint>& points;
+  std::vector<RawPoint>& raw;
+  std::vector<RawPoint>& near_points;
+  std::vector<ClosestQuery::Candidate>& gathered;
 
   double clock() const { return w.def.clock ? w.def.clock() : 0.0; }
 
@@ -251,17 +340,17 @@ struct Step {
     }
   }
 
-  // Sweep and prune on x over the movable models' swept AABBs.
+  // Sweep and prune on x over the movable models' swept AABBs. The order persists between
+  // steps, so the insertion sort does little work while the world changes slowly.
   void broad_phase() {
-    struct Box {
-      Vec3 lo, hi;
-    };
-    std::vector<Box> boxes(w.slots.size());
+    auto& boxes = w.scratch->boxes;
+    boxes.resize(w.slots.size());
     auto& order = w.sweep_order;
-    order.clear();
+    std::size_t movable = 0;
     for (std::uint32_t i = 0; i < w.slots.size(); ++i) {
       const Slot& s = w.slots[i];
       if (!s.alive || s.kind == ModelKind::Stationary) continue;
+      ++movable;
       const MeshData& m = w.meshes[s.mesh.slot()];
       const Pose& pose = w.states[i].pose;
       const Mat3 r = to_matrix(pose.q);
@@ -271,11 +360,27 @@ struct Step {
       for (int k = 0; k < 3; ++k) e += glm::abs(r[k]) * h[k];
       const float grow = w.def.contact_margin + reach(i);
       boxes[i] = {c - e - grow, c + e + grow};
-      order.push_back(i);
     }
-    std::sort(order.begin(), order.end(), [&](std::uint32_t a, std::uint32_t b) {
+    bool stale = order.size() != movable;
+    for (std::size_t k = 0; k < order.size() && !stale; ++k) {
+      const std::uint32_t i = order[k];
+      stale = i >= w.slots.size() || !w.slots[i].alive || w.slots[i].kind == ModelKind::Stationary;
+    }
+    if (stale) {
+      order.clear();
+      for (std::uint32_t i = 0; i < w.slots.size(); ++i) {
+        if (w.slots[i].alive && w.slots[i].kind != ModelKind::Stationary) order.push_back(i);
+      }
+    }
+    auto before = [&boxes](std::uint32_t a, std::uint32_t b) {
       return boxes[a].lo.x < boxes[b].lo.x || (boxes[a].lo.x == boxes[b].lo.x && a < b);
-    });
+    };
+    for (std::size_t k = 1; k < order.size(); ++k) {
+      const std::uint32_t x = order[k];
+      std::size_t j = k;
+      for (; j > 0 && before(x, order[j - 1]); --j) order[j] = order[j - 1];
+      order[j] = x;
+    }
     pairs.clear();
     for (std::size_t i = 0; i < order.size(); ++i) {
       const std::uint32_t a = order[i];
@@ -293,7 +398,7 @@ struct Step {
         pairs.emplace_back(std::min(a, b), std::max(a, b));
       }
     }
-    std::sort(pairs.begin(), pairs.end());
+    // No sort needed: the sweep's order is itself a function of the state, so deterministic.
   }
 
   // --- shape tests: each appends RawPoints with normals from A to B -------------------------
@@ -382,17 +487,21 @@ struct Step {
   // manifold; points of each body near the other's face become contacts.
   void convex_convex(const MeshData& ma, const Pose& pa, const MeshData& mb, const Pose& pb,
                      float limit) {
+    // Separation along each face normal of `ref`: the incident hull's lowest vertex. The normal
+    // is turned into the incident frame once, so no vertex is transformed.
     auto face_separation = [](const MeshData& ref, const Pose& rp, const MeshData& inc,
                               const Pose& ip, std::size_t& best_plane) {
       const Pose to_ref = rp.inverse() * ip;
-      std::vector<Vec3> pts(inc.points.size());
-      for (std::size_t i = 0; i < pts.size(); ++i) pts[i] = to_ref.apply(inc.points[i]);
+      const Quat to_inc = conjugate(to_ref.q);
+      const std::vector<Vec3>& verts = inc.mesh.vertices;
       float best = -1e30f;
       for (std::size_t k = 0; k < ref.planes.size(); ++k) {
         const Vec3 n(ref.planes[k]);
+        const Vec3 n_inc = rotate(to_inc, n);
+        const float offset = glm::dot(n, to_ref.p) + ref.planes[k].w;
         float lo = 1e30f;
-        for (const Vec3& p : pts) lo = std::min(lo, glm::dot(n, p) + ref.planes[k].w);
-        if (lo > best) best = lo, best_plane = k;
+        for (const Vec3& v : verts) lo = std::min(lo, glm::dot(n_inc, v));
+        if (lo + offset > best) best = lo + offset, best_plane = k;
       }
       return best;
     };
@@ -464,45 +573,53 @@ struct Step {
     }
   }
 
-  // At most four points per manifold: an extreme one, the farthest from it, and the two that
-  // span the largest area with them. Redundant points only make Gauss-Seidel lopsided.
+  // At most four points per manifold, all within a slop of the deepest: an extreme one along
+  // a tangent (stable from step to step, which keeps the warm start), the farthest from it,
+  // and the two that span the largest area with them. Redundant points only make
+  // Gauss-Seidel lopsided; points well above the deepest are not yet touching.
   void reduce() {
-    if (raw.size() <= 4) return;
-    // Start from an extreme point along a tangent, not the deepest: depths flicker by
-    // microns from step to step, and a changing choice would lose the warm start.
+    if (raw.size() <= 1) return;
+    float s_min = raw[0].s;
+    for (const RawPoint& r : raw) s_min = std::min(s_min, r.s);
+    std::vector<RawPoint>& near = near_points;
+    near.clear();
+    for (const RawPoint& r : raw) {
+      if (r.s <= s_min + kLinearSlop) near.push_back(r);
+    }
+    if (near.size() <= 4) {
+      raw.swap(near);
+      return;
+    }
     Vec3 t1, t2;
-    tangents(raw[0].n, t1, t2);
-    std::size_t keep[4];
-    keep[0] = 0;
-    for (std::size_t i = 1; i < raw.size(); ++i) {
-      const float di = glm::dot(raw[i].pa, t1), dk = glm::dot(raw[keep[0]].pa, t1);
-      if (di < dk - 1e-5f || (di < dk + 1e-5f && raw[i].feature < raw[keep[0]].feature)) {
+    tangents(near[0].n, t1, t2);
+    std::size_t keep[4] = {0, 0, 0, 0};
+    for (std::size_t i = 1; i < near.size(); ++i) {
+      const float di = glm::dot(near[i].pa, t1), dk = glm::dot(near[keep[0]].pa, t1);
+      if (di < dk - 1e-5f || (di < dk + 1e-5f && near[i].feature < near[keep[0]].feature)) {
         keep[0] = i;
       }
     }
-    const Vec3 p0 = raw[keep[0]].pa;
+    const Vec3 p0 = near[keep[0]].pa;
     float best = -1;
-    keep[1] = keep[0];
-    for (std::size_t i = 0; i < raw.size(); ++i) {
-      const float d = glm::distance(raw[i].pa, p0);
+    for (std::size_t i = 0; i < near.size(); ++i) {
+      const float d = glm::distance(near[i].pa, p0);
       if (d > best) best = d, keep[1] = i;
     }
-    const Vec3 p1 = raw[keep[1]].pa;
-    const Vec3 n = raw[keep[0]].n;
+    const Vec3 p1 = near[keep[1]].pa;
+    const Vec3 n = near[keep[0]].n;
     float most = 0, least = 0;
     keep[2] = keep[3] = keep[0];
-    for (std::size_t i = 0; i < raw.size(); ++i) {
-      const float area = glm::dot(glm::cross(p1 - p0, raw[i].pa - p0), n);
+    for (std::size_t i = 0; i < near.size(); ++i) {
+      const float area = glm::dot(glm::cross(p1 - p0, near[i].pa - p0), n);
       if (area > most) most = area, keep[2] = i;
       if (area < least) least = area, keep[3] = i;
     }
-    std::vector<RawPoint> out;
+    raw.clear();
     for (std::size_t k = 0; k < 4; ++k) {
       bool dup = false;
       for (std::size_t j = 0; j < k; ++j) dup |= keep[j] == keep[k];
-      if (!dup) out.push_back(raw[keep[k]]);
+      if (!dup) raw.push_back(near[keep[k]]);
     }
-    raw = std::move(out);
   }
 
   // Appends a manifold for slots a, b (b may be a stationary model) from the raw points.
@@ -576,27 +693,23 @@ struct Step {
     const MeshData& ma = w.meshes[w.slots[a].mesh.slot()];
     const Pose& pa = w.states[a].pose;
     const float limit = w.def.contact_margin + reach(a);
-    // One query rules out a body far from all stationary geometry.
-    ClosestQuery near;
-    near.world = &w;
-    near.p = pa.apply(ma.com);
-    if (!closest_on(w.static_scene, near, ma.radius + limit)) return;
+    const Vec3 centre = pa.apply(ma.com);
     raw.clear();
     if (ma.shape == ShapeKind::Sphere) {
       std::vector<ClosestQuery> hits;
       ClosestQuery all;
       all.world = &w;
-      all.p = near.p;
+      all.p = centre;
       all.per_geom = &hits;
       closest_on(w.static_scene, all, ma.radius + limit);
       std::sort(hits.begin(), hits.end(),
                 [](const ClosestQuery& x, const ClosestQuery& y) { return x.geom < y.geom; });
       for (const ClosestQuery& hit : hits) {
-        point_against(hit, near.p, ma.radius + limit, 0, nullptr);
+        point_against(hit, centre, ma.radius + limit, 0, nullptr);
         if (raw.empty()) continue;
         RawPoint& r = raw.back();
         r.s -= ma.radius;
-        r.pa = near.p + r.n * ma.radius;
+        r.pa = centre + r.n * ma.radius;
         if (r.s > limit) {
           raw.clear();
           continue;
@@ -605,6 +718,16 @@ struct Step {
       }
       return;
     }
+    // The stationary triangles near the body, once (none: nothing to touch); then each point
+    // against those.
+    gathered.clear();
+    ClosestQuery around;
+    around.world = &w;
+    around.p = centre;
+    around.gather = &gathered;
+    closest_on(w.static_scene, around, ma.radius + limit + kLinearSlop);
+    if (gathered.empty()) return;
+    const bool use_gathered = gathered.size() <= 64;
     // Each point's manifold goes with the stationary model it touches.
     std::vector<std::pair<std::uint32_t, RawPoint>> found;
     for (std::uint32_t i = 0; i < ma.points.size(); ++i) {
@@ -612,7 +735,9 @@ struct Step {
       ClosestQuery q;
       q.world = &w;
       q.p = p;
-      if (!closest_on(w.static_scene, q, limit + kLinearSlop)) continue;
+      const bool hit = use_gathered ? closest_among(gathered, q, limit + kLinearSlop)
+                                    : closest_on(w.static_scene, q, limit + kLinearSlop);
+      if (!hit) continue;
       raw.clear();
       point_against(q, p, limit, i, nullptr);
       if (!raw.empty()) found.emplace_back(w.static_geom_to_slot[q.geom], raw.back());
@@ -706,7 +831,7 @@ struct Step {
 
   // --- the solver ------------------------------------------------------------------------------
 
-  void prepare(float h) {
+  void prepare() {
     // Warm starting: the cache is sorted by key; look each point up.
     const auto& cache = w.contacts->impulses;
     for (Manifold& m : manifolds) {
@@ -714,18 +839,23 @@ struct Step {
       const SolverBody* B = m.b == kNone ? nullptr : &bodies[m.b];
       const float ma = A.inv_mass, mb = B ? B->inv_mass : 0.0f;
       const Mat3 ia = A.inv_inertia, ib = B ? B->inv_inertia : Mat3(0.0f);
+      const Vec3 dirs[3] = {m.n, m.t1, m.t2};
       for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
         ContactPoint& c = points[k];
-        auto eff = [&](const Vec3& dir) {
-          const Vec3 ra = glm::cross(c.anchor_a, dir), rb = glm::cross(c.anchor_b, dir);
-          const float kk = ma + mb + glm::dot(ra, ia * ra) + glm::dot(rb, ib * rb);
-          return kk > 0 ? 1.0f / kk : 0.0f;
-        };
-        c.normal_mass = eff(m.n);
-        c.tangent_mass[0] = eff(m.t1);
-        c.tangent_mass[1] = eff(m.t2);
-        const Vec3 vb = B ? B->v + glm::cross(B->w, c.anchor_b) : Vec3(0.0f);
-        c.relative_velocity = glm::dot(vb - (A.v + glm::cross(A.w, c.anchor_a)), m.n);
+        float mass[3];
+        for (int d = 0; d < 3; ++d) {
+          Jacobian& j = c.j[d];
+          j.ra = glm::cross(c.anchor_a, dirs[d]);
+          j.rb = glm::cross(c.anchor_b, dirs[d]);
+          j.ia = ia * j.ra;
+          j.ib = ib * j.rb;
+          const float kk = ma + mb + glm::dot(j.ra, j.ia) + glm::dot(j.rb, j.ib);
+          mass[d] = kk > 0 ? 1.0f / kk : 0.0f;
+        }
+        c.normal_mass = mass[0];
+        c.tangent_mass[0] = mass[1];
+        c.tangent_mass[1] = mass[2];
+        c.relative_velocity = relative(m, c, 0);
         auto it = std::lower_bound(
             cache.begin(), cache.end(), c.key,
             [](const CachedImpulse& x, const FeatureKey& key) { return x.key < key; });
@@ -736,7 +866,6 @@ struct Step {
         }
       }
     }
-    (void)h;
   }
 
   // Bodies with a contact (even a speculative one) this step; the others are in free flight.
@@ -748,14 +877,28 @@ struct Step {
     }
   }
 
-  void apply(Manifold& m, const ContactPoint& c, const Vec3& impulse) {
+  // Relative velocity of B against A at the point along direction d (0 = n, 1 = t1, 2 = t2).
+  float relative(const Manifold& m, const ContactPoint& c, int d) const {
+    const Vec3& dir = d == 0 ? m.n : d == 1 ? m.t1 : m.t2;
+    const SolverBody& A = bodies[m.a];
+    float v = -glm::dot(A.v, dir) - glm::dot(A.w, c.j[d].ra);
+    if (m.b != kNone) {
+      const SolverBody& B = bodies[m.b];
+      v += glm::dot(B.v, dir) + glm::dot(B.w, c.j[d].rb);
+    }
+    return v;
+  }
+
+  // Impulses l[0] n + l[1] t1 + l[2] t2 on B, and their opposite on A.
+  void apply(const Manifold& m, const ContactPoint& c, float ln, float l1, float l2) {
+    const Vec3 p = ln * m.n + l1 * m.t1 + l2 * m.t2;
     SolverBody& A = bodies[m.a];
-    A.v -= A.inv_mass * impulse;
-    A.w -= A.inv_inertia * glm::cross(c.anchor_a, impulse);
+    A.v -= A.inv_mass * p;
+    A.w -= ln * c.j[0].ia + l1 * c.j[1].ia + l2 * c.j[2].ia;
     if (m.b != kNone) {
       SolverBody& B = bodies[m.b];
-      B.v += B.inv_mass * impulse;
-      B.w += B.inv_inertia * glm::cross(c.anchor_b, impulse);
+      B.v += B.inv_mass * p;
+      B.w += ln * c.j[0].ib + l1 * c.j[1].ib + l2 * c.j[2].ib;
     }
   }
 
@@ -763,21 +906,20 @@ struct Step {
     for (Manifold& m : manifolds) {
       for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
         const ContactPoint& c = points[k];
-        apply(m, c,
-              c.normal_impulse * m.n + c.tangent_impulse[0] * m.t1 + c.tangent_impulse[1] * m.t2);
+        apply(m, c, c.normal_impulse, c.tangent_impulse[0], c.tangent_impulse[1]);
       }
     }
   }
 
   float separation(const Manifold& m, const ContactPoint& c) const {
     const SolverBody& A = bodies[m.a];
-    const Vec3 pa = A.x + rotate(A.q * conjugate(A.q0), c.anchor_a);
+    const Vec3 pa = A.x + rotate(A.dq, c.anchor_a);
     Vec3 pb;
     if (m.b == kNone) {
       pb = A.x0 + c.anchor_a;  // the stationary side stays where it was
     } else {
       const SolverBody& B = bodies[m.b];
-      pb = B.x + rotate(B.q * conjugate(B.q0), c.anchor_b);
+      pb = B.x + rotate(B.dq, c.anchor_b);
     }
     return glm::dot(pb - pa, m.n) + c.base_separation;
   }
@@ -788,9 +930,6 @@ struct Step {
     const float a1 = 2 * zeta + h * omega, a2 = h * omega * a1, a3 = 1 / (1 + a2);
     const float bias_rate = omega / a1, mass_scale = a2 * a3, impulse_scale = a3;
     for (Manifold& m : manifolds) {
-      SolverBody& A = bodies[m.a];
-      SolverBody* B = m.b == kNone ? nullptr : &bodies[m.b];
-      float total_normal = 0;
       for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
         ContactPoint& c = points[k];
         const float s = separation(m, c);
@@ -802,8 +941,7 @@ struct Step {
           ms = mass_scale;
           is = impulse_scale;
         }
-        const Vec3 vb = B ? B->v + glm::cross(B->w, c.anchor_b) : Vec3(0.0f);
-        const float vn = glm::dot(vb - (A.v + glm::cross(A.w, c.anchor_a)), m.n);
+        const float vn = relative(m, c, 0);
         // Until the contact first pushes, remember the approach speed: restitution bounces
         // with the speed at impact, not the speed at the start of the step.
         if (use_bias && c.max_normal_impulse == 0) c.relative_velocity = vn;
@@ -812,17 +950,13 @@ struct Step {
         impulse = next - c.normal_impulse;
         c.normal_impulse = next;
         c.max_normal_impulse = std::max(c.max_normal_impulse, impulse);
-        total_normal += next;
-        apply(m, c, impulse * m.n);
+        apply(m, c, impulse, 0, 0);
       }
-      (void)total_normal;
       for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
         ContactPoint& c = points[k];
-        const Vec3 vb = B ? B->v + glm::cross(B->w, c.anchor_b) : Vec3(0.0f);
-        const Vec3 dv = vb - (A.v + glm::cross(A.w, c.anchor_a));
         const float limit = m.friction * c.normal_impulse;
-        float l1 = c.tangent_impulse[0] - c.tangent_mass[0] * glm::dot(dv, m.t1);
-        float l2 = c.tangent_impulse[1] - c.tangent_mass[1] * glm::dot(dv, m.t2);
+        float l1 = c.tangent_impulse[0] - c.tangent_mass[0] * relative(m, c, 1);
+        float l2 = c.tangent_impulse[1] - c.tangent_mass[1] * relative(m, c, 2);
         const float len = std::sqrt(l1 * l1 + l2 * l2);
         if (len > limit && len > 0) {  // Coulomb's cone
           l1 *= limit / len;
@@ -831,7 +965,7 @@ struct Step {
         const float d1 = l1 - c.tangent_impulse[0], d2 = l2 - c.tangent_impulse[1];
         c.tangent_impulse[0] = l1;
         c.tangent_impulse[1] = l2;
-        apply(m, c, d1 * m.t1 + d2 * m.t2);
+        apply(m, c, 0, d1, d2);
       }
     }
   }
@@ -839,20 +973,17 @@ struct Step {
   void restitution() {
     for (Manifold& m : manifolds) {
       if (m.restitution == 0) continue;
-      SolverBody& A = bodies[m.a];
-      SolverBody* B = m.b == kNone ? nullptr : &bodies[m.b];
       for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
         ContactPoint& c = points[k];
         if (c.relative_velocity > -w.def.restitution_threshold || c.max_normal_impulse == 0) {
           continue;
         }
-        const Vec3 vb = B ? B->v + glm::cross(B->w, c.anchor_b) : Vec3(0.0f);
-        const float vn = glm::dot(vb - (A.v + glm::cross(A.w, c.anchor_a)), m.n);
+        const float vn = relative(m, c, 0);
         float impulse = -c.normal_mass * (vn + m.restitution * c.relative_velocity);
         const float next = std::max(c.normal_impulse + impulse, 0.0f);
         impulse = next - c.normal_impulse;
         c.normal_impulse = next;
-        apply(m, c, impulse * m.n);
+        apply(m, c, impulse, 0, 0);
       }
     }
   }
@@ -915,6 +1046,7 @@ struct Step {
       const bool free = b.dynamic && !b.touched && w.slots[b.slot].held_by == kNone;
       b.x += (free ? b.v - 0.5f * h * g : b.v) * h;
       integrate_rotation(b.q, b.w, h);
+      b.dq = b.q * conjugate(b.q0);
     }
   }
 
@@ -1035,8 +1167,12 @@ struct Step {
 
 }  // namespace
 
+void World::Impl::dynamics_init() {
+  scratch.reset(new DynamicsScratch);
+}
+
 void World::Impl::dynamics_step(float dt) {
-  Step st{*this, dt, {}, {}, {}, {}, {}, {}};
+  Step st(*this, dt);
   const double t0 = st.clock();
   st.kinematic_velocities();
   const double t1 = st.clock();
@@ -1049,7 +1185,7 @@ void World::Impl::dynamics_step(float dt) {
 
   const int substeps = std::max(1, def.substeps);
   const float h = dt / static_cast<float>(substeps);
-  st.prepare(h);
+  st.prepare();
   st.mark_touched();
   for (int i = 0; i < substeps; ++i) {
     st.integrate_velocities(h);
@@ -1060,6 +1196,18 @@ void World::Impl::dynamics_step(float dt) {
     for (int k = 0; k < def.relax_iterations; ++k) st.solve(h, false);
   }
   st.restitution();
+  if (std::getenv("VW_DEBUG_CONTACTS")) {
+    for (const Manifold& m : st.manifolds) {
+      std::fprintf(stderr, "tick %llu pair %u-%u n=(%.3f %.3f %.3f) pts=%u\n",
+                   (unsigned long long)tick, m.slot_a, m.slot_b, m.n.x, m.n.y, m.n.z, m.count);
+      for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
+        const ContactPoint& c = st.points[k];
+        std::fprintf(stderr, "   f=%08x ra=(%.3f %.3f %.3f) s0=%.5f ni=%.4f t=(%.4f %.4f)\n",
+                     c.key.feature, c.anchor_a.x, c.anchor_a.y, c.anchor_a.z, c.base_separation,
+                     c.normal_impulse, c.tangent_impulse[0], c.tangent_impulse[1]);
+      }
+    }
+  }
   const double t5 = st.clock();
   st.write_back();
   st.store_and_events();

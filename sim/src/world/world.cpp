@@ -27,6 +27,7 @@ const char* to_string(ModelKind k) {
 
 World::Impl::Impl(const WorldDef& d) : def(d), contacts(std::make_unique<ContactCache>()) {
   embree_init();
+  dynamics_init();
 }
 
 World::Impl::~Impl() {

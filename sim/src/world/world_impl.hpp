@@ -78,7 +78,11 @@ struct Slot {
   bool moved_since_commit = true;
 };
 
-struct ContactCache;  // contact_cache.hpp
+struct ContactCache;     // contact_cache.hpp
+struct DynamicsScratch;  // dynamics.cpp
+struct DynamicsScratchDeleter {
+  void operator()(DynamicsScratch* s) const;
+};
 
 struct World::Impl {
   WorldDef def;
@@ -108,6 +112,7 @@ struct World::Impl {
   // Dynamics (dynamics.cpp) keeps its warm-start impulses and touching pairs between steps.
   std::unique_ptr<ContactCache> contacts;
   std::vector<std::uint32_t> sweep_order;  // broad phase: movable slots sorted on min x
+  std::unique_ptr<DynamicsScratch, DynamicsScratchDeleter> scratch;
 
   explicit Impl(const WorldDef& d);
   ~Impl();

@@ -5,6 +5,8 @@
 
 #include <glm/gtc/quaternion.hpp>
 
+#include <cmath>
+
 #include "vw/geometry/types.hpp"
 
 namespace vw {
@@ -18,13 +20,24 @@ struct Quat {
   bool operator==(const Quat&) const = default;
 };
 
-// (3.33): the Hamilton product q1 * q2 (apply q2 first, then q1).
-Quat operator*(const Quat& q1, const Quat& q2);
-Quat operator-(const Quat& q);
-float dot(const Quat& q1, const Quat& q2);
+// (3.33): the Hamilton product q1 * q2 (apply q2 first, then q1). Inline: the hot path.
+inline Quat operator*(const Quat& q1, const Quat& q2) {
+  return {q1.a * q2.a - q1.b * q2.b - q1.c * q2.c - q1.d * q2.d,
+          q1.a * q2.b + q2.a * q1.b + q1.c * q2.d - q2.c * q1.d,
+          q1.a * q2.c + q2.a * q1.c + q2.b * q1.d - q1.b * q2.d,
+          q1.a * q2.d + q2.a * q1.d + q1.b * q2.c - q2.b * q1.c};
+}
+inline Quat operator-(const Quat& q) {
+  return {-q.a, -q.b, -q.c, -q.d};
+}
+inline float dot(const Quat& q1, const Quat& q2) {
+  return q1.a * q2.a + q1.b * q2.b + q1.c * q2.c + q1.d * q2.d;
+}
 
 // Figure 3.12: the inverse of a unit quaternion is its conjugate (a, -b, -c, -d).
-Quat conjugate(const Quat& q);
+inline Quat conjugate(const Quat& q) {
+  return {q.a, -q.b, -q.c, -q.d};
+}
 inline Quat inverse(const Quat& q) {
   return conjugate(q);
 }
@@ -32,7 +45,10 @@ inline Quat inverse(const Quat& q) {
 // Unit length; an all-zero (or non-finite) quaternion is an error, not a NaN.
 Result<Quat> normalize(const Quat& q);
 // For a quaternion known to be near unit (hot paths): no checks.
-Quat normalize_fast(const Quat& q);
+inline Quat normalize_fast(const Quat& q) {
+  const float inv = 1.0f / std::sqrt(q.a * q.a + q.b * q.b + q.c * q.c + q.d * q.d);
+  return {q.a * inv, q.b * inv, q.c * inv, q.d * inv};
+}
 
 // Double cover: the representative with a > 0 (ties broken on b, then c, then d).
 Quat canonical(const Quat& q);
@@ -63,7 +79,12 @@ Quat from_matrix(const Mat3& r);
 // (3.34): p' = q * p * q^-1 with p = (0, x, y, z); the book's form, for reference and tests.
 Vec3 rotate_sandwich(const Quat& q, const Vec3& p);
 // The same rotation with two cross products: t = 2 v x p, p' = p + a t + v x t.
-Vec3 rotate(const Quat& q, const Vec3& p);
+inline Vec3 rotate(const Quat& q, const Vec3& p) {
+  const Vec3 t{2.0f * (q.c * p.z - q.d * p.y), 2.0f * (q.d * p.x - q.b * p.z),
+               2.0f * (q.b * p.y - q.c * p.x)};
+  return {p.x + q.a * t.x + (q.c * t.z - q.d * t.y), p.y + q.a * t.y + (q.d * t.x - q.b * t.z),
+          p.z + q.a * t.z + (q.b * t.y - q.c * t.x)};
+}
 
 // Interpolation along the shorter arc (q1 is flipped when q0 . q1 < 0).
 Quat slerp(const Quat& q0, const Quat& q1, float t);
