@@ -72,7 +72,7 @@ struct Stationary {
 };
 struct SceneDesc {
   vw::Mesh box = *vw::primitives::box({1, 1, 1});  // scaled per model: one mesh per size below
-  std::vector<vw::Mesh> meshes;                     // movable meshes
+  std::vector<vw::Mesh> meshes;                    // movable meshes
   std::vector<Movable> movables;
   std::vector<Stationary> stationary;
 };
@@ -96,7 +96,8 @@ SceneDesc make_scene(std::size_t movables, std::uint32_t seed) {
         {*vw::primitives::box({20.5f, 5, 0.25f}), {vw::from_unit_axis_angle({0, 1, 0}, a), c}});
   }
   for (int k = 0; k < 16; ++k) {
-    const Vec3 c(-15.0f + 10.0f * static_cast<float>(k % 4), 5, -15.0f + 10.0f * static_cast<float>(k / 4));
+    const Vec3 c(-15.0f + 10.0f * static_cast<float>(k % 4), 5,
+                 -15.0f + 10.0f * static_cast<float>(k / 4));
     s.stationary.push_back({*vw::primitives::cylinder(0.4f, 5, 24), Pose::translation(c)});
   }
   for (std::size_t i = 0; i < movables; ++i) {
@@ -151,7 +152,7 @@ struct OursScene {
   }
 };
 
-// (2) Raw Embree, built the way world_embree.cpp builds (blas HIGH, static HIGH, top LOW).
+// (2) Raw Embree, built the way world_embree.cpp builds (blas HIGH, static HIGH, top MEDIUM).
 RTCGeometry raw_triangles(RTCDevice dev, const vw::Mesh& mesh, const Pose& xf) {
   RTCGeometry g = rtcNewGeometry(dev, RTC_GEOMETRY_TYPE_TRIANGLE);
   auto* v = static_cast<float*>(rtcSetNewGeometryBuffer(
@@ -205,8 +206,8 @@ struct RawScene {
     }
     rtcCommitScene(stat);
     top = rtcNewScene(dev);
-    rtcSetSceneFlags(top, top_dynamic ? RTC_SCENE_FLAG_DYNAMIC | RTC_SCENE_FLAG_ROBUST
-                                      : RTC_SCENE_FLAG_ROBUST);
+    rtcSetSceneFlags(
+        top, top_dynamic ? RTC_SCENE_FLAG_DYNAMIC | RTC_SCENE_FLAG_ROBUST : RTC_SCENE_FLAG_ROBUST);
     rtcSetSceneBuildQuality(top, top_quality);
     RTCGeometry si = rtcNewGeometry(dev, RTC_GEOMETRY_TYPE_INSTANCE);
     rtcSetGeometryInstancedScene(si, stat);
@@ -304,7 +305,7 @@ struct Fixture {
   SceneDesc desc = make_scene(1000, 7);
   std::vector<Ray> rays = make_rays(kRays, 8);
   OursScene ours{desc};
-  RawScene raw{desc};
+  RawScene raw{desc, RTC_BUILD_QUALITY_MEDIUM, true};  // as World builds its top level
   std::unique_ptr<BulletScene> bullet;
 };
 
@@ -334,8 +335,8 @@ void BM_QueryRaycast_World(benchmark::State& state) {
       benchmark::DoNotOptimize(h);
     }
   }
-  state.counters["hit%"] = 100.0 * static_cast<double>(hits) /
-                           static_cast<double>(state.iterations() * f.rays.size());
+  state.counters["hit%"] =
+      100.0 * static_cast<double>(hits) / static_cast<double>(state.iterations() * f.rays.size());
   rays_processed(state, f.rays.size());
 }
 BENCHMARK(BM_QueryRaycast_World)->Unit(benchmark::kMillisecond);
@@ -356,12 +357,14 @@ void raw_raycast(benchmark::State& state, RTCScene top) {
       benchmark::DoNotOptimize(rh);
     }
   }
-  state.counters["hit%"] = 100.0 * static_cast<double>(hits) /
-                           static_cast<double>(state.iterations() * f.rays.size());
+  state.counters["hit%"] =
+      100.0 * static_cast<double>(hits) / static_cast<double>(state.iterations() * f.rays.size());
   rays_processed(state, f.rays.size());
 }
 
-void BM_QueryRaycast_RawEmbree(benchmark::State& state) { raw_raycast(state, fixture().raw.top); }
+void BM_QueryRaycast_RawEmbree(benchmark::State& state) {
+  raw_raycast(state, fixture().raw.top);
+}
 BENCHMARK(BM_QueryRaycast_RawEmbree)->Unit(benchmark::kMillisecond);
 
 // The same rays with the top level built at other qualities and flags: what each costs in
@@ -396,8 +399,8 @@ void BM_QueryRaycast_Bullet(benchmark::State& state) {
       benchmark::DoNotOptimize(cb.m_closestHitFraction);
     }
   }
-  state.counters["hit%"] = 100.0 * static_cast<double>(hits) /
-                           static_cast<double>(state.iterations() * f.rays.size());
+  state.counters["hit%"] =
+      100.0 * static_cast<double>(hits) / static_cast<double>(state.iterations() * f.rays.size());
   rays_processed(state, f.rays.size());
 }
 BENCHMARK(BM_QueryRaycast_Bullet)->Unit(benchmark::kMillisecond);
@@ -409,7 +412,8 @@ struct Targets {
   std::vector<Vec3> points;
   Targets() {
     std::mt19937 rng(9);
-    for (int i = 0; i < 10000; ++i) points.push_back(uniform_in(rng, {-19, 0.2f, -19}, {19, 9.8f, 19}));
+    for (int i = 0; i < 10000; ++i)
+      points.push_back(uniform_in(rng, {-19, 0.2f, -19}, {19, 9.8f, 19}));
   }
 };
 
@@ -418,7 +422,9 @@ const Targets& targets() {
   return t;
 }
 
-float margin(float d) { return std::min(d * 1e-4f, 1e-3f); }
+float margin(float d) {
+  return std::min(d * 1e-4f, 1e-3f);
+}
 
 void BM_Visibility_World(benchmark::State& state) {
   Fixture& f = fixture();
@@ -430,7 +436,8 @@ void BM_Visibility_World(benchmark::State& state) {
   }
   std::size_t visible = 0;
   for (auto v : out) visible += v;
-  state.counters["visible%"] = 100.0 * static_cast<double>(visible) / static_cast<double>(out.size());
+  state.counters["visible%"] =
+      100.0 * static_cast<double>(visible) / static_cast<double>(out.size());
   rays_processed(state, t.points.size());
 }
 BENCHMARK(BM_Visibility_World)->Unit(benchmark::kMicrosecond);
@@ -504,7 +511,8 @@ void BM_Visibility_RawOccluded16(benchmark::State& state) {
       for (std::size_t i = 0; i < 16; ++i) {
         const bool on = base + i < t.points.size();
         valid[i] = on ? -1 : 0;
-        const RTCRay one = on ? segment_ray(t.eye, t.points[base + i]) : raw_ray(t.eye, {0, 0, 1}, 0, 0);
+        const RTCRay one =
+            on ? segment_ray(t.eye, t.points[base + i]) : raw_ray(t.eye, {0, 0, 1}, 0, 0);
         r.org_x[i] = one.org_x;
         r.org_y[i] = one.org_y;
         r.org_z[i] = one.org_z;
@@ -524,9 +532,10 @@ void BM_Visibility_RawOccluded16(benchmark::State& state) {
   }
   rays_processed(state, t.points.size());
 }
+// COHERENT packets left out: run after the INCOHERENT ones in the same process, rtcOccluded16
+// never returned (Embree 3.13.5); alone they ran at ~1.2M rays/s, 2.5x slower than incoherent.
 BENCHMARK(BM_Visibility_RawOccluded16)
     ->Arg(RTC_INTERSECT_CONTEXT_FLAG_INCOHERENT)
-    ->Arg(RTC_INTERSECT_CONTEXT_FLAG_COHERENT)
     ->Unit(benchmark::kMicrosecond);
 
 // --- the per-step commit: every movable instance moved each iteration ---
@@ -575,7 +584,11 @@ void BM_Commit_WorldSetPoseAndCommit(benchmark::State& state) {
   state.counters["instances"] = static_cast<double>(f.ids.size());
   state.SetItemsProcessed(static_cast<std::int64_t>(state.iterations() * f.ids.size()));
 }
-BENCHMARK(BM_Commit_WorldSetPoseAndCommit)->Arg(100)->Arg(1000)->Arg(10000)->Unit(benchmark::kMicrosecond);
+BENCHMARK(BM_Commit_WorldSetPoseAndCommit)
+    ->Arg(100)
+    ->Arg(1000)
+    ->Arg(10000)
+    ->Unit(benchmark::kMicrosecond);
 
 // set_pose alone, to subtract from the above: what the commit itself costs.
 void BM_Commit_WorldSetPoseOnly(benchmark::State& state) {
@@ -592,7 +605,11 @@ void BM_Commit_WorldSetPoseOnly(benchmark::State& state) {
   f.ours->world.commit();
   state.SetItemsProcessed(static_cast<std::int64_t>(state.iterations() * f.ids.size()));
 }
-BENCHMARK(BM_Commit_WorldSetPoseOnly)->Arg(100)->Arg(1000)->Arg(10000)->Unit(benchmark::kMicrosecond);
+BENCHMARK(BM_Commit_WorldSetPoseOnly)
+    ->Arg(100)
+    ->Arg(1000)
+    ->Arg(10000)
+    ->Unit(benchmark::kMicrosecond);
 
 // Raw: set every instance's matrix, commit each geometry, commit the top level.
 // Args: instances, build quality, DYNAMIC flag.

@@ -7,6 +7,7 @@
 
 #include "vw/geometry/primitives.hpp"
 #include "vw/geometry/rotation.hpp"
+#include "vw/world/scenes.hpp"
 #include "vw/world/world.hpp"
 
 using vw::ModelDef;
@@ -339,4 +340,36 @@ TEST(Dynamics, StepOutputsAndIds) {
   EXPECT_NE(b.generation, a.generation) << "with a new generation";
   EXPECT_FALSE(w.set_pose(a, Pose{}).has_value()) << "stale id refused";
   EXPECT_EQ(vw::ModelId::unpack(b.pack()), b);
+}
+
+// Determinism, as the issue asks: two runs of the default world for 10 s give identical hashes
+// at every step, also when Embree builds its trees with another number of threads.
+TEST(Dynamics, DefaultWorldIsDeterministicForTenSeconds) {
+  vw::WorldDef one, two;
+  one.threads = 1;
+  two.threads = 2;
+  World a(one), b(two);
+  ASSERT_TRUE(vw::scenes::build_default_world(a).has_value());
+  ASSERT_TRUE(vw::scenes::build_default_world(b).has_value());
+  // Something to make the world move: a box dropped onto the table, a ball rolled.
+  for (World* w : {&a, &b}) {
+    const auto ids = w->models();
+    int pushed = 0;
+    for (auto id : ids) {
+      const auto info = *w->info(id);
+      if (info.kind != ModelKind::Dynamic || pushed >= 6) continue;
+      ASSERT_TRUE(
+          w->set_velocity(id, {1.5f - 0.5f * static_cast<float>(pushed), 2.0f, 0.7f}, {0, 3, 0})
+              .has_value());
+      ++pushed;
+    }
+  }
+  std::size_t moved = 0;
+  for (int i = 0; i < 600; ++i) {
+    a.step(kDt);
+    b.step(kDt);
+    ASSERT_EQ(a.state_hash(), b.state_hash()) << "step " << i;
+    moved += a.moved().size();
+  }
+  EXPECT_GT(moved, 600u) << "the pushed bodies moved for many steps";
 }

@@ -14,8 +14,8 @@ TEST(Schema, PoseSampleRoundTripAndVerification) {
   const std::vector<uint8_t> bytes(fbb.GetBufferPointer(), fbb.GetBufferPointer() + fbb.GetSize());
 
   flatbuffers::Verifier ok(bytes.data(), bytes.size());
-  ASSERT_TRUE(vw::proto::VerifyPoseSampleBuffer(ok));
-  const auto* s = vw::proto::GetPoseSample(bytes.data());
+  ASSERT_TRUE(ok.VerifyBuffer<vw::proto::PoseSample>(nullptr));
+  const auto* s = flatbuffers::GetRoot<vw::proto::PoseSample>(bytes.data());
   EXPECT_EQ(s->model_id(), 0x0000000100000007ull);
   EXPECT_EQ(s->tick(), 42u);
   EXPECT_EQ(s->pose()->q().a(), 0.5f);
@@ -24,11 +24,11 @@ TEST(Schema, PoseSampleRoundTripAndVerification) {
 
   for (std::size_t cut = 0; cut < bytes.size(); ++cut) {
     flatbuffers::Verifier truncated(bytes.data(), cut);
-    EXPECT_FALSE(vw::proto::VerifyPoseSampleBuffer(truncated)) << "cut at " << cut;
+    EXPECT_FALSE(truncated.VerifyBuffer<vw::proto::PoseSample>(nullptr)) << "cut at " << cut;
   }
   std::vector<uint8_t> bad = bytes;
   bad[0] = 0xff;  // root offset far past the end
   bad[1] = 0xff;
   flatbuffers::Verifier corrupt(bad.data(), bad.size());
-  EXPECT_FALSE(vw::proto::VerifyPoseSampleBuffer(corrupt));
+  EXPECT_FALSE(corrupt.VerifyBuffer<vw::proto::PoseSample>(nullptr));
 }

@@ -9,8 +9,8 @@
 #include <thread>
 #include <vector>
 
-#include <glm/geometric.hpp>
 #include <gtest/gtest.h>
+#include <glm/geometric.hpp>
 
 #include "test_helpers.hpp"
 #include "vw/geometry/mesh_check.hpp"
@@ -38,7 +38,9 @@ T must(vw::Result<T> r) {
   return r ? *r : T{};
 }
 
-D3 d3(const Vec3& v) { return {v.x, v.y, v.z}; }
+D3 d3(const Vec3& v) {
+  return {v.x, v.y, v.z};
+}
 
 // Every triangle of every model in world coordinates: the brute-force reference.
 struct WorldTri {
@@ -133,7 +135,9 @@ const WorldTri* find_tri(const std::vector<WorldTri>& tris, ModelId id, std::uin
 }
 
 // Occlusion rays skip min(1e-4 d, 1 mm) at both ends (as the implementation documents).
-float margin(float d) { return std::min(d * 1e-4f, 1e-3f); }
+float margin(float d) {
+  return std::min(d * 1e-4f, 1e-3f);
+}
 
 // A room of stationary models plus dynamic boxes and spheres and kinematic tori, at random
 // poses (overlapping freely: queries do not care).
@@ -149,11 +153,11 @@ struct Scene {
     plane = must(w.add_mesh("floor", must(vw::primitives::plane(12.0f, 12.0f, 4))));
     big_box = must(w.add_mesh("wall", must(vw::primitives::box({3.0f, 1.5f, 0.2f}))));
     std::mt19937 rng(seed);
-    stationary.push_back(add("floor", plane, ModelKind::Stationary, Pose::translation({0, -10, 0})));
+    stationary.push_back(
+        add("floor", plane, ModelKind::Stationary, Pose::translation({0, -10, 0})));
     for (int i = 0; i < n_stationary; ++i) {
       const vw::MeshId m = i % 2 ? box : big_box;
-      stationary.push_back(add(name('s', i), m, ModelKind::Stationary,
-                               vwtest::random_pose(rng)));
+      stationary.push_back(add(name('s', i), m, ModelKind::Stationary, vwtest::random_pose(rng)));
     }
     for (int i = 0; i < n_movable; ++i) {
       const vw::MeshId m = i % 3 == 0 ? box : i % 3 == 1 ? sphere : torus;
@@ -351,11 +355,10 @@ TEST(WorldQueries, LineOfSightAndVisibilityMatchBruteForce) {
         continue;
       }
       // Disagreement only where the segment grazes an edge or ends on a surface.
-      const bool explained = (ref.tri && ref.min_bary < 1e-4) ||
-                             (ref.tri && (ref.t - m < 1e-4 || dist - m - ref.t < 1e-4)) ||
-                             (!ref.tri && brute_ray(tris, d3(eye), d / dist, m - 1e-4,
-                                                    dist - m + 1e-4, *filter)
-                                              .tri);
+      const bool explained =
+          (ref.tri && ref.min_bary < 1e-4) ||
+          (ref.tri && (ref.t - m < 1e-4 || dist - m - ref.t < 1e-4)) ||
+          (!ref.tri && brute_ray(tris, d3(eye), d / dist, m - 1e-4, dist - m + 1e-4, *filter).tri);
       bool graze = explained;
       if (!graze && los == false) {
         for (const WorldTri& t : tris) {
@@ -389,8 +392,9 @@ TEST(WorldQueries, ClosestPointMatchesBruteForce) {
     const Vec3 p = vwtest::random_vec(rng, 12.0f);
     const float r = i % 5 == 0 ? kInf : radius(rng);
     std::vector<ModelId> ignore;
-    if (i % 4 == 0) ignore = {s.movable[static_cast<std::size_t>(i) % s.movable.size()],
-                              s.stationary[static_cast<std::size_t>(i) % s.stationary.size()]};
+    if (i % 4 == 0)
+      ignore = {s.movable[static_cast<std::size_t>(i) % s.movable.size()],
+                s.stationary[static_cast<std::size_t>(i) % s.stationary.size()]};
     const auto cp = s.w.closest_point(p, r, {ignore});
     double best = kInf;
     const WorldTri* best_tri = nullptr;
@@ -569,8 +573,8 @@ TEST(WorldQueries, OverlapOfBoxes) {
   // Wholly inside a bigger box: no triangles cross, still an overlap (both orders).
   const vw::MeshId big = must(s.w.add_mesh("big", must(vw::primitives::box({2, 2, 2}))));
   const ModelId c = s.add("c", big, ModelKind::Kinematic, Pose::translation({0.3f, 0, 0}));
-  ASSERT_TRUE(s.w.set_pose(b, {vw::from_unit_axis_angle(glm::normalize(Vec3(1, 2, 3)), 0.7f),
-                               {0.5f, -0.4f, 0.2f}}));
+  ASSERT_TRUE(s.w.set_pose(
+      b, {vw::from_unit_axis_angle(glm::normalize(Vec3(1, 2, 3)), 0.7f), {0.5f, -0.4f, 0.2f}}));
   EXPECT_TRUE(*s.w.overlap(b, c));
   EXPECT_TRUE(*s.w.overlap(c, b));
   EXPECT_TRUE(*s.w.overlap(a, c));
@@ -655,3 +659,31 @@ TEST(WorldQueries, ConcurrentQueriesAgree) {
 }
 
 }  // namespace
+
+// Structural changes are committed by the first query after them: no stale Embree scene is
+// ever traced, and the caller need not remember World::commit().
+TEST(WorldQueries, QueriesAfterAddAndRemoveNeedNoExplicitCommit) {
+  vw::World w;
+  const auto box = *w.add_mesh("box", *vw::primitives::box({0.5f, 0.5f, 0.5f}));
+  vw::ModelDef d;
+  d.name = "wall";
+  d.mesh = box;
+  d.kind = vw::ModelKind::Stationary;
+  d.pose = vw::Pose::translation({0, 0, -5});
+  const auto wall = *w.add_model(d);
+  auto hit = w.raycast({0, 0, 0}, {0, 0, -1}, 100);
+  ASSERT_TRUE(hit.has_value());
+  EXPECT_EQ(hit->model, wall);
+  EXPECT_NEAR(hit->distance, 4.5f, 1e-5);
+  d.name = "crate";
+  d.kind = vw::ModelKind::Dynamic;
+  d.pose = vw::Pose::translation({0, 0, -2});
+  const auto crate = *w.add_model(d);
+  hit = w.raycast({0, 0, 0}, {0, 0, -1}, 100);
+  ASSERT_TRUE(hit.has_value());
+  EXPECT_EQ(hit->model, crate);
+  ASSERT_TRUE(w.remove_model(crate).has_value());
+  hit = w.raycast({0, 0, 0}, {0, 0, -1}, 100);
+  ASSERT_TRUE(hit.has_value());
+  EXPECT_EQ(hit->model, wall);
+}

@@ -17,7 +17,8 @@ Mat4 Pose::matrix() const {
 }
 
 Pose operator*(const Pose& a, const Pose& b) {
-  return {normalize_fast(a.q * b.q), rotate(a.q, b.p) + a.p};
+  // The product of unit quaternions is unit to rounding; long chains renormalise themselves.
+  return {a.q * b.q, rotate(a.q, b.p) + a.p};
 }
 
 Result<Pose> pose_from_matrix(const Mat4& m) {

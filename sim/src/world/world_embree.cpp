@@ -48,9 +48,8 @@ RTCGeometry new_triangle_geometry(RTCDevice device, const Mesh& mesh, const Pose
   RTCGeometry g = rtcNewGeometry(device, RTC_GEOMETRY_TYPE_TRIANGLE);
   auto* v = static_cast<float*>(rtcSetNewGeometryBuffer(
       g, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3, 3 * sizeof(float), mesh.vertices.size()));
-  auto* t = static_cast<unsigned*>(rtcSetNewGeometryBuffer(g, RTC_BUFFER_TYPE_INDEX, 0,
-                                                           RTC_FORMAT_UINT3, 3 * sizeof(unsigned),
-                                                           mesh.triangles.size()));
+  auto* t = static_cast<unsigned*>(rtcSetNewGeometryBuffer(
+      g, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, 3 * sizeof(unsigned), mesh.triangles.size()));
   if (v) {
     for (std::size_t i = 0; i < mesh.vertices.size(); ++i) {
       const Vec3 w = xf.apply(mesh.vertices[i]);
@@ -105,16 +104,16 @@ void ignore_filter(const RTCFilterFunctionNArguments* args) {
   }
 }
 
-void init_context(QueryContext& qc, const World::Impl& w, const QueryFilter& filter,
-                  RTCIntersectContextFlags flags = RTC_INTERSECT_CONTEXT_FLAG_INCOHERENT) {
-  rtcInitIntersectContext(&qc.rtc);
-  qc.rtc.flags = flags;
+void init_context(QueryContext& qc, const World::Impl& w, const QueryFilter& filter) {
+  rtcInitIntersectContext(&qc.rtc);  // flags: INCOHERENT
   qc.world = &w;
   qc.ignore = filter.ignore;
   if (!filter.ignore.empty()) qc.rtc.filter = ignore_filter;
 }
 
-bool finite(const Vec3& v) { return std::isfinite(v.x) && std::isfinite(v.y) && std::isfinite(v.z); }
+bool finite(const Vec3& v) {
+  return std::isfinite(v.x) && std::isfinite(v.y) && std::isfinite(v.z);
+}
 
 RTCRay make_ray(const Vec3& org, const Vec3& dir, float tnear, float tfar) {
   RTCRay r;
@@ -135,7 +134,9 @@ RTCRay make_ray(const Vec3& org, const Vec3& dir, float tnear, float tfar) {
 
 // Occlusion rays skip this much of either end of the segment (relative, capped at 1 mm), so a
 // target lying on a surface, or an eye on one, is not hidden by that surface itself.
-float segment_margin(float distance) { return std::min(distance * 1e-4f, 1e-3f); }
+float segment_margin(float distance) {
+  return std::min(distance * 1e-4f, 1e-3f);
+}
 
 // Ericson, Real-Time Collision Detection 5.1.5: closest point on triangle abc to p.
 Vec3 closest_on_triangle(const Vec3& p, const Vec3& a, const Vec3& b, const Vec3& c) {
@@ -181,8 +182,8 @@ bool closest_callback(RTCPointQueryFunctionArguments* args) {
   const Mesh& mesh = w.meshes[w.slots[slot].mesh.slot()].mesh;
   const Triangle& t = mesh.triangles[args->primID];
   const Vec3 q = pose.to_local(Vec3(args->query->x, args->query->y, args->query->z));
-  const Vec3 c = closest_on_triangle(q, mesh.vertices[t[0]], mesh.vertices[t[1]],
-                                     mesh.vertices[t[2]]);
+  const Vec3 c =
+      closest_on_triangle(q, mesh.vertices[t[0]], mesh.vertices[t[1]], mesh.vertices[t[2]]);
   const float d = glm::length(c - q);
   if (d > cq->best) return false;
   if (d == cq->best && (slot > cq->slot || (slot == cq->slot && args->primID >= cq->triangle))) {
@@ -243,7 +244,8 @@ int parity_along(RTCScene blas, const Vec3& p, const Vec3& dir) {
   all.erase(std::unique(all.begin(), all.end(),
                         [](const auto& x, const auto& y) { return x.first == y.first; }),
             all.end());
-  std::sort(all.begin(), all.end(), [](const auto& x, const auto& y) { return x.second < y.second; });
+  std::sort(all.begin(), all.end(),
+            [](const auto& x, const auto& y) { return x.second < y.second; });
   for (std::size_t i = 1; i < all.size(); ++i) {
     const float scale = std::max(1.0f, std::fabs(all[i].second));
     if (all[i].second - all[i - 1].second <= 1e-5f * scale) return -1;
@@ -255,8 +257,8 @@ int parity_along(RTCScene blas, const Vec3& p, const Vec3& dir) {
 // overlap(): one Embree user geometry per model, one primitive per candidate triangle.
 struct CollideMesh {
   const Mesh* mesh = nullptr;
-  std::vector<Vec3> world;           // vertices in world coordinates
-  std::vector<std::uint32_t> tris;   // primID -> triangle index
+  std::vector<Vec3> world;          // vertices in world coordinates
+  std::vector<std::uint32_t> tris;  // primID -> triangle index
 };
 
 void collide_bounds(const RTCBoundsFunctionArguments* args) {
@@ -336,11 +338,13 @@ void World::Impl::embree_init() {
   rtcSetSceneBuildQuality(static_scene, RTC_BUILD_QUALITY_HIGH);
   rtcCommitScene(static_scene);
 
-  // Instances move every step: a fast (LOW, Morton) rebuild of the top level each commit.
+  // Instances move every step, so the top level is rebuilt at each commit. MEDIUM, not LOW:
+  // measured (BM_Commit_RawEmbree) LOW rebuilds ~2x slower for 100-10k instances (it builds a
+  // two-level structure), and traces no faster (BM_QueryRaycast_RawEmbreeTop).
   top = rtcNewScene(device);
-  rtcSetSceneFlags(top, RTC_SCENE_FLAG_DYNAMIC | RTC_SCENE_FLAG_ROBUST |
-                            RTC_SCENE_FLAG_CONTEXT_FILTER_FUNCTION);
-  rtcSetSceneBuildQuality(top, RTC_BUILD_QUALITY_LOW);
+  rtcSetSceneFlags(
+      top, RTC_SCENE_FLAG_DYNAMIC | RTC_SCENE_FLAG_ROBUST | RTC_SCENE_FLAG_CONTEXT_FILTER_FUNCTION);
+  rtcSetSceneBuildQuality(top, RTC_BUILD_QUALITY_MEDIUM);
   RTCGeometry inst = rtcNewGeometry(device, RTC_GEOMETRY_TYPE_INSTANCE);
   rtcSetGeometryInstancedScene(inst, static_scene);
   const RTCQuaternionDecomposition identity = to_rtc(Pose::identity());
@@ -458,18 +462,28 @@ void World::Impl::embree_commit() {
 
 // --- queries --------------------------------------------------------------------------------
 
-void World::commit() { impl_->embree_commit(); }
+void World::commit() {
+  impl_->embree_commit();
+}
 
 // Queries on `top` need it committed since the last add or remove (Embree's rule: a scene with
-// attached or detached geometry must be committed before it is traced). Poses changed since the
-// last commit are merely stale; structural changes are a programmer error.
-#define VW_ASSERT_COMMITTED(w) \
-  assert(!(w).top_dirty && !(w).static_dirty && "call World::commit() or step() before queries")
+// attached or detached geometry must be committed before it is traced). Rather than leave that
+// to the caller, the first query after a structural change commits, once, under a lock; poses
+// changed since the last commit are merely stale until the next step. Queries that find the
+// scenes clean take no lock.
+void World::Impl::ensure_committed() const {
+  if (!top_dirty.load(std::memory_order_acquire) && !static_dirty.load(std::memory_order_acquire)) {
+    return;
+  }
+  std::lock_guard<std::mutex> lock(commit_mutex);
+  if (top_dirty.load() || static_dirty.load()) const_cast<Impl*>(this)->embree_commit();
+}
+#define VW_ENSURE_COMMITTED(w) (w).ensure_committed()
 
-std::optional<RayHit> World::raycast(const Vec3& origin, const Vec3& direction,
-                                     float max_distance, const QueryFilter& filter) const {
+std::optional<RayHit> World::raycast(const Vec3& origin, const Vec3& direction, float max_distance,
+                                     const QueryFilter& filter) const {
   const Impl& w = *impl_;
-  VW_ASSERT_COMMITTED(w);
+  VW_ENSURE_COMMITTED(w);
   const float len = glm::length(direction);
   if (!(len > 0) || !finite(origin) || !finite(direction) || !(max_distance > 0)) {
     return std::nullopt;
@@ -504,7 +518,7 @@ std::optional<RayHit> World::raycast(const Vec3& origin, const Vec3& direction,
 
 bool World::line_of_sight(const Vec3& from, const Vec3& to, const QueryFilter& filter) const {
   const Impl& w = *impl_;
-  VW_ASSERT_COMMITTED(w);
+  VW_ENSURE_COMMITTED(w);
   const Vec3 d = to - from;
   const float dist = glm::length(d);
   if (!finite(from) || !finite(to)) return false;
@@ -517,16 +531,17 @@ bool World::line_of_sight(const Vec3& from, const Vec3& to, const QueryFilter& f
   return ray.tfar >= 0;  // Embree sets tfar to -inf when occluded
 }
 
-void World::visibility(const Vec3& eye, std::span<const Vec3> targets,
-                       std::span<std::uint8_t> out, const QueryFilter& filter) const {
+void World::visibility(const Vec3& eye, std::span<const Vec3> targets, std::span<std::uint8_t> out,
+                       const QueryFilter& filter) const {
   const Impl& w = *impl_;
-  VW_ASSERT_COMMITTED(w);
+  VW_ENSURE_COMMITTED(w);
   assert(out.size() >= targets.size());
   const std::size_t n = std::min(targets.size(), out.size());
   QueryContext qc;
-  init_context(qc, w, filter, RTC_INTERSECT_CONTEXT_FLAG_COHERENT);
-  // The stream API in chunks on the stack (measured against packets of 16 and single rays in
-  // bench_queries.cpp: fastest for one eye and many targets).
+  init_context(qc, w, filter);
+  // The stream API in chunks on the stack, flagged incoherent: measured in bench_queries.cpp
+  // (BM_Visibility_*) ~25% faster than a loop of rtcOccluded1 and ~1.8x faster than packets of
+  // 16; the COHERENT flag makes streams and packets ~4x slower on scattered targets.
   constexpr std::size_t kChunk = 256;
   std::array<RTCRay, kChunk> rays;
   std::array<std::uint8_t, kChunk> traced;
@@ -543,8 +558,8 @@ void World::visibility(const Vec3& eye, std::span<const Vec3> targets,
         rays[i] = make_ray(eye, Vec3(0, 0, 1), kInf, -kInf);  // inactive: tnear > tfar
       }
     }
-    rtcOccluded1M(w.top, &qc.rtc, reinterpret_cast<RTCRay*>(rays.data()),
-                  static_cast<unsigned>(m), sizeof(RTCRay));
+    rtcOccluded1M(w.top, &qc.rtc, reinterpret_cast<RTCRay*>(rays.data()), static_cast<unsigned>(m),
+                  sizeof(RTCRay));
     for (std::size_t i = 0; i < m; ++i) {
       const Vec3& t = targets[base + i];
       if (traced[i]) {
@@ -559,7 +574,7 @@ void World::visibility(const Vec3& eye, std::span<const Vec3> targets,
 std::optional<ClosestPoint> World::closest_point(const Vec3& p, float radius,
                                                  const QueryFilter& filter) const {
   const Impl& w = *impl_;
-  VW_ASSERT_COMMITTED(w);
+  VW_ENSURE_COMMITTED(w);
   if (!finite(p) || !(radius >= 0)) return std::nullopt;
   ClosestQuery cq;
   cq.world = &w;
@@ -593,8 +608,8 @@ Result<bool> World::inside(ModelId id, const Vec3& p) const {
   // Three fixed directions, none along an axis or a diagonal; the majority of the directions
   // that did not graze an edge decides.
   static const std::array<Vec3, 3> kDirs = {glm::normalize(Vec3(0.5773f, 0.6313f, 0.5180f)),
-                                           glm::normalize(Vec3(-0.7071f, 0.1234f, 0.6963f)),
-                                           glm::normalize(Vec3(0.2113f, -0.9211f, -0.3272f))};
+                                            glm::normalize(Vec3(-0.7071f, 0.1234f, 0.6963f)),
+                                            glm::normalize(Vec3(0.2113f, -0.9211f, -0.3272f))};
   int votes_in = 0, votes_out = 0;
   for (const Vec3& d : kDirs) {
     const int r = parity_along(m.blas, local, d);
@@ -625,7 +640,8 @@ Result<bool> World::overlap(ModelId a, ModelId b) const {
     cm[k].world.resize(mesh.vertices.size());
     lo[k] = Vec3(kInf);
     hi[k] = Vec3(-kInf);
-    for (std::size_t i = 0; i < mesh.vertices.size(); ++i) cm[k].world[i] = pose.apply(mesh.vertices[i]);
+    for (std::size_t i = 0; i < mesh.vertices.size(); ++i)
+      cm[k].world[i] = pose.apply(mesh.vertices[i]);
     for (const Triangle& t : mesh.triangles) {
       for (std::uint32_t v : t) {
         lo[k] = glm::min(lo[k], cm[k].world[v]);

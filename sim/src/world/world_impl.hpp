@@ -4,8 +4,10 @@
 
 #include <embree3/rtcore.h>
 
+#include <atomic>
 #include <cstdint>
 #include <memory>
+#include <mutex>
 #include <string>
 #include <vector>
 
@@ -103,8 +105,9 @@ struct World::Impl {
   RTCScene static_scene = nullptr;  // stationary models, world coordinates, built once
   RTCScene top = nullptr;           // one instance of static_scene + one per movable model
   std::uint32_t static_instance = kNone;
-  bool static_dirty = true;
-  bool top_dirty = true;
+  std::atomic<bool> static_dirty{true};
+  std::atomic<bool> top_dirty{true};
+  mutable std::mutex commit_mutex;  // ensure_committed: one query commits, the others wait
   std::vector<std::uint32_t> top_geom_to_slot;     // instance geometry id -> slot
   std::vector<std::uint32_t> static_geom_to_slot;  // static geometry id -> slot
   std::string embree_error;  // last message of Embree's error callback (device errors)
@@ -130,7 +133,8 @@ struct World::Impl {
   Result<void> embree_build_mesh(MeshData& m);  // m.blas
   void embree_add_model(std::uint32_t slot);    // static geometry or top-level instance
   void embree_remove_model(std::uint32_t slot);
-  void embree_commit();  // instance transforms from poses; commits
+  void embree_commit();           // instance transforms from poses; commits
+  void ensure_committed() const;  // before a query: commits structural changes, if any
 
   // --- dynamics.cpp ---
   void dynamics_init();
