@@ -3,12 +3,13 @@ include(GoogleTest)
 
 file(GLOB VW_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
 add_executable(vw_tests ${VW_TEST_SOURCES})
-target_link_libraries(vw_tests PRIVATE vw_world vw_geometry vw_meshio vw_schema $<TARGET_NAME_IF_EXISTS:vw_protocol> vw_options nlohmann_json::nlohmann_json
+target_link_libraries(vw_tests PRIVATE vw_world vw_geometry vw_meshio vw_schema $<TARGET_NAME_IF_EXISTS:vw_protocol> $<TARGET_NAME_IF_EXISTS:vw_client> vw_server vw_options nlohmann_json::nlohmann_json
   GTest::gtest_main
   GTest::gmock)
 target_compile_definitions(vw_tests PRIVATE
   VW_TEST_DATA="${CMAKE_CURRENT_SOURCE_DIR}/data"
   VWSIM_PATH="$<TARGET_FILE:vwsim>"
-  VWCLIENT_PATH="$<TARGET_FILE:vwclient>")
-add_dependencies(vw_tests vwsim vwclient)
+  VWCLIENT_PATH="$<TARGET_FILE:vwclient>"
+  VWSERVER_PATH="$<TARGET_FILE:vwserver>")
+add_dependencies(vw_tests vwsim vwclient vwserver)
 gtest_discover_tests(vw_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)

@@ -4,8 +4,6 @@
 // islands and sleeping. Single-threaded and ordered by slot: the same inputs give the same bits.
 #include <algorithm>
 #include <cmath>
-#include <cstdio>
-#include <cstdlib>
 #include <numeric>
 
 #include <glm/geometric.hpp>
@@ -1196,18 +1194,6 @@ void World::Impl::dynamics_step(float dt) {
     for (int k = 0; k < def.relax_iterations; ++k) st.solve(h, false);
   }
   st.restitution();
-  if (std::getenv("VW_DEBUG_CONTACTS")) {
-    for (const Manifold& m : st.manifolds) {
-      std::fprintf(stderr, "tick %llu pair %u-%u n=(%.3f %.3f %.3f) pts=%u\n",
-                   (unsigned long long)tick, m.slot_a, m.slot_b, m.n.x, m.n.y, m.n.z, m.count);
-      for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
-        const ContactPoint& c = st.points[k];
-        std::fprintf(stderr, "   f=%08x ra=(%.3f %.3f %.3f) s0=%.5f ni=%.4f t=(%.4f %.4f)\n",
-                     c.key.feature, c.anchor_a.x, c.anchor_a.y, c.anchor_a.z, c.base_separation,
-                     c.normal_impulse, c.tangent_impulse[0], c.tangent_impulse[1]);
-      }
-    }
-  }
   const double t5 = st.clock();
   st.write_back();
   st.store_and_events();

@@ -1,0 +1,447 @@
+// Snapshot deltas against the newest acknowledged baseline (docs/PROTOCOL.md, "Snapshots").
+#include "vw/protocol/snapshot.hpp"
+
+#include <algorithm>
+#include <bit>
+#include <string>
+
+#include "vw/protocol/frames.hpp"
+
+namespace vw::net {
+
+// ---- TickState --------------------------------------------------------------------------------
+
+void TickState::set(std::uint32_t e, const QuantisedPose& q) {
+  if (e >= poses.size()) {
+    poses.resize(std::size_t{e} + 1);
+    present.resize(std::size_t{e} + 1, 0);
+  }
+  if (!present[e]) {
+    present[e] = 1;
+    ++count;
+  }
+  poses[e] = q;
+}
+
+bool TickState::operator==(const TickState& o) const {
+  if (count != o.count) return false;
+  for (std::uint32_t e = 0; e < present.size(); ++e) {
+    if (!present[e]) continue;
+    if (!o.has(e) || o.poses[e] != poses[e]) return false;
+  }
+  return true;
+}
+
+// ---- Records ----------------------------------------------------------------------------------
+// A part's data: body_count records in ascending entity order, each
+//   exp-Golomb(entity - previous entity - 1)   (the first: entity itself)
+//   the pose: delta form when the baseline holds the entity, else absolute form
+// then zero padding to the byte.
+
+namespace {
+
+void write_record(BitWriter& w, const PoseCodecConfig& cfg, std::int64_t prev, std::uint32_t e,
+                  const TickState* base, const QuantisedPose& q) {
+  w.write_exp_golomb(static_cast<std::uint32_t>(std::int64_t{e} - prev - 1));
+  if (base != nullptr && base->has(e)) {
+    write_pose_delta(w, cfg, base->poses[e], q);
+  } else {
+    write_pose(w, cfg, q);
+  }
+}
+
+// Upper bound of a record's bits with any predecessor in its part.
+std::size_t record_bits_bound(const PoseCodecConfig& cfg, std::uint32_t e, const TickState* base,
+                              const QuantisedPose& q, BitWriter& scratch) {
+  scratch.clear();
+  if (base != nullptr && base->has(e)) {
+    write_pose_delta(scratch, cfg, base->poses[e], q);
+  } else {
+    write_pose(scratch, cfg, q);
+  }
+  return scratch.bit_count() + 2 * static_cast<std::size_t>(std::bit_width(std::uint64_t{e} + 1)) -
+         1;
+}
+
+}  // namespace
+
+Result<void> decode_part(const PoseCodecConfig& cfg, const proto::Snapshot& part,
+                         const TickState* baseline, std::uint32_t max_entities,
+                         std::vector<std::pair<std::uint32_t, QuantisedPose>>& out) {
+  const auto* data = part.data();
+  const std::span<const std::uint8_t> bytes =
+      data ? std::span<const std::uint8_t>(data->data(), data->size())
+           : std::span<const std::uint8_t>();
+  BitReader r(bytes);
+  std::int64_t prev = -1;
+  for (std::uint32_t i = 0; i < part.body_count(); ++i) {
+    const std::uint32_t gap = r.read_exp_golomb();
+    if (!r.ok())
+      return fail("Snapshot.data: ran out of bits in the index of record " + std::to_string(i));
+    const std::int64_t e = prev + 1 + std::int64_t{gap};
+    if (e >= std::int64_t{max_entities}) {
+      return fail("Snapshot.data: record " + std::to_string(i) + " names entity " +
+                  std::to_string(e) + ", past the limit of " + std::to_string(max_entities));
+    }
+    const auto ent = static_cast<std::uint32_t>(e);
+    auto q = (baseline != nullptr && baseline->has(ent))
+                 ? read_pose_delta(r, cfg, baseline->poses[ent])
+                 : read_pose(r, cfg);
+    if (!q) return fail("Snapshot.data: record " + std::to_string(i) + ": " + q.error().message);
+    out.emplace_back(ent, *q);
+    prev = e;
+  }
+  if (r.bits_left() >= 8) {
+    return fail("Snapshot.data: " + std::to_string(r.bits_left() / 8) +
+                " bytes left after body_count records");
+  }
+  if (r.bits_left() > 0 && r.read(static_cast<unsigned>(r.bits_left())) != 0) {
+    return fail("Snapshot.data: padding bits are not zero");
+  }
+  return {};
+}
+
+Result<PoseCodecConfig> codec_from_welcome(const proto::Welcome& w) {
+  PoseCodecConfig cfg;
+  cfg.exact = w.exact_poses();
+  if (!cfg.exact) {
+    if (w.world_min() == nullptr) return fail("Welcome.world_min is missing");
+    cfg.world_min = from_proto(*w.world_min());
+    cfg.position_step = w.position_step();
+    cfg.position_bits = w.position_bits();
+    cfg.rotation_bits = w.rotation_bits();
+  }
+  if (auto ok = cfg.validate(); !ok) return std::unexpected(ok.error());
+  return cfg;
+}
+
+// ---- Sender -----------------------------------------------------------------------------------
+
+SnapshotSender::SnapshotSender(SenderConfig cfg) : cfg_(cfg) {}
+
+const TickState* SnapshotSender::state(std::uint32_t tick) const {
+  const auto it = history_.find(tick);
+  return it == history_.end() ? nullptr : &it->second;
+}
+
+bool SnapshotSender::acknowledge(std::uint32_t tick) {
+  if (tick <= acked_ || !history_.contains(tick)) return false;
+  acked_ = tick;
+  prune(last_tick_);
+  return true;
+}
+
+void SnapshotSender::reset() {
+  acked_ = 0;
+  history_.clear();
+}
+
+void SnapshotSender::prune(std::uint32_t newest) {
+  // Ticks before the acknowledged one will never be a baseline again; nor will ticks that fell
+  // out of the history window.
+  for (auto it = history_.begin(); it != history_.end();) {
+    const bool before_ack = acked_ != 0 && it->first < acked_;
+    const bool too_old = newest - it->first >= cfg_.history_ticks && it->first != newest;
+    it = (before_ack || too_old) ? history_.erase(it) : std::next(it);
+  }
+}
+
+std::vector<EntityCode> quantise_all(const PoseCodecConfig& cfg,
+                                     std::span<const EntityPose> poses) {
+  std::vector<EntityCode> out;
+  out.reserve(poses.size());
+  for (const auto& ep : poses) out.push_back({ep.entity, quantise(cfg, ep.pose)});
+  return out;
+}
+
+Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
+    std::uint32_t tick, std::uint64_t server_time_us, std::span<const EntityPose> current,
+    std::size_t max_part_bytes, const SnapshotLimits& limits) {
+  const auto codes = quantise_all(cfg_.codec, current);
+  return encode(tick, server_time_us, std::span<const EntityCode>(codes), max_part_bytes, limits);
+}
+
+Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
+    std::uint32_t tick, std::uint64_t server_time_us, std::span<const EntityCode> current,
+    std::size_t max_part_bytes, const SnapshotLimits& limits) {
+  if (tick == 0) return fail("snapshot: tick 0 is reserved (\"no baseline\"); start at 1");
+  if (tick <= last_tick_) {
+    return fail("snapshot: tick " + std::to_string(tick) + " is not after the last one (" +
+                std::to_string(last_tick_) + ")");
+  }
+  if (max_part_bytes < snapshot_envelope_bytes(64)) {
+    return fail("snapshot: max_part_bytes " + std::to_string(max_part_bytes) +
+                " is too small; at least " + std::to_string(snapshot_envelope_bytes(64)));
+  }
+  if (auto ok = cfg_.codec.validate(); !ok) return std::unexpected(ok.error());
+
+  // Baseline: the acknowledged tick, if still held and inside the window.
+  const TickState* base = nullptr;
+  if (acked_ != 0 && tick - acked_ <= cfg_.history_ticks) base = state(acked_);
+  const std::uint32_t baseline_tick = base ? acked_ : 0;
+
+  // Changed entities, in the caller's (priority) order, within the budget.
+  struct Change {
+    std::uint32_t entity;
+    QuantisedPose q;
+  };
+  std::vector<Change> changes;
+  changes.reserve(current.size());
+  std::vector<std::uint8_t> seen;
+  for (const auto& ep : current) {
+    if (ep.entity >= cfg_.max_entities) {
+      return fail("snapshot: entity " + std::to_string(ep.entity) + " is past the limit of " +
+                  std::to_string(cfg_.max_entities));
+    }
+    if (ep.entity >= seen.size()) seen.resize(std::size_t{ep.entity} + 1, 0);
+    if (seen[ep.entity]) {
+      return fail("snapshot: entity " + std::to_string(ep.entity) + " is listed twice");
+    }
+    seen[ep.entity] = 1;
+    const QuantisedPose& q = ep.code;
+    if (base != nullptr && base->has(ep.entity) && base->poses[ep.entity] == q) continue;
+    changes.push_back({ep.entity, q});
+  }
+
+  const std::size_t part_overhead = snapshot_envelope_bytes(0);
+  const std::size_t part_data_bits = (max_part_bytes - part_overhead) * 8;
+  std::size_t selected = std::min(changes.size(), limits.max_bodies);
+  if (limits.max_bytes != std::numeric_limits<std::size_t>::max()) {
+    BitWriter scratch;
+    std::size_t bits = 0;
+    std::size_t n = 0;
+    for (; n < selected; ++n) {
+      const std::size_t b =
+          record_bits_bound(cfg_.codec, changes[n].entity, base, changes[n].q, scratch);
+      const std::size_t parts = (bits + b + part_data_bits - 1) / part_data_bits;
+      if ((bits + b + 7) / 8 + std::max<std::size_t>(parts, 1) * part_overhead > limits.max_bytes)
+        break;
+      bits += b;
+    }
+    selected = n;
+  }
+  std::sort(changes.begin(), changes.begin() + static_cast<std::ptrdiff_t>(selected),
+            [](const Change& a, const Change& b) { return a.entity < b.entity; });
+
+  // The client's state once every part arrives: the baseline plus what is sent now.
+  TickState next = base ? *base : TickState{};
+  next.tick = tick;
+  next.server_time_us = server_time_us;
+  for (std::size_t i = 0; i < selected; ++i) next.set(changes[i].entity, changes[i].q);
+
+  // Records into parts, each part restarting the index chain so that it decodes on its own.
+  struct PartBits {
+    std::vector<std::uint8_t> data;
+    std::uint32_t bodies = 0;
+  };
+  std::vector<PartBits> parts;
+  BitWriter w;
+  std::uint32_t bodies = 0;
+  std::int64_t prev = -1;
+  std::size_t data_bits = 0;
+  for (std::size_t i = 0; i < selected; ++i) {
+    const std::size_t mark = w.bit_count();
+    write_record(w, cfg_.codec, prev, changes[i].entity, base, changes[i].q);
+    if (w.bit_count() > part_data_bits && bodies > 0) {
+      w.truncate(mark);
+      data_bits += w.bit_count();
+      parts.push_back({w.take(), bodies});
+      w.clear();
+      bodies = 0;
+      prev = -1;
+      write_record(w, cfg_.codec, prev, changes[i].entity, base, changes[i].q);
+    }
+    ++bodies;
+    prev = changes[i].entity;
+  }
+  data_bits += w.bit_count();
+  parts.push_back({w.take(), bodies});
+  if (parts.size() > 0xffff) return fail("snapshot: more than 65535 parts");
+
+  std::vector<std::vector<std::uint8_t>> out;
+  out.reserve(parts.size());
+  std::size_t bytes = 0;
+  for (std::size_t i = 0; i < parts.size(); ++i) {
+    out.push_back(build_snapshot({.tick = tick,
+                                  .baseline_tick = baseline_tick,
+                                  .server_time_us = server_time_us,
+                                  .part = static_cast<std::uint16_t>(i),
+                                  .part_count = static_cast<std::uint16_t>(parts.size()),
+                                  .body_count = parts[i].bodies,
+                                  .data = parts[i].data}));
+    bytes += out.back().size();
+  }
+
+  history_[tick] = std::move(next);
+  last_tick_ = tick;
+  prune(tick);
+  stats_ = EncodeStats{.tick = tick,
+                       .baseline_tick = baseline_tick,
+                       .changed = changes.size(),
+                       .sent = selected,
+                       .deferred = changes.size() - selected,
+                       .parts = out.size(),
+                       .bytes = bytes,
+                       .data_bits = data_bits};
+  return out;
+}
+
+// ---- Receiver ---------------------------------------------------------------------------------
+
+const char* part_status_name(PartStatus s) {
+  switch (s) {
+    case PartStatus::Applied:
+      return "applied";
+    case PartStatus::Completed:
+      return "completed";
+    case PartStatus::Duplicate:
+      return "duplicate";
+    case PartStatus::Stale:
+      return "stale";
+    case PartStatus::NoBaseline:
+      return "no baseline";
+    case PartStatus::Malformed:
+      return "malformed";
+  }
+  return "unknown";
+}
+
+SnapshotReceiver::SnapshotReceiver(ReceiverConfig cfg) : cfg_(cfg) {}
+
+PartStatus SnapshotReceiver::malformed(std::string why) {
+  ++stats_.malformed;
+  last_error_ = std::move(why);
+  return PartStatus::Malformed;
+}
+
+PartStatus SnapshotReceiver::apply_envelope(std::span<const std::uint8_t> envelope) {
+  auto env = open_message(envelope, kMaxFrameBytes);
+  if (!env) return malformed(env.error().message);
+  const auto* s = (*env)->message_as_Snapshot();
+  if (s == nullptr) return malformed("not a Snapshot: " + message_name((*env)->message_type()));
+  return apply(*s);
+}
+
+const TickState* SnapshotReceiver::state(std::uint32_t tick) const {
+  const auto it = complete_.find(tick);
+  return it == complete_.end() ? nullptr : &it->second;
+}
+
+std::optional<std::uint32_t> SnapshotReceiver::latest_complete_tick() const {
+  return latest_complete_;
+}
+
+std::optional<QuantisedPose> SnapshotReceiver::quantised_pose(std::uint32_t e) const {
+  if (e >= current_tick_.size() || current_tick_[e] == 0) return std::nullopt;
+  return current_[e];
+}
+
+std::optional<Pose> SnapshotReceiver::pose(std::uint32_t e) const {
+  const auto q = quantised_pose(e);
+  if (!q) return std::nullopt;
+  return dequantise(cfg_.codec, *q);
+}
+
+void SnapshotReceiver::update_current(std::uint32_t tick, std::uint32_t e, const QuantisedPose& q) {
+  if (e >= current_.size()) {
+    current_.resize(std::size_t{e} + 1);
+    current_tick_.resize(std::size_t{e} + 1, 0);
+  }
+  if (tick >= current_tick_[e]) {
+    current_[e] = q;
+    current_tick_[e] = tick;
+  }
+}
+
+void SnapshotReceiver::complete(std::uint32_t tick) {
+  auto node = pending_.extract(tick);
+  TickState& st = complete_[tick] = std::move(node.mapped().state);
+  latest_complete_ = tick;
+  ++stats_.completed;
+  for (std::uint32_t e = 0; e < st.present.size(); ++e) {
+    if (st.present[e]) update_current(tick, e, st.poses[e]);
+  }
+  // Older incomplete ticks can no longer matter; old complete ones fall out of the window.
+  while (!pending_.empty() && pending_.begin()->first < tick) {
+    pending_.erase(pending_.begin());
+    ++stats_.evicted;
+  }
+  while (!complete_.empty() && tick - complete_.begin()->first >= cfg_.history_ticks) {
+    complete_.erase(complete_.begin());
+  }
+}
+
+PartStatus SnapshotReceiver::apply(const proto::Snapshot& part) {
+  if (auto ok = check_snapshot(part); !ok) return malformed(ok.error().message);
+  const std::uint32_t tick = part.tick();
+  newest_seen_ = std::max(newest_seen_, tick);
+  if (complete_.contains(tick)) {
+    ++stats_.duplicate;
+    return PartStatus::Duplicate;
+  }
+  if (latest_complete_ && tick < *latest_complete_) {
+    ++stats_.stale;
+    return PartStatus::Stale;
+  }
+
+  auto it = pending_.find(tick);
+  const TickState* base = nullptr;
+  if (it != pending_.end()) {
+    Pending& p = it->second;
+    if (p.baseline_tick != part.baseline_tick() || p.part_count != part.part_count()) {
+      return malformed("Snapshot: part " + std::to_string(part.part()) + " of tick " +
+                       std::to_string(tick) + " disagrees with its siblings on baseline_tick or " +
+                       "part_count");
+    }
+    if (p.received[part.part()]) {
+      ++stats_.duplicate;
+      return PartStatus::Duplicate;
+    }
+  }
+  if (part.baseline_tick() != 0) {
+    base = state(part.baseline_tick());
+    if (base == nullptr) {
+      ++stats_.no_baseline;
+      return PartStatus::NoBaseline;
+    }
+  }
+
+  std::vector<std::pair<std::uint32_t, QuantisedPose>> records;
+  if (auto ok = decode_part(cfg_.codec, part, base, cfg_.max_entities, records); !ok) {
+    return malformed(ok.error().message);
+  }
+
+  if (it == pending_.end()) {
+    if (pending_.size() >= cfg_.max_pending_ticks) {
+      if (tick < pending_.begin()->first) {
+        ++stats_.stale;
+        return PartStatus::Stale;
+      }
+      pending_.erase(pending_.begin());
+      ++stats_.evicted;
+    }
+    Pending p;
+    p.state = base ? *base : TickState{};
+    p.state.tick = tick;
+    p.state.server_time_us = part.server_time_us();
+    p.baseline_tick = part.baseline_tick();
+    p.part_count = part.part_count();
+    p.received.assign(part.part_count(), 0);
+    it = pending_.emplace(tick, std::move(p)).first;
+  }
+  Pending& p = it->second;
+  for (const auto& [e, q] : records) {
+    p.state.set(e, q);
+    update_current(tick, e, q);
+  }
+  p.received[part.part()] = 1;
+  ++p.received_count;
+  ++stats_.applied;
+  if (p.received_count == p.part_count) {
+    complete(tick);
+    return PartStatus::Completed;
+  }
+  return PartStatus::Applied;
+}
+
+}  // namespace vw::net

@@ -1,0 +1,104 @@
+#pragma once
+// The server's authority over what clients ask for: pure checks against a World, no sockets, no
+// clocks. A client sends its own head and hand poses (never anything else's) and commands (grab,
+// release, push); each is checked here and either obeyed or refused with a reason, and a refused
+// input leaves the last accepted poses in force (the caller sends them back as a Correction).
+
+#include <array>
+#include <cstdint>
+#include <span>
+#include <string>
+
+#include "vw/geometry/pose.hpp"
+#include "vw/geometry/types.hpp"
+#include "vw/ids.hpp"
+#include "vw/world/world.hpp"
+
+namespace vw::server {
+
+struct AuthorityLimits {
+  float max_head_speed = 10.0f;    // m/s
+  float max_hand_speed = 20.0f;    // m/s
+  float speed_slack = 0.05f;       // m allowed beyond speed * elapsed (quantisation, jitter)
+  float max_elapsed = 0.5f;        // s: a pause of longer does not earn a longer jump
+  float hand_reach = 1.2f;         // m: hand from head
+  float grab_reach = 0.3f;         // m: hand to the target's bounding sphere
+  float max_throw_speed = 10.0f;   // m/s
+  float max_push_impulse = 20.0f;  // N s
+  float unit_tolerance = 1e-3f;    // | |q| - 1 | accepted, as the protocol's check_pose
+  float world_extent = 10000.0f;   // m: |coordinate| beyond this is refused outright
+};
+
+enum class Part : std::uint8_t { Head = 0, LeftHand = 1, RightHand = 2 };
+const char* to_string(Part p);
+
+// The three models of one client's avatar, and their poses.
+struct AvatarIds {
+  ModelId head, left, right;
+  ModelId operator[](Part p) const { return std::array{head, left, right}[std::size_t(p)]; }
+  std::array<ModelId, 3> all() const { return {head, left, right}; }
+};
+struct AvatarPoses {
+  Pose head, left, right;
+  Pose& operator[](Part p) { return p == Part::Head ? head : p == Part::LeftHand ? left : right; }
+  const Pose& operator[](Part p) const {
+    return p == Part::Head ? head : p == Part::LeftHand ? left : right;
+  }
+};
+
+// The avatar's shapes (kinematic): a head sphere and two hand boxes.
+inline constexpr float kHeadRadius = 0.12f;
+inline constexpr float kHandHalf[3] = {0.04f, 0.025f, 0.08f};
+// Hands at spawn, in the head's frame (the eye looks down -z).
+inline constexpr float kSpawnHandOffset[3] = {0.25f, -0.45f, -0.3f};  // right; left mirrors x
+
+// Where the hands start for a head pose.
+AvatarPoses spawn_poses(const Pose& head);
+
+// Registers the avatar meshes once per World; add_avatar uses them.
+struct AvatarMeshes {
+  MeshId head, hand;
+};
+Result<AvatarMeshes> add_avatar_meshes(World& world);
+// Adds the three kinematic models named "<name>/head", "<name>/left_hand", "<name>/right_hand".
+Result<AvatarIds> add_avatar(World& world, const AvatarMeshes& meshes, const std::string& name,
+                             const AvatarPoses& poses, std::uint32_t color);
+void remove_avatar(World& world, const AvatarIds& ids);
+
+struct InputVerdict {
+  AvatarPoses accepted;  // what is now in force
+  std::array<bool, 3> part_ok{true, true, true};
+  std::string reason;  // empty when everything was accepted
+  bool ok() const { return part_ok[0] && part_ok[1] && part_ok[2]; }
+};
+
+// Checks a proposed head and hands against the last accepted poses, `elapsed` seconds after
+// them: finite, unit quaternion, within the speed limits, not passing through stationary models
+// (ignoring the avatar itself), hands within reach of the (accepted) head. Each part is judged
+// on its own; a refused part keeps its last accepted pose. Needs the World committed.
+InputVerdict check_input(const World& world, const AvatarIds& avatar, const AvatarPoses& last,
+                         const AvatarPoses& proposed, float elapsed,
+                         const AuthorityLimits& limits = {});
+
+// The first stationary model on the segment from a to b (ignoring `ignore`), if any.
+std::optional<RayHit> stationary_between(const World& world, const Vec3& a, const Vec3& b,
+                                         std::span<const ModelId> ignore);
+
+struct CommandVerdict {
+  bool ok = false;
+  std::string reason;  // why not, for the client
+};
+
+// Grab: the target is dynamic, within grab_reach of the hand, in line of sight of the head, and
+// held by no one else (World::grab refuses a second holder).
+CommandVerdict command_grab(World& world, const AvatarIds& avatar, Part hand, ModelId target,
+                            const AuthorityLimits& limits = {});
+// Release: lets go of what the hand holds, with the client's throw velocity capped at
+// max_throw_speed (zero velocity keeps the hand's own, also capped).
+CommandVerdict command_release(World& world, const AvatarIds& avatar, Part hand,
+                               const Vec3& throw_velocity, const AuthorityLimits& limits = {});
+// Push: an impulse (capped at max_push_impulse) on a dynamic target within reach and in sight.
+CommandVerdict command_push(World& world, const AvatarIds& avatar, Part hand, ModelId target,
+                            const Vec3& impulse, const AuthorityLimits& limits = {});
+
+}  // namespace vw::server

@@ -1,0 +1,154 @@
+#pragma once
+// The server's tick-side logic, pure (no sockets, no clocks, no threads): sessions from Hello to
+// Bye, authority over inputs and commands, World::step, per-client snapshots. The network layer
+// feeds it NetEvents and carries out what it writes to the Transport; the tick pump calls
+// handle() for each event, then tick() once per fixed step, passing the time in.
+
+#include <array>
+#include <cstdint>
+#include <memory>
+#include <optional>
+#include <string>
+#include <unordered_map>
+#include <vector>
+
+#include "vw/protocol/connection.hpp"
+#include "vw/protocol/datagram.hpp"
+#include "vw/protocol/frames.hpp"
+#include "vw/protocol/snapshot.hpp"
+#include "vw/server/authority.hpp"
+#include "vw/server/config.hpp"
+#include "vw/server/events.hpp"
+#include "vw/world/scenes.hpp"
+#include "vw/world/world.hpp"
+
+namespace vw::server {
+
+struct CoreCounters {
+  std::uint64_t steps = 0;
+  std::uint64_t frames_in = 0;
+  std::uint64_t datagrams_in = 0;
+  std::array<std::uint64_t, net::kDatagramFaultCount> datagram_faults{};  // by DatagramFault
+  std::uint64_t datagrams_unknown_client = 0;  // no session with that client id
+  std::uint64_t datagrams_unroutable = 0;      // not even a header
+  std::uint64_t inputs = 0;
+  std::uint64_t inputs_stale = 0;         // older sequence than one already seen
+  std::uint64_t inputs_rate_limited = 0;  // over kMaxInputHz: dropped
+  std::uint64_t corrections = 0;
+  std::uint64_t commands = 0;
+  std::uint64_t commands_rejected = 0;
+  std::uint64_t joined = 0;
+  std::uint64_t left = 0;     // Bye or the peer closed
+  std::uint64_t dropped = 0;  // by the server, with an Error
+  std::uint64_t snapshot_parts = 0;
+  std::uint64_t snapshot_bytes = 0;
+  std::uint64_t snapshots_failed = 0;
+  std::uint64_t unknown_messages = 0;  // newer message types, ignored
+};
+
+// Milliseconds spent in each phase of the last tick() (handle() time is the pump's "events").
+struct TickPhases {
+  double inputs = 0, commands = 0, step = 0, snapshots = 0, housekeeping = 0, total = 0;
+};
+using CoreClock = double (*)();  // seconds, monotonic; only for TickPhases (may be null)
+
+struct CoreOptions {
+  ServerConfig config;
+  std::uint16_t udp_port = 0;  // the bound port, for Welcome (0: TCP-only)
+  AuthorityLimits limits;
+  std::size_t snapshot_bytes_per_tick = 16 * 1024;  // per client, all parts together
+  std::size_t max_commands_per_tick = 8;            // per client; a flood is caught before
+  std::size_t mesh_backlog = 4u << 20;  // meshes wait while more than this is queued to a client
+  CoreClock clock = nullptr;
+};
+
+class ServerCore {
+ public:
+  // Adds the avatar meshes to `world` and indexes its meshes (the world must stay alive).
+  static Result<std::unique_ptr<ServerCore>> create(World& world, scenes::SceneInfo scene,
+                                                    const CoreOptions& options,
+                                                    Transport& transport);
+  ~ServerCore();
+  ServerCore(const ServerCore&) = delete;
+  ServerCore& operator=(const ServerCore&) = delete;
+
+  // One event from the network, at `now` (seconds since the server started).
+  void handle(NetEvent&& event, double now);
+  // One fixed step: validated inputs, commands, World::step, then (when `send` is set, the last
+  // step of a catch-up run) snapshots to every client; then timeouts.
+  void tick(double now, bool send = true);
+  // Bye to everyone, and close.
+  void shutdown(std::string_view reason);
+
+  std::size_t client_count() const;   // welcomed sessions
+  std::size_t session_count() const;  // including those still before Hello
+  const CoreCounters& counters() const { return counters_; }
+  const TickPhases& phases() const { return phases_; }
+  World& world() { return world_; }
+  float dt() const;
+
+  struct Session;
+
+ private:
+  ServerCore(World& world, scenes::SceneInfo scene, const CoreOptions& options,
+             Transport& transport);
+  Result<void> index_world();
+
+  void on_frame(Session& s, std::span<const std::uint8_t> bytes, double now);
+  void on_datagram(const NetEvent& e, double now);
+  void on_hello(Session& s, const proto::Hello& m, double now);
+  void on_input(Session& s, const proto::Input& m);
+  void on_command(Session& s, const proto::Command& m, double now);
+  void on_mesh_request(Session& s, const proto::MeshRequest& m, double now);
+  void on_ping(Session& s, const proto::Ping& m, bool udp, double now);
+  void on_ack(Session& s, std::uint32_t tick);
+  void send_meshes();
+
+  void send(Session& s, std::vector<std::uint8_t> envelope);
+  void send_udp(Session& s, std::span<const std::uint8_t> envelope);
+  // Error to the client, then close and forget it; the avatar leaves the world.
+  void drop(Session& s, proto::ErrorCode code, std::string reason);
+  void close(Session& s, std::string_view why, bool by_peer);
+  void remove_closed();
+
+  net::CatalogueEntryInfo entry(ModelId id) const;
+  void send_catalogue(Session& s);
+  void broadcast_catalogue_changes();
+  void apply_inputs();
+  void apply_commands();
+  void send_snapshots(double now);
+  void check_timeouts(double now);
+
+  World& world_;
+  scenes::SceneInfo scene_;
+  CoreOptions opt_;
+  Transport& transport_;
+  AvatarMeshes avatar_meshes_;
+  double tick_dt_ = 1.0 / 60.0;
+
+  struct MeshEntry {
+    std::uint64_t hash = 0;
+    SharedBytes frame;  // the framed Meshes message with this mesh alone
+    std::string error;  // why it cannot be sent (too large), else empty
+  };
+  std::vector<MeshEntry> meshes_;  // by MeshId slot
+  std::unordered_map<std::uint64_t, std::size_t> mesh_by_hash_;
+
+  std::unordered_map<ConnId, std::unique_ptr<Session>> sessions_;
+  std::unordered_map<std::uint64_t, ConnId> by_client_id_;
+  std::vector<ConnId> closing_;
+  std::vector<ModelId> movable_;  // dynamic and kinematic models, for snapshots
+  std::vector<ModelId> catalogue_added_;
+  std::vector<std::uint64_t> catalogue_removed_;
+  bool world_changed_ = false;  // models added or removed: commit before queries
+  std::size_t next_spawn_ = 0;
+  double now_ = 0;
+
+  CoreCounters counters_;
+  TickPhases phases_;
+};
+
+// FNV-1a (64-bit) over the vertex floats' and indices' little-endian bytes: Catalogue.mesh_hash.
+std::uint64_t mesh_hash(const Mesh& mesh);
+
+}  // namespace vw::server

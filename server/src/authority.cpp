@@ -1,0 +1,231 @@
+#include "vw/server/authority.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+#include "vw/geometry/primitives.hpp"
+#include "vw/geometry/quaternion.hpp"
+
+namespace vw::server {
+namespace {
+
+bool finite(const Vec3& v) {
+  return std::isfinite(v.x) && std::isfinite(v.y) && std::isfinite(v.z);
+}
+bool finite(const Quat& q) {
+  return std::isfinite(q.a) && std::isfinite(q.b) && std::isfinite(q.c) && std::isfinite(q.d);
+}
+
+ModelId hand_id(const AvatarIds& a, Part hand) {
+  return hand == Part::LeftHand ? a.left : a.right;
+}
+
+// Largest distance of the target's mesh from its origin: its bounding sphere about the pose.
+float bounding_radius(const World& world, const ModelInfo& info) {
+  const Mesh* mesh = world.mesh(info.mesh);
+  float r2 = 0;
+  if (mesh) {
+    for (const Vec3& v : mesh->vertices) r2 = std::max(r2, glm::dot(v, v));
+  }
+  return std::sqrt(r2);
+}
+
+// Common to grab and push: the hand exists, the target is dynamic, near the hand and visible
+// from the head.
+CommandVerdict check_reach(const World& world, const AvatarIds& avatar, Part hand, ModelId target,
+                           const AuthorityLimits& limits, const char* what) {
+  if (hand == Part::Head) return {false, std::string(what) + ": a head has no hand to use"};
+  const auto h = world.info(hand_id(avatar, hand));
+  const auto head = world.info(avatar.head);
+  if (!h || !head) return {false, std::string(what) + ": the avatar is gone"};
+  const auto t = world.info(target);
+  if (!t) return {false, std::string(what) + ": no such model"};
+  if (t->kind != ModelKind::Dynamic) {
+    return {false, std::string(what) + ": model '" + std::string(t->name) + "' is " +
+                       to_string(t->kind) + ", not dynamic"};
+  }
+  const float dist = glm::length(t->pose.p - h->pose.p) - bounding_radius(world, *t);
+  if (dist > limits.grab_reach) {
+    return {false, std::string(what) + ": model '" + std::string(t->name) + "' is out of reach"};
+  }
+  std::array<ModelId, 4> ignore{avatar.head, avatar.left, avatar.right, target};
+  if (!world.line_of_sight(head->pose.p, t->pose.p, {ignore})) {
+    return {false, std::string(what) + ": model '" + std::string(t->name) + "' is not in sight"};
+  }
+  return {true, {}};
+}
+
+}  // namespace
+
+const char* to_string(Part p) {
+  switch (p) {
+    case Part::Head:
+      return "head";
+    case Part::LeftHand:
+      return "left hand";
+    case Part::RightHand:
+      return "right hand";
+  }
+  return "?";
+}
+
+AvatarPoses spawn_poses(const Pose& head) {
+  const Vec3 right{kSpawnHandOffset[0], kSpawnHandOffset[1], kSpawnHandOffset[2]};
+  const Vec3 left{-right.x, right.y, right.z};
+  return {head, Pose{head.q, head.apply(left)}, Pose{head.q, head.apply(right)}};
+}
+
+Result<AvatarMeshes> add_avatar_meshes(World& world) {
+  auto head = primitives::ico_sphere(kHeadRadius, 1);
+  auto hand = primitives::box({kHandHalf[0], kHandHalf[1], kHandHalf[2]});
+  if (!head || !hand) return fail("avatar meshes: " + (head ? hand : head).error().message);
+  auto head_id = world.add_mesh("avatar_head", std::move(*head));
+  if (!head_id) return std::unexpected(head_id.error());
+  auto hand_id_ = world.add_mesh("avatar_hand", std::move(*hand));
+  if (!hand_id_) return std::unexpected(hand_id_.error());
+  return AvatarMeshes{*head_id, *hand_id_};
+}
+
+Result<AvatarIds> add_avatar(World& world, const AvatarMeshes& meshes, const std::string& name,
+                             const AvatarPoses& poses, std::uint32_t color) {
+  AvatarIds ids;
+  const std::array<std::pair<const char*, Part>, 3> parts{
+      {{"head", Part::Head}, {"left_hand", Part::LeftHand}, {"right_hand", Part::RightHand}}};
+  std::array<ModelId*, 3> out{&ids.head, &ids.left, &ids.right};
+  for (std::size_t i = 0; i < parts.size(); ++i) {
+    ModelDef def;
+    def.name = name + "/" + parts[i].first;
+    def.mesh = parts[i].second == Part::Head ? meshes.head : meshes.hand;
+    def.kind = ModelKind::Kinematic;
+    def.pose = poses[parts[i].second];
+    def.material.color = color;
+    auto id = world.add_model(def);
+    if (!id) {
+      remove_avatar(world, ids);
+      return fail("avatar '" + name + "': " + id.error().message);
+    }
+    *out[i] = *id;
+  }
+  return ids;
+}
+
+void remove_avatar(World& world, const AvatarIds& ids) {
+  for (ModelId id : ids.all()) {
+    if (!id.is_null() && world.valid(id)) {
+      if (world.held_by(id)) (void)world.release(id, 0.0f);
+      (void)world.remove_model(id);
+    }
+  }
+}
+
+std::optional<RayHit> stationary_between(const World& world, const Vec3& a, const Vec3& b,
+                                         std::span<const ModelId> ignore) {
+  const Vec3 d = b - a;
+  const float len = glm::length(d);
+  if (!(len > 1e-6f)) return std::nullopt;
+  // Movable models on the way are skipped (bounded: a ray through a crowd gives up and lets
+  // the speed limit stand in).
+  std::vector<ModelId> skip(ignore.begin(), ignore.end());
+  Vec3 origin = a;
+  float remaining = len;
+  const Vec3 dir = d / len;
+  for (int i = 0; i < 16 && remaining > 0; ++i) {
+    auto hit = world.raycast(origin, dir, remaining, {skip});
+    if (!hit) return std::nullopt;
+    const auto info = world.info(hit->model);
+    if (info && info->kind == ModelKind::Stationary) return hit;
+    skip.push_back(hit->model);
+  }
+  return std::nullopt;
+}
+
+InputVerdict check_input(const World& world, const AvatarIds& avatar, const AvatarPoses& last,
+                         const AvatarPoses& proposed, float elapsed,
+                         const AuthorityLimits& limits) {
+  InputVerdict v;
+  v.accepted = last;
+  const float dt = std::clamp(std::isfinite(elapsed) ? elapsed : 0.0f, 0.0f, limits.max_elapsed);
+  const auto ignore = avatar.all();
+  auto refuse = [&](Part p, const std::string& why) {
+    v.part_ok[std::size_t(p)] = false;
+    if (!v.reason.empty()) v.reason += "; ";
+    v.reason += std::string(to_string(p)) + ": " + why;
+  };
+  for (Part p : {Part::Head, Part::LeftHand, Part::RightHand}) {
+    const Pose& next = proposed[p];
+    const Pose& prev = last[p];
+    if (!finite(next.q) || !finite(next.p)) {
+      refuse(p, "pose is not finite");
+      continue;
+    }
+    if (std::fabs(next.q.norm() - 1.0f) > limits.unit_tolerance) {
+      refuse(p, "rotation is not a unit quaternion");
+      continue;
+    }
+    const float extent = std::max({std::fabs(next.p.x), std::fabs(next.p.y), std::fabs(next.p.z)});
+    if (extent > limits.world_extent) {
+      refuse(p, "position is outside the world");
+      continue;
+    }
+    const float speed_limit = p == Part::Head ? limits.max_head_speed : limits.max_hand_speed;
+    const float moved = glm::length(next.p - prev.p);
+    if (moved > speed_limit * dt + limits.speed_slack) {
+      refuse(p, "moves faster than " + std::to_string(int(speed_limit)) + " m/s");
+      continue;
+    }
+    if (p != Part::Head && glm::length(next.p - v.accepted.head.p) > limits.hand_reach) {
+      refuse(p, "out of reach of the head");
+      continue;
+    }
+    if (auto hit = stationary_between(world, prev.p, next.p, ignore)) {
+      const auto info = world.info(hit->model);
+      refuse(p, "passes through '" + std::string(info ? info->name : "?") + "'");
+      continue;
+    }
+    v.accepted[p] = Pose{normalize_fast(next.q), next.p};
+  }
+  return v;
+}
+
+CommandVerdict command_grab(World& world, const AvatarIds& avatar, Part hand, ModelId target,
+                            const AuthorityLimits& limits) {
+  CommandVerdict v = check_reach(world, avatar, hand, target, limits, "grab");
+  if (!v.ok) return v;
+  if (auto r = world.grab(hand_id(avatar, hand), target); !r) return {false, r.error().message};
+  return {true, {}};
+}
+
+CommandVerdict command_release(World& world, const AvatarIds& avatar, Part hand,
+                               const Vec3& throw_velocity, const AuthorityLimits& limits) {
+  if (hand == Part::Head) return {false, "release: a head has no hand to use"};
+  const ModelId h = hand_id(avatar, hand);
+  const auto body = world.held_by(h);
+  if (!body) return {false, "release: the hand holds nothing"};
+  if (auto r = world.release(h, limits.max_throw_speed); !r) return {false, r.error().message};
+  if (finite(throw_velocity) && glm::length(throw_velocity) > 0) {
+    Vec3 v = throw_velocity;
+    const float speed = glm::length(v);
+    if (speed > limits.max_throw_speed) v *= limits.max_throw_speed / speed;
+    const auto info = world.info(*body);
+    if (info) (void)world.set_velocity(*body, v, info->angular_velocity);
+  }
+  return {true, {}};
+}
+
+CommandVerdict command_push(World& world, const AvatarIds& avatar, Part hand, ModelId target,
+                            const Vec3& impulse, const AuthorityLimits& limits) {
+  if (!finite(impulse)) return {false, "push: impulse is not finite"};
+  CommandVerdict v = check_reach(world, avatar, hand, target, limits, "push");
+  if (!v.ok) return v;
+  Vec3 j = impulse;
+  const float m = glm::length(j);
+  if (m > limits.max_push_impulse) j *= limits.max_push_impulse / m;
+  const auto info = world.info(target);
+  if (auto r = world.apply_impulse(target, j, info->pose.p); !r) {
+    return {false, r.error().message};
+  }
+  return {true, {}};
+}
+
+}  // namespace vw::server

@@ -1,0 +1,776 @@
+#include "vw/server/core.hpp"
+
+#include <algorithm>
+#include <bit>
+#include <cmath>
+#include <cstring>
+#include <deque>
+#include <random>
+#include <unordered_set>
+
+#include <spdlog/spdlog.h>
+
+#include "vw/protocol/pose_codec.hpp"
+
+namespace vw::server {
+
+namespace {
+
+constexpr std::size_t kCatalogueChunk = 2048;        // entries per Catalogue frame
+constexpr std::size_t kTcpSnapshotPart = 16 * 1024;  // TCP-only clients: bytes per part
+constexpr double kDatagramHz = 480, kDatagramBurst = 960;
+constexpr double kMeshRequestHz = 4, kMeshRequestBurst = 16;
+constexpr std::size_t kMaxMeshHashes = 4096;
+
+constexpr std::uint32_t kAvatarColors[] = {0xe6194bff, 0x3cb44bff, 0xffe119ff, 0x4363d8ff,
+                                           0xf58231ff, 0x911eb4ff, 0x46f0f0ff, 0xf032e6ff};
+
+std::uint64_t micros(double seconds) {
+  return seconds > 0 ? static_cast<std::uint64_t>(seconds * 1e6) : 0;
+}
+
+double clock_or_zero(CoreClock c) {
+  return c ? c() : 0.0;
+}
+
+// Reasons travel in Error and Correction, whose strings are capped by the protocol.
+std::string clip(std::string s) {
+  if (s.size() > net::kMaxReasonBytes) s.resize(net::kMaxReasonBytes);
+  return s;
+}
+
+proto::ModelKind to_proto(ModelKind k) {
+  switch (k) {
+    case ModelKind::Stationary:
+      return proto::ModelKind::Stationary;
+    case ModelKind::Dynamic:
+      return proto::ModelKind::Dynamic;
+    case ModelKind::Kinematic:
+      return proto::ModelKind::Kinematic;
+  }
+  return proto::ModelKind::Dynamic;
+}
+
+bool is_client_message(proto::Message t) {
+  using M = proto::Message;
+  switch (t) {
+    case M::Hello:
+    case M::MeshRequest:
+    case M::Ack:
+    case M::Input:
+    case M::Command:
+    case M::Ping:
+    case M::Bye:
+      return true;
+    default:
+      return false;
+  }
+}
+
+bool known_message(proto::Message t) {
+  return t >= proto::Message::MIN && t <= proto::Message::MAX;
+}
+
+}  // namespace
+
+std::uint64_t mesh_hash(const Mesh& mesh) {
+  std::uint64_t h = 0xcbf29ce484222325ull;
+  auto mix_u32 = [&h](std::uint32_t v) {
+    for (int i = 0; i < 4; ++i) {
+      h ^= (v >> (8 * i)) & 0xffu;
+      h *= 0x100000001b3ull;
+    }
+  };
+  mix_u32(static_cast<std::uint32_t>(mesh.vertices.size()));
+  for (const Vec3& v : mesh.vertices) {
+    mix_u32(std::bit_cast<std::uint32_t>(v.x));
+    mix_u32(std::bit_cast<std::uint32_t>(v.y));
+    mix_u32(std::bit_cast<std::uint32_t>(v.z));
+  }
+  for (const Triangle& t : mesh.triangles) {
+    for (std::uint32_t i : t) mix_u32(i);
+  }
+  return h == 0 ? 1 : h;  // 0 reads as "no mesh"
+}
+
+struct ServerCore::Session {
+  enum class State : std::uint8_t { AwaitHello, Active, Closed };
+  struct PendingCommand {
+    std::uint32_t sequence = 0;
+    proto::CommandKind kind = proto::CommandKind::Grab;
+    Part hand = Part::RightHand;
+    ModelId target;
+    Vec3 impulse{0.0f}, release_velocity{0.0f};
+  };
+
+  ConnId conn = 0;
+  State state = State::AwaitHello;
+  std::uint64_t client_id = 0;
+  std::string name;
+  bool tcp_only = false;
+  bool needs_catalogue = false;
+  double connected_at = 0, last_heard = 0;
+
+  net::SessionKey key;
+  net::ReplayWindow window;
+  std::uint64_t send_sequence = 0;
+  std::optional<UdpEndpoint> udp;
+
+  AvatarIds avatar;
+  AvatarPoses accepted;
+  std::uint64_t judged_step = 0;  // world tick when the last input was judged
+  bool has_input = false, any_input = false;
+  std::uint32_t input_sequence = 0;
+  AvatarPoses proposed;
+  std::vector<PendingCommand> commands;
+
+  net::RateLimiter inputs{net::kMaxInputHz, net::kMaxInputHz / 4.0};
+  net::RateLimiter command_limit{net::kMaxCommandHz, net::kMaxCommandHz};
+  net::RateLimiter pings{net::kMaxPingHz, net::kMaxPingHz};
+  net::RateLimiter datagrams{kDatagramHz, kDatagramBurst};
+  net::RateLimiter mesh_requests{kMeshRequestHz, kMeshRequestBurst};
+  std::unique_ptr<net::SnapshotSender> sender;
+  std::unordered_set<std::uint64_t> meshes_sent;
+  std::deque<std::size_t> meshes_pending;  // indices into meshes_, sent as the backlog allows
+  std::shared_ptr<const std::atomic<std::size_t>> backlog;
+  std::vector<net::EntityPose> order;  // scratch for snapshot priority
+};
+
+ServerCore::ServerCore(World& world, scenes::SceneInfo scene, const CoreOptions& options,
+                       Transport& transport)
+    : world_(world),
+      scene_(std::move(scene)),
+      opt_(options),
+      transport_(transport),
+      tick_dt_(1.0 / std::clamp(options.config.tick_rate, 1, 1000)) {}
+
+ServerCore::~ServerCore() = default;
+
+Result<std::unique_ptr<ServerCore>> ServerCore::create(World& world, scenes::SceneInfo scene,
+                                                       const CoreOptions& options,
+                                                       Transport& transport) {
+  std::unique_ptr<ServerCore> core(new ServerCore(world, std::move(scene), options, transport));
+  auto meshes = add_avatar_meshes(world);
+  if (!meshes) return std::unexpected(meshes.error());
+  core->avatar_meshes_ = *meshes;
+  if (auto r = core->index_world(); !r) return std::unexpected(r.error());
+  return core;
+}
+
+Result<void> ServerCore::index_world() {
+  meshes_.resize(world_.mesh_count());
+  for (std::uint32_t slot = 0; slot < world_.mesh_count(); ++slot) {
+    const Mesh* mesh = world_.mesh(MeshId{slot + 1});
+    if (!mesh) continue;
+    MeshEntry& e = meshes_[slot];
+    e.hash = mesh_hash(*mesh);
+    std::vector<float> vertices;
+    vertices.reserve(mesh->vertices.size() * 3);
+    for (const Vec3& v : mesh->vertices) vertices.insert(vertices.end(), {v.x, v.y, v.z});
+    std::vector<std::uint32_t> indices;
+    indices.reserve(mesh->triangles.size() * 3);
+    for (const Triangle& t : mesh->triangles) indices.insert(indices.end(), t.begin(), t.end());
+    const net::MeshDataInfo info{e.hash, vertices, indices};
+    auto framed = net::frame(net::build_meshes({&info, 1}), net::kMaxMeshesFrameBytes);
+    if (framed) {
+      e.frame = share(std::move(*framed));
+    } else {
+      e.error =
+          "mesh '" + std::string(world_.mesh_name(MeshId{slot + 1})) + "' is too large to send";
+      spdlog::warn("{}", e.error);
+    }
+    mesh_by_hash_.emplace(e.hash, slot);
+  }
+  for (ModelId id : world_.models()) {
+    if (world_.info(id)->kind != ModelKind::Stationary) movable_.push_back(id);
+  }
+  world_.commit();
+  return {};
+}
+
+float ServerCore::dt() const {
+  return static_cast<float>(tick_dt_);
+}
+
+std::size_t ServerCore::client_count() const {
+  return by_client_id_.size();
+}
+
+std::size_t ServerCore::session_count() const {
+  return sessions_.size();
+}
+
+// ---- Events ---------------------------------------------------------------------------------
+
+void ServerCore::handle(NetEvent&& e, double now) {
+  now_ = now;
+  if (e.kind == NetEvent::Kind::Datagram) {
+    on_datagram(e, now);
+    remove_closed();
+    return;
+  }
+  if (e.kind == NetEvent::Kind::Connected) {
+    auto s = std::make_unique<Session>();
+    s->conn = e.conn;
+    s->connected_at = s->last_heard = now;
+    s->backlog = std::move(e.backlog);
+    sessions_[e.conn] = std::move(s);
+    return;
+  }
+  auto it = sessions_.find(e.conn);
+  if (it == sessions_.end() || it->second->state == Session::State::Closed) return;
+  Session& s = *it->second;
+  switch (e.kind) {
+    case NetEvent::Kind::Frame:
+      on_frame(s, e.bytes, now);
+      break;
+    case NetEvent::Kind::Violation:
+      drop(s, e.code, e.reason);
+      break;
+    case NetEvent::Kind::Closed:
+      close(s, e.reason.empty() ? "connection closed" : e.reason, true);
+      break;
+    default:
+      break;
+  }
+  remove_closed();
+}
+
+void ServerCore::on_frame(Session& s, std::span<const std::uint8_t> bytes, double now) {
+  ++counters_.frames_in;
+  s.last_heard = now;
+  auto env = net::open_envelope(bytes, net::kMaxClientFrameBytes);
+  if (!env) return drop(s, proto::ErrorCode::Malformed, env.error().message);
+  const proto::Envelope& m = **env;
+  const proto::Message type = m.message_type();
+  if (!known_message(type)) {
+    ++counters_.unknown_messages;  // a newer client's message: receivers drop what they do not know
+    return;
+  }
+  if (!is_client_message(type)) {
+    return drop(s, proto::ErrorCode::Malformed, net::message_name(type) + " is a server message");
+  }
+  if (s.state == Session::State::AwaitHello) {
+    if (type != proto::Message::Hello) {
+      return drop(s, proto::ErrorCode::Malformed,
+                  "the first message must be Hello, not " + net::message_name(type));
+    }
+    return on_hello(s, *m.message_as_Hello(), now);
+  }
+  // Input poses are judged by the authority (a bad one is corrected, not a protocol error).
+  if (type != proto::Message::Input) {
+    if (auto ok = net::check_envelope(m); !ok) {
+      return drop(s, proto::ErrorCode::Malformed, ok.error().message);
+    }
+  }
+  switch (type) {
+    case proto::Message::Hello:
+      return drop(s, proto::ErrorCode::Malformed, "Hello sent twice");
+    case proto::Message::Input:
+      return on_input(s, *m.message_as_Input());
+    case proto::Message::Command:
+      return on_command(s, *m.message_as_Command(), now);
+    case proto::Message::MeshRequest:
+      return on_mesh_request(s, *m.message_as_MeshRequest(), now);
+    case proto::Message::Ack:
+      return on_ack(s, m.message_as_Ack()->tick());
+    case proto::Message::Ping:
+      return on_ping(s, *m.message_as_Ping(), false, now);
+    case proto::Message::Bye: {
+      const auto* reason = m.message_as_Bye()->reason();
+      return close(s, reason ? "Bye: " + reason->str() : "Bye", true);
+    }
+    default:
+      return;
+  }
+}
+
+void ServerCore::on_datagram(const NetEvent& e, double now) {
+  ++counters_.datagrams_in;
+  auto id = net::peek_client_id(e.bytes);
+  if (!id) {
+    ++counters_.datagram_faults[std::size_t(id.error().fault)];
+    ++counters_.datagrams_unroutable;
+    return;
+  }
+  auto route = by_client_id_.find(*id);
+  if (route == by_client_id_.end()) {
+    ++counters_.datagrams_unknown_client;
+    return;
+  }
+  Session& s = *sessions_.at(route->second);
+  auto opened = net::open(s.key, net::Direction::ClientToServer, e.bytes, &s.window);
+  if (!opened) {
+    // Anyone can forge a header: a failed datagram says nothing about the session.
+    ++counters_.datagram_faults[std::size_t(opened.error().fault)];
+    return;
+  }
+  if (!s.datagrams.allow(micros(now))) {
+    return drop(s, proto::ErrorCode::RateLimited,
+                "more than " + std::to_string(int(kDatagramHz)) + " datagrams per second");
+  }
+  s.udp = e.from;  // authenticated: follows the client across NAT rebinding
+  s.last_heard = now;
+  auto env = net::open_envelope(opened->payload, net::kMaxDatagramPayload);
+  if (!env) return drop(s, proto::ErrorCode::Malformed, "datagram: " + env.error().message);
+  const proto::Envelope& m = **env;
+  const proto::Message type = m.message_type();
+  if (!known_message(type)) {
+    ++counters_.unknown_messages;
+    return;
+  }
+  if (type != proto::Message::Input) {
+    if (auto ok = net::check_envelope(m); !ok) {
+      return drop(s, proto::ErrorCode::Malformed, "datagram: " + ok.error().message);
+    }
+  }
+  switch (type) {
+    case proto::Message::Input:
+      return on_input(s, *m.message_as_Input());
+    case proto::Message::Ack:
+      return on_ack(s, m.message_as_Ack()->tick());
+    case proto::Message::Ping:
+      return on_ping(s, *m.message_as_Ping(), true, now);
+    case proto::Message::Command:
+      return on_command(s, *m.message_as_Command(), now);
+    default:
+      return drop(s, proto::ErrorCode::Malformed,
+                  net::message_name(type) + " does not travel in datagrams (use TCP)");
+  }
+}
+
+void ServerCore::on_hello(Session& s, const proto::Hello& m, double now) {
+  if (m.protocol_version() != net::kProtocolVersion) {
+    return drop(s, proto::ErrorCode::BadVersion,
+                "protocol version " + std::to_string(m.protocol_version()) +
+                    " is not supported; this server speaks version " +
+                    std::to_string(net::kProtocolVersion));
+  }
+  if (auto ok = net::check_hello(m); !ok) {
+    return drop(s, proto::ErrorCode::Malformed, ok.error().message);
+  }
+  if (client_count() >= static_cast<std::size_t>(opt_.config.max_clients)) {
+    return drop(s, proto::ErrorCode::ServerFull,
+                "the server is full (" + std::to_string(opt_.config.max_clients) + " clients)");
+  }
+  static thread_local std::mt19937_64 rng{std::random_device{}()};
+  do {
+    s.client_id = rng();
+  } while (s.client_id == 0 || by_client_id_.contains(s.client_id));
+  s.name = m.client_name() && m.client_name()->size() > 0 ? m.client_name()->str() : "client";
+  s.key = net::SessionKey::random();
+  s.tcp_only = opt_.config.tcp_only || opt_.udp_port == 0 || m.tcp_only();
+
+  const std::size_t n = counters_.joined;
+  Pose spawn{Quat::identity(), Vec3{0.0f, scenes::kEyeHeight, 0.0f}};
+  if (!scene_.spawns.empty()) spawn = scene_.spawns[next_spawn_++ % scene_.spawns.size()].pose;
+  s.accepted = spawn_poses(spawn);
+  auto avatar = add_avatar(world_, avatar_meshes_, "avatar_" + std::to_string(n + 1), s.accepted,
+                           kAvatarColors[n % std::size(kAvatarColors)]);
+  if (!avatar) return drop(s, proto::ErrorCode::Internal, avatar.error().message);
+  s.avatar = *avatar;
+  for (ModelId id : s.avatar.all()) {
+    movable_.push_back(id);
+    catalogue_added_.push_back(id);
+    (void)world_.set_kinematic_target(id, s.accepted[id == s.avatar.head   ? Part::Head
+                                                     : id == s.avatar.left ? Part::LeftHand
+                                                                           : Part::RightHand]);
+  }
+  world_changed_ = true;
+  s.judged_step = world_.tick();
+
+  net::SenderConfig sc;
+  sc.codec = net::default_codec();
+  sc.codec.exact = m.exact_poses();
+  s.sender = std::make_unique<net::SnapshotSender>(sc);
+
+  net::WelcomeInfo w;
+  w.client_id = s.client_id;
+  w.tick_rate = static_cast<std::uint16_t>(opt_.config.tick_rate);
+  w.server_tick = static_cast<std::uint32_t>(world_.tick());
+  w.server_time_us = micros(now);
+  w.udp_port = s.tcp_only ? 0 : opt_.udp_port;
+  w.session_key = s.key.bytes;
+  w.avatar_head = s.avatar.head.pack();
+  w.avatar_left_hand = s.avatar.left.pack();
+  w.avatar_right_hand = s.avatar.right.pack();
+  w.spawn = spawn;
+  w.codec.position_step = sc.codec.position_step;
+  w.codec.world_min = sc.codec.world_min;
+  w.codec.position_bits = sc.codec.position_bits;
+  w.codec.rotation_bits = sc.codec.rotation_bits;
+  w.codec.exact_poses = sc.codec.exact;
+  send(s, net::build_welcome(w));
+  s.state = Session::State::Active;
+  s.needs_catalogue = true;  // after this tick's joins and leaves, in tick()
+  by_client_id_[s.client_id] = s.conn;
+  ++counters_.joined;
+  spdlog::info("client {} '{}' joined (conn {}, {}, avatar head {})", s.client_id, s.name, s.conn,
+               s.tcp_only ? "TCP only" : "UDP snapshots", s.avatar.head.pack());
+}
+
+void ServerCore::on_input(Session& s, const proto::Input& m) {
+  ++counters_.inputs;
+  if (!m.head() || !m.left_hand() || !m.right_hand()) {
+    return drop(s, proto::ErrorCode::Malformed, "Input needs head, left_hand and right_hand");
+  }
+  if (!s.inputs.allow(micros(now_))) {
+    ++counters_.inputs_rate_limited;  // over kMaxInputHz: the newest of the rest will do
+    return;
+  }
+  if (m.ack_tick() != 0) on_ack(s, m.ack_tick());
+  if (s.any_input && m.sequence() <= s.input_sequence) {
+    ++counters_.inputs_stale;  // reordered or duplicated: a newer one is in force
+    return;
+  }
+  s.any_input = s.has_input = true;
+  s.input_sequence = m.sequence();
+  s.proposed = {net::from_proto(*m.head()), net::from_proto(*m.left_hand()),
+                net::from_proto(*m.right_hand())};
+}
+
+void ServerCore::on_command(Session& s, const proto::Command& m, double now) {
+  ++counters_.commands;
+  if (!s.command_limit.allow(micros(now))) {
+    return drop(s, proto::ErrorCode::RateLimited,
+                "more than " + std::to_string(net::kMaxCommandHz) + " commands per second");
+  }
+  if (s.commands.size() >= opt_.max_commands_per_tick) {
+    ++counters_.commands_rejected;
+    send(s, net::build_error(proto::ErrorCode::RateLimited,
+                             "command " + std::to_string(m.sequence()) + ": too many this tick",
+                             false));
+    return;
+  }
+  Session::PendingCommand c;
+  c.sequence = m.sequence();
+  c.kind = m.kind();
+  c.hand = m.hand() == proto::Hand::Left ? Part::LeftHand : Part::RightHand;
+  c.target = ModelId::unpack(m.target());
+  if (m.impulse()) c.impulse = net::from_proto(*m.impulse());
+  if (m.release_velocity()) c.release_velocity = net::from_proto(*m.release_velocity());
+  s.commands.push_back(c);
+}
+
+void ServerCore::on_mesh_request(Session& s, const proto::MeshRequest& m, double now) {
+  if (!s.mesh_requests.allow(micros(now))) {
+    return drop(s, proto::ErrorCode::RateLimited, "too many MeshRequests");
+  }
+  if (m.hashes()->size() > kMaxMeshHashes) {
+    return drop(s, proto::ErrorCode::TooLarge,
+                "MeshRequest asks for " + std::to_string(m.hashes()->size()) + " meshes; at most " +
+                    std::to_string(kMaxMeshHashes) + " at once");
+  }
+  for (std::uint64_t hash : *m.hashes()) {
+    auto it = mesh_by_hash_.find(hash);
+    if (it == mesh_by_hash_.end()) {
+      send(s, net::build_error(proto::ErrorCode::Rejected,
+                               "MeshRequest: no mesh has hash " + std::to_string(hash), false));
+      continue;
+    }
+    // Each mesh goes once per session: what a client can make the server queue is bounded by
+    // the world's own meshes.
+    if (!s.meshes_sent.insert(hash).second) continue;
+    const MeshEntry& e = meshes_[it->second];
+    if (!e.frame) {
+      send(s, net::build_error(proto::ErrorCode::TooLarge, clip(e.error), false));
+      continue;
+    }
+    s.meshes_pending.push_back(it->second);
+  }
+}
+
+// Meshes go out as the client reads them (while its backlog is under mesh_backlog), so a large
+// world neither floods the send queue nor trips its limit.
+void ServerCore::send_meshes() {
+  for (auto& [conn, sp] : sessions_) {
+    Session& s = *sp;
+    if (s.state != Session::State::Active) continue;
+    std::size_t queued = s.backlog ? s.backlog->load() : 0;
+    while (!s.meshes_pending.empty() && queued < opt_.mesh_backlog) {
+      const MeshEntry& e = meshes_[s.meshes_pending.front()];
+      s.meshes_pending.pop_front();
+      transport_.send_frame(s.conn, e.frame);
+      queued += e.frame->size();
+    }
+  }
+}
+
+void ServerCore::on_ping(Session& s, const proto::Ping& m, bool udp, double now) {
+  if (!s.pings.allow(micros(now))) return;  // over kMaxPingHz: not answered
+  net::PongInfo p;
+  p.client_time_us = m.client_time_us();
+  p.server_time_us = micros(now);
+  p.server_tick = static_cast<std::uint32_t>(world_.tick());
+  auto pong = net::build_pong(p);
+  if (udp) {
+    send_udp(s, pong);
+  } else {
+    send(s, std::move(pong));
+  }
+}
+
+void ServerCore::on_ack(Session& s, std::uint32_t tick) {
+  if (s.sender) s.sender->acknowledge(tick);
+}
+
+// ---- Sending and closing ----------------------------------------------------------------------
+
+void ServerCore::send(Session& s, std::vector<std::uint8_t> envelope) {
+  auto framed = net::frame(envelope, net::kMaxFrameBytes);
+  if (!framed) {
+    spdlog::error("client {}: cannot frame a message: {}", s.client_id, framed.error().message);
+    return;
+  }
+  transport_.send_frame(s.conn, share(std::move(*framed)));
+}
+
+void ServerCore::send_udp(Session& s, std::span<const std::uint8_t> envelope) {
+  if (!s.udp) return;
+  auto sealed =
+      net::seal(s.key, net::Direction::ServerToClient, s.client_id, s.send_sequence++, envelope);
+  if (!sealed) {
+    spdlog::error("client {}: cannot seal a datagram: {}", s.client_id, sealed.error().message);
+    return;
+  }
+  transport_.send_datagram(*s.udp, std::move(*sealed));
+}
+
+void ServerCore::drop(Session& s, proto::ErrorCode code, std::string reason) {
+  if (s.state == Session::State::Closed) return;
+  spdlog::warn("conn {} (client {} '{}') dropped: {} ({})", s.conn, s.client_id, s.name, reason,
+               proto::EnumNameErrorCode(code));
+  send(s, net::build_error(code, clip(reason), true));
+  ++counters_.dropped;
+  close(s, reason, false);
+}
+
+void ServerCore::close(Session& s, std::string_view why, bool by_peer) {
+  if (s.state == Session::State::Closed) return;
+  if (s.state == Session::State::Active) {
+    remove_avatar(world_, s.avatar);
+    for (ModelId id : s.avatar.all()) {
+      std::erase(movable_, id);
+      std::erase(catalogue_added_, id);
+      catalogue_removed_.push_back(id.pack());
+    }
+    world_changed_ = true;
+    by_client_id_.erase(s.client_id);
+    if (by_peer) {
+      ++counters_.left;
+      spdlog::info("client {} '{}' left: {}", s.client_id, s.name, why);
+    }
+  }
+  transport_.close(s.conn);
+  s.state = Session::State::Closed;
+  closing_.push_back(s.conn);
+}
+
+void ServerCore::remove_closed() {
+  for (ConnId c : closing_) sessions_.erase(c);
+  closing_.clear();
+}
+
+void ServerCore::shutdown(std::string_view reason) {
+  for (auto& [conn, s] : sessions_) {
+    if (s->state == Session::State::Closed) continue;
+    send(*s, net::build_bye(clip(std::string(reason))));
+    close(*s, reason, false);
+  }
+  remove_closed();
+}
+
+// ---- The tick ---------------------------------------------------------------------------------
+
+net::CatalogueEntryInfo ServerCore::entry(ModelId id) const {
+  const auto info = world_.info(id);
+  net::CatalogueEntryInfo e;
+  e.model_id = id.pack();
+  e.entity = id.slot();
+  e.name = std::string(info->name);
+  e.kind = to_proto(info->kind);
+  e.mesh_hash = info->mesh.is_null() ? 0 : meshes_[info->mesh.slot()].hash;
+  e.color = info->material.color;
+  e.pose = info->pose;
+  return e;
+}
+
+void ServerCore::send_catalogue(Session& s) {
+  const std::vector<ModelId> ids = world_.models();
+  const auto tick = static_cast<std::uint32_t>(world_.tick());
+  std::vector<net::CatalogueEntryInfo> chunk;
+  for (std::size_t at = 0; at < ids.size() || at == 0; at += kCatalogueChunk) {
+    chunk.clear();
+    for (std::size_t i = at; i < std::min(ids.size(), at + kCatalogueChunk); ++i) {
+      chunk.push_back(entry(ids[i]));
+    }
+    send(s, net::build_catalogue(tick, chunk));
+    if (ids.empty()) break;
+  }
+}
+
+void ServerCore::broadcast_catalogue_changes() {
+  std::vector<net::CatalogueEntryInfo> added;
+  for (ModelId id : catalogue_added_) {
+    if (world_.valid(id)) added.push_back(entry(id));
+  }
+  const bool changes = !added.empty() || !catalogue_removed_.empty();
+  const auto tick = static_cast<std::uint32_t>(world_.tick());
+  std::vector<std::uint8_t> delta;
+  if (changes) delta = net::build_catalogue(tick, added, catalogue_removed_);
+  for (auto& [conn, s] : sessions_) {
+    if (s->state != Session::State::Active) continue;
+    if (s->needs_catalogue) {
+      send_catalogue(*s);
+      s->needs_catalogue = false;
+    } else if (changes) {
+      send(*s, delta);
+    }
+  }
+  catalogue_added_.clear();
+  catalogue_removed_.clear();
+}
+
+void ServerCore::apply_inputs() {
+  const float dt = static_cast<float>(tick_dt_);
+  for (auto& [conn, sp] : sessions_) {
+    Session& s = *sp;
+    if (s.state != Session::State::Active || !s.has_input) continue;
+    s.has_input = false;
+    const std::uint64_t steps = std::max<std::uint64_t>(1, world_.tick() - s.judged_step);
+    s.judged_step = world_.tick();
+    const InputVerdict v = check_input(world_, s.avatar, s.accepted, s.proposed,
+                                       static_cast<float>(steps) * dt, opt_.limits);
+    s.accepted = v.accepted;
+    (void)world_.set_kinematic_target(s.avatar.head, s.accepted.head);
+    (void)world_.set_kinematic_target(s.avatar.left, s.accepted.left);
+    (void)world_.set_kinematic_target(s.avatar.right, s.accepted.right);
+    if (!v.ok()) {
+      ++counters_.corrections;
+      spdlog::debug("client {}: input {} corrected: {}", s.client_id, s.input_sequence, v.reason);
+      net::CorrectionInfo c;
+      c.input_sequence = s.input_sequence;
+      c.reason = clip(v.reason);
+      c.head = s.accepted.head;
+      c.left_hand = s.accepted.left;
+      c.right_hand = s.accepted.right;
+      send(s, net::build_correction(c));
+    }
+  }
+}
+
+void ServerCore::apply_commands() {
+  for (auto& [conn, sp] : sessions_) {
+    Session& s = *sp;
+    if (s.state != Session::State::Active) continue;
+    for (const Session::PendingCommand& c : s.commands) {
+      CommandVerdict v;
+      switch (c.kind) {
+        case proto::CommandKind::Grab:
+          v = command_grab(world_, s.avatar, c.hand, c.target, opt_.limits);
+          break;
+        case proto::CommandKind::Release:
+          v = command_release(world_, s.avatar, c.hand, c.release_velocity, opt_.limits);
+          break;
+        case proto::CommandKind::Push:
+          v = command_push(world_, s.avatar, c.hand, c.target, c.impulse, opt_.limits);
+          break;
+      }
+      if (!v.ok) {
+        ++counters_.commands_rejected;
+        send(s, net::build_error(proto::ErrorCode::Rejected,
+                                 clip("command " + std::to_string(c.sequence) + ": " + v.reason),
+                                 false));
+      }
+    }
+    s.commands.clear();
+  }
+}
+
+void ServerCore::send_snapshots(double now) {
+  const auto tick = static_cast<std::uint32_t>(world_.tick());
+  if (tick == 0) return;
+  std::vector<net::EntityPose> poses;
+  poses.reserve(movable_.size());
+  for (ModelId id : movable_) {
+    if (auto info = world_.info(id)) poses.push_back({id.slot(), info->pose});
+  }
+  net::SnapshotLimits limits;
+  limits.max_bytes = opt_.snapshot_bytes_per_tick;
+  for (auto& [conn, sp] : sessions_) {
+    Session& s = *sp;
+    if (s.state != Session::State::Active || (!s.tcp_only && !s.udp)) continue;
+    // Nearest first: what is over the budget this tick goes out in a later one.
+    const Vec3 eye = s.accepted.head.p;
+    s.order = poses;
+    std::sort(s.order.begin(), s.order.end(), [&eye](const auto& a, const auto& b) {
+      const Vec3 da = a.pose.p - eye, db = b.pose.p - eye;
+      return glm::dot(da, da) < glm::dot(db, db);
+    });
+    auto parts = s.sender->encode(tick, micros(now), s.order,
+                                  s.tcp_only ? kTcpSnapshotPart : net::kMaxDatagramPayload, limits);
+    if (!parts) {
+      ++counters_.snapshots_failed;
+      spdlog::error("client {}: snapshot {}: {}", s.client_id, tick, parts.error().message);
+      continue;
+    }
+    if (s.tcp_only) {
+      std::vector<std::uint8_t> framed;
+      for (const auto& p : *parts) {
+        if (net::append_frame(framed, p)) {
+          ++counters_.snapshot_parts;
+          counters_.snapshot_bytes += p.size();
+        }
+      }
+      transport_.send_snapshot(s.conn, share(std::move(framed)));
+    } else {
+      for (const auto& p : *parts) {
+        send_udp(s, p);
+        ++counters_.snapshot_parts;
+        counters_.snapshot_bytes += p.size();
+      }
+    }
+  }
+}
+
+void ServerCore::check_timeouts(double now) {
+  for (auto& [conn, sp] : sessions_) {
+    Session& s = *sp;
+    if (s.state == Session::State::AwaitHello && now - s.connected_at > opt_.config.hello_timeout) {
+      drop(s, proto::ErrorCode::Timeout,
+           fmt::format("no Hello within {:g} s", opt_.config.hello_timeout));
+    } else if (s.state == Session::State::Active && now - s.last_heard > opt_.config.timeout) {
+      drop(s, proto::ErrorCode::Timeout,
+           fmt::format("nothing received for {:g} s", opt_.config.timeout));
+    }
+  }
+}
+
+void ServerCore::tick(double now, bool send) {
+  now_ = now;
+  const double t0 = clock_or_zero(opt_.clock);
+  if (world_changed_) {
+    world_.commit();  // avatars came or went: queries need the scene current
+    world_changed_ = false;
+  }
+  apply_inputs();
+  const double t1 = clock_or_zero(opt_.clock);
+  apply_commands();
+  const double t2 = clock_or_zero(opt_.clock);
+  world_.step(dt());
+  ++counters_.steps;
+  const double t3 = clock_or_zero(opt_.clock);
+  if (send) {
+    broadcast_catalogue_changes();
+    send_meshes();
+    send_snapshots(now);
+  }
+  const double t4 = clock_or_zero(opt_.clock);
+  check_timeouts(now);
+  remove_closed();
+  const double t5 = clock_or_zero(opt_.clock);
+  phases_ = {(t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3,
+             (t4 - t3) * 1e3, (t5 - t4) * 1e3, (t5 - t0) * 1e3};
+}
+
+}  // namespace vw::server

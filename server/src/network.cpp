@@ -1,0 +1,521 @@
+// The only translation unit of the server that includes Asio. One io thread runs everything
+// here: the acceptor, a reader and a writer coroutine per connection, the UDP receive loop, the
+// signal set and a sweep timer. Errors come back as values (as_tuple); nothing here interprets
+// a message, it only frames, budgets and moves bytes.
+#include "vw/server/network.hpp"
+
+#include <array>
+#include <chrono>
+#include <csignal>
+#include <deque>
+#include <map>
+#include <mutex>
+#include <thread>
+
+#include <spdlog/spdlog.h>
+#include <asio.hpp>
+#include <asio/experimental/as_tuple.hpp>
+
+#include "vw/protocol/datagram.hpp"
+#include "vw/protocol/frames.hpp"
+#include "vw/server/budget.hpp"
+
+namespace vw::server {
+namespace {
+
+using asio::ip::tcp;
+using asio::ip::udp;
+using Clock = std::chrono::steady_clock;
+// Errors as values (Asio 1.22 keeps as_tuple in experimental).
+constexpr auto use_nothrow = asio::experimental::as_tuple(asio::use_awaitable);
+constexpr std::size_t kExtraConnections = 16;      // beyond max_clients, for Hellos in flight
+constexpr auto kLinger = std::chrono::seconds(2);  // after our FIN, wait this long for the peer's
+
+double seconds_now() {
+  return std::chrono::duration<double>(Clock::now().time_since_epoch()).count();
+}
+
+UdpEndpoint to_endpoint(const udp::endpoint& e) {
+  UdpEndpoint out;
+  const asio::ip::address_v6 v6 =
+      e.address().is_v4() ? asio::ip::make_address_v6(asio::ip::v4_mapped, e.address().to_v4())
+                          : e.address().to_v6();
+  out.address = v6.to_bytes();
+  out.port = e.port();
+  return out;
+}
+
+udp::endpoint from_endpoint(const UdpEndpoint& e) {
+  const asio::ip::address_v6 v6(e.address);
+  if (v6.is_v4_mapped()) return {asio::ip::make_address_v4(asio::ip::v4_mapped, v6), e.port};
+  return {v6, e.port};
+}
+
+struct Connection {
+  Connection(tcp::socket s, ConnId conn_id, const ClientBudget& b)
+      : socket(std::move(s)),
+        wake(socket.get_executor()),
+        linger(socket.get_executor()),
+        id(conn_id),
+        frames(b.frames_per_second, b.frame_burst),
+        bytes(b.bytes_per_second, b.byte_burst) {
+    wake.expires_at(asio::steady_timer::time_point::max());
+  }
+  tcp::socket socket;
+  asio::steady_timer wake;    // cancelled to wake the writer
+  asio::steady_timer linger;  // closes the socket if the peer never answers our FIN
+  ConnId id;
+  net::FrameReader reader{net::kMaxClientFrameBytes};
+  TokenBucket frames, bytes;
+  std::deque<SharedBytes> queue;
+  std::size_t queued_bytes = 0;
+  std::shared_ptr<std::atomic<std::size_t>> backlog = std::make_shared<std::atomic<std::size_t>>(0);
+  SharedBytes snapshot;          // the newest, replaced while unsent
+  bool discarding = false;       // no more frames go to the tick (violation or closing)
+  bool close_requested = false;  // close once the queue is written
+  bool dead = false;             // socket closed
+  bool writing = false;
+  Clock::time_point write_started{};
+  int loops = 2;  // reader and writer; the connection is forgotten when both end
+};
+using ConnectionPtr = std::shared_ptr<Connection>;
+
+struct OutItem {
+  enum class Kind : std::uint8_t { Frame, Snapshot, Datagram, Close };
+  Kind kind = Kind::Frame;
+  ConnId conn = 0;
+  SharedBytes bytes;
+  UdpEndpoint to;
+  std::vector<std::uint8_t> datagram;
+};
+
+class AsioNetwork final : public Network, public Transport {
+ public:
+  AsioNetwork(const ServerConfig& config, Inbox& inbox, std::function<void(int)> on_signal)
+      : config_(config),
+        inbox_(inbox),
+        on_signal_(std::move(on_signal)),
+        io_(1),
+        acceptor_(io_),
+        signals_(io_),
+        sweep_(io_) {}
+
+  ~AsioNetwork() override { shutdown(0.0); }
+
+  Result<void> bind(bool handle_signals) {
+    asio::error_code ec;
+    const auto address = asio::ip::make_address(config_.bind_address(), ec);
+    if (ec) return fail("bad bind address " + config_.bind_address() + ": " + ec.message());
+    const tcp::endpoint tep(address, config_.tcp_port);
+    auto where = [&](const char* proto, std::uint16_t port) {
+      return std::string(proto) + " " + address.to_string() + ":" + std::to_string(port);
+    };
+    if (acceptor_.open(tep.protocol(), ec); ec) {
+      return fail("cannot open " + where("TCP", config_.tcp_port) + ": " + ec.message());
+    }
+    acceptor_.set_option(tcp::acceptor::reuse_address(true), ec);
+    if (acceptor_.bind(tep, ec); ec) {
+      return fail("cannot listen on " + where("TCP", config_.tcp_port) + ": " + ec.message() +
+                  " (choose another --tcp-port, or 0 for any free port)");
+    }
+    if (acceptor_.listen(asio::socket_base::max_listen_connections, ec); ec) {
+      return fail("cannot listen on " + where("TCP", config_.tcp_port) + ": " + ec.message());
+    }
+    tcp_port_ = acceptor_.local_endpoint().port();
+    if (!config_.tcp_only) {
+      udp_.emplace(io_);
+      const udp::endpoint uep(address, config_.udp_port);
+      if (udp_->open(uep.protocol(), ec); ec) {
+        return fail("cannot open " + where("UDP", config_.udp_port) + ": " + ec.message());
+      }
+      if (udp_->bind(uep, ec); ec) {
+        return fail("cannot bind " + where("UDP", config_.udp_port) + ": " + ec.message() +
+                    " (choose another --udp-port, 0 for any free port, or --tcp-only)");
+      }
+      udp_->non_blocking(true, ec);  // a full send buffer drops a datagram, never blocks
+      udp_port_ = udp_->local_endpoint().port();
+    }
+    if (handle_signals) {
+      signals_.add(SIGINT, ec);
+      signals_.add(SIGTERM, ec);
+      if (ec) return fail("cannot install the SIGINT/SIGTERM handler: " + ec.message());
+    }
+    handle_signals_ = handle_signals;
+    return {};
+  }
+
+  std::uint16_t tcp_port() const override { return tcp_port_; }
+  std::uint16_t udp_port() const override { return udp_port_; }
+  Transport& transport() override { return *this; }
+  const NetworkCounters& counters() const override { return counters_; }
+  std::size_t connection_count() const override { return connection_count_.load(); }
+
+  void start() override {
+    asio::co_spawn(io_, accept_loop(), asio::detached);
+    if (udp_) asio::co_spawn(io_, udp_loop(), asio::detached);
+    if (handle_signals_) wait_signal();
+    sweep();
+    thread_ = std::thread([this] {
+      try {
+        io_.run();
+      } catch (const std::exception& e) {
+        spdlog::critical("network thread failed: {}", e.what());
+        inbox_.request_stop();
+      }
+    });
+  }
+
+  // ---- Transport (tick thread) ----
+  void send_frame(ConnId conn, SharedBytes framed) override {
+    pending_.push_back({OutItem::Kind::Frame, conn, std::move(framed), {}, {}});
+  }
+  void send_snapshot(ConnId conn, SharedBytes framed) override {
+    pending_.push_back({OutItem::Kind::Snapshot, conn, std::move(framed), {}, {}});
+  }
+  void send_datagram(const UdpEndpoint& to, std::vector<std::uint8_t> datagram) override {
+    pending_.push_back({OutItem::Kind::Datagram, 0, nullptr, to, std::move(datagram)});
+  }
+  void close(ConnId conn) override { pending_.push_back({OutItem::Kind::Close, conn, {}, {}, {}}); }
+
+  void flush() override {
+    if (pending_.empty()) return;
+    bool post = false;
+    {
+      std::lock_guard lock(out_mutex_);
+      if (outbox_.empty()) {
+        outbox_.swap(pending_);
+      } else {
+        for (auto& item : pending_) outbox_.push_back(std::move(item));
+      }
+      post = !posted_;
+      posted_ = true;
+    }
+    pending_.clear();
+    if (post) asio::post(io_, [this] { deliver(); });
+  }
+
+  void shutdown(double grace_seconds) override {
+    if (!thread_.joinable()) return;
+    asio::post(io_, [this] {
+      stopping_ = true;
+      asio::error_code ec;
+      acceptor_.close(ec);
+      signals_.cancel(ec);
+      sweep_.cancel();
+    });
+    const auto deadline = Clock::now() + std::chrono::duration<double>(grace_seconds);
+    while (connection_count_.load() > 0 && Clock::now() < deadline) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(5));
+    }
+    asio::post(io_, [this] {
+      asio::error_code ec;
+      for (auto& [id, c] : connections_) c->socket.close(ec);
+      if (udp_) udp_->close(ec);
+      io_.stop();
+    });
+    thread_.join();
+  }
+
+ private:
+  // ---- io thread ----
+  void deliver() {
+    std::vector<OutItem> items;
+    {
+      std::lock_guard lock(out_mutex_);
+      items.swap(outbox_);
+      posted_ = false;
+    }
+    for (OutItem& item : items) {
+      if (item.kind == OutItem::Kind::Datagram) {
+        send_datagram_now(item);
+        continue;
+      }
+      auto it = connections_.find(item.conn);
+      if (it == connections_.end()) continue;
+      Connection& c = *it->second;
+      if (c.dead) continue;
+      switch (item.kind) {
+        case OutItem::Kind::Frame:
+          if (c.close_requested) break;
+          if (c.queued_bytes + item.bytes->size() > budget_.max_reliable_queue) {
+            ++counters_.slow_clients;
+            kill(c, "send queue over " + std::to_string(budget_.max_reliable_queue >> 20) +
+                        " MiB: the client does not read");
+            break;
+          }
+          c.queued_bytes += item.bytes->size();
+          c.backlog->store(c.queued_bytes);
+          c.queue.push_back(std::move(item.bytes));
+          c.wake.cancel();
+          break;
+        case OutItem::Kind::Snapshot:
+          if (c.close_requested) break;
+          c.snapshot = std::move(item.bytes);  // a stale one is replaced, not queued
+          c.wake.cancel();
+          break;
+        case OutItem::Kind::Close:
+          c.close_requested = true;
+          c.discarding = true;
+          c.snapshot.reset();
+          c.wake.cancel();
+          break;
+        case OutItem::Kind::Datagram:
+          break;
+      }
+    }
+  }
+
+  void send_datagram_now(const OutItem& item) {
+    if (!udp_ || stopping_) return;
+    asio::error_code ec;
+    const std::size_t n = udp_->send_to(asio::buffer(item.datagram), from_endpoint(item.to), 0, ec);
+    if (ec) {
+      ++counters_.datagrams_send_failed;  // would_block: the socket buffer is full; drop it
+      return;
+    }
+    counters_.bytes_out += n;
+  }
+
+  // The peer is gone or hopeless: close now, tell the tick.
+  void kill(Connection& c, std::string reason) {
+    if (c.dead) return;
+    c.dead = true;
+    c.discarding = true;
+    asio::error_code ec;
+    c.socket.close(ec);
+    c.wake.cancel();
+    c.linger.cancel();
+    NetEvent e;
+    e.kind = NetEvent::Kind::Closed;
+    e.conn = c.id;
+    e.reason = std::move(reason);
+    inbox_.push(std::move(e));
+  }
+
+  void violation(Connection& c, proto::ErrorCode code, std::string reason) {
+    c.discarding = true;  // the tick sends the Error and closes
+    NetEvent e;
+    e.kind = NetEvent::Kind::Violation;
+    e.conn = c.id;
+    e.code = code;
+    e.reason = std::move(reason);
+    inbox_.push(std::move(e));
+  }
+
+  void loop_done(const ConnectionPtr& c) {
+    if (--c->loops > 0) return;
+    connections_.erase(c->id);
+    --connection_count_;
+  }
+
+  asio::awaitable<void> accept_loop() {
+    const std::size_t cap = static_cast<std::size_t>(config_.max_clients) + kExtraConnections;
+    asio::steady_timer backoff(io_);
+    for (;;) {
+      auto [ec, socket] = co_await acceptor_.async_accept(use_nothrow);
+      if (stopping_ || ec == asio::error::operation_aborted) co_return;
+      if (ec) {
+        spdlog::warn("accept failed: {}", ec.message());  // e.g. out of file descriptors
+        backoff.expires_after(std::chrono::milliseconds(50));
+        co_await backoff.async_wait(use_nothrow);
+        continue;
+      }
+      asio::error_code ignored;
+      if (connections_.size() >= cap) {
+        ++counters_.refused;
+        // Fits any socket buffer: written at once or not at all, never waited for.
+        auto frame = net::frame(
+            net::build_error(proto::ErrorCode::ServerFull, "too many connections", true));
+        socket.non_blocking(true, ignored);
+        if (frame) socket.send(asio::buffer(*frame), 0, ignored);
+        socket.shutdown(tcp::socket::shutdown_both, ignored);
+        socket.close(ignored);
+        continue;
+      }
+      socket.set_option(tcp::no_delay(true), ignored);
+      ++counters_.accepted;
+      auto c = std::make_shared<Connection>(std::move(socket), next_id_++, budget_);
+      connections_[c->id] = c;
+      ++connection_count_;
+      NetEvent e;
+      e.kind = NetEvent::Kind::Connected;
+      e.conn = c->id;
+      e.backlog = c->backlog;
+      inbox_.push(std::move(e));
+      asio::co_spawn(io_, read_loop(c), asio::detached);
+      asio::co_spawn(io_, write_loop(c), asio::detached);
+    }
+  }
+
+  asio::awaitable<void> read_loop(ConnectionPtr c) {
+    std::array<std::uint8_t, 16384> buf;
+    for (;;) {
+      auto [ec, n] = co_await c->socket.async_read_some(asio::buffer(buf), use_nothrow);
+      if (ec) {
+        kill(*c, ec == asio::error::eof ? "the peer closed the connection" : ec.message());
+        break;
+      }
+      counters_.bytes_in += n;
+      if (c->discarding) continue;  // until the peer closes or the linger timer does
+      const double now = seconds_now();
+      if (!c->bytes.take(now, static_cast<double>(n))) {
+        violation(*c, proto::ErrorCode::RateLimited,
+                  "more than " + std::to_string(int(budget_.bytes_per_second / 1024)) +
+                      " KiB per second");
+        continue;
+      }
+      if (auto fed = c->reader.feed(std::span<const std::uint8_t>(buf.data(), n)); !fed) {
+        const bool empty = fed.error().message.find("empty") != std::string::npos;
+        violation(*c, empty ? proto::ErrorCode::Malformed : proto::ErrorCode::TooLarge,
+                  fed.error().message);
+        continue;
+      }
+      while (auto payload = c->reader.pop()) {
+        if (!c->frames.take(now)) {
+          violation(
+              *c, proto::ErrorCode::RateLimited,
+              "more than " + std::to_string(int(budget_.frames_per_second)) + " frames per second");
+          break;
+        }
+        NetEvent e;
+        e.kind = NetEvent::Kind::Frame;
+        e.conn = c->id;
+        e.bytes.assign(payload->begin(), payload->end());
+        inbox_.push(std::move(e));
+      }
+    }
+    loop_done(c);
+  }
+
+  asio::awaitable<void> write_loop(ConnectionPtr c) {
+    std::vector<SharedBytes> batch;
+    std::vector<asio::const_buffer> buffers;
+    while (!c->dead) {
+      if (c->queue.empty() && !c->snapshot) {
+        if (c->close_requested) break;
+        c->wake.expires_at(asio::steady_timer::time_point::max());
+        co_await c->wake.async_wait(use_nothrow);
+        continue;
+      }
+      batch.clear();
+      buffers.clear();
+      while (!c->queue.empty() && batch.size() < 64) {
+        c->queued_bytes -= c->queue.front()->size();
+        batch.push_back(std::move(c->queue.front()));
+        c->queue.pop_front();
+      }
+      c->backlog->store(c->queued_bytes);
+      if (c->queue.empty() && c->snapshot) batch.push_back(std::move(c->snapshot));
+      c->snapshot.reset();
+      for (const auto& b : batch) buffers.emplace_back(asio::buffer(*b));
+      c->writing = true;
+      c->write_started = Clock::now();
+      auto [ec, written] = co_await asio::async_write(c->socket, buffers, use_nothrow);
+      c->writing = false;
+      counters_.bytes_out += written;
+      if (ec) {
+        kill(*c, ec.message());
+        break;
+      }
+    }
+    if (!c->dead) {
+      // Graceful: our FIN after the last frame, then the reader drains until the peer's FIN
+      // (closing with unread bytes would reset the connection and lose the Error or Bye).
+      asio::error_code ec;
+      c->socket.shutdown(tcp::socket::shutdown_send, ec);
+      c->linger.expires_after(kLinger);
+      co_await c->linger.async_wait(use_nothrow);
+      if (!c->dead) {
+        c->dead = true;
+        c->socket.close(ec);
+      }
+    }
+    loop_done(c);
+  }
+
+  asio::awaitable<void> udp_loop() {
+    std::vector<std::uint8_t> buf(65536);  // the largest UDP payload: oversize ones are seen
+    udp::endpoint from;
+    for (;;) {
+      auto [ec, n] = co_await udp_->async_receive_from(asio::buffer(buf), from, use_nothrow);
+      if (stopping_ || ec == asio::error::operation_aborted) co_return;
+      if (ec) continue;  // e.g. ICMP errors reported on the socket
+      counters_.bytes_in += n;
+      if (n > net::kMaxDatagramBytes) {
+        ++counters_.datagrams_oversize;
+        continue;
+      }
+      NetEvent e;
+      e.kind = NetEvent::Kind::Datagram;
+      e.from = to_endpoint(from);
+      e.bytes.assign(buf.begin(), buf.begin() + static_cast<std::ptrdiff_t>(n));
+      if (!inbox_.push(std::move(e))) ++counters_.datagrams_dropped_inbox;
+    }
+  }
+
+  void wait_signal() {
+    signals_.async_wait([this](const asio::error_code& ec, int signo) {
+      if (ec || stopping_) return;
+      on_signal_(signo);
+      wait_signal();
+    });
+  }
+
+  // Once a second: a writer stuck longer than the timeout means a client that stopped reading.
+  void sweep() {
+    sweep_.expires_after(std::chrono::seconds(1));
+    sweep_.async_wait([this](const asio::error_code& ec) {
+      if (ec || stopping_) return;
+      const auto limit = std::chrono::duration<double>(config_.timeout);
+      const auto now = Clock::now();
+      std::vector<ConnectionPtr> stalled;
+      for (auto& [id, c] : connections_) {
+        if (c->writing && !c->dead && now - c->write_started > limit) stalled.push_back(c);
+      }
+      for (auto& c : stalled) {
+        ++counters_.slow_clients;
+        kill(*c, "a write stalled for " + std::to_string(int(config_.timeout)) + " s");
+      }
+      sweep();
+    });
+  }
+
+  ServerConfig config_;
+  ClientBudget budget_;
+  Inbox& inbox_;
+  std::function<void(int)> on_signal_;
+  asio::io_context io_;
+  tcp::acceptor acceptor_;
+  std::optional<udp::socket> udp_;
+  asio::signal_set signals_;
+  asio::steady_timer sweep_;
+  bool handle_signals_ = false;
+  std::thread thread_;
+  std::uint16_t tcp_port_ = 0, udp_port_ = 0;
+
+  // io thread only
+  std::map<ConnId, ConnectionPtr> connections_;
+  ConnId next_id_ = 1;
+  bool stopping_ = false;
+  std::atomic<std::size_t> connection_count_{0};
+
+  // tick thread -> io thread
+  std::vector<OutItem> pending_;  // tick thread only
+  std::mutex out_mutex_;
+  std::vector<OutItem> outbox_;
+  bool posted_ = false;
+
+  NetworkCounters counters_;
+};
+
+}  // namespace
+
+Result<std::unique_ptr<Network>> Network::open(const ServerConfig& config, Inbox& inbox,
+                                               bool handle_signals,
+                                               std::function<void(int)> on_signal) {
+  auto net = std::make_unique<AsioNetwork>(config, inbox, std::move(on_signal));
+  if (auto r = net->bind(handle_signals); !r) return std::unexpected(r.error());
+  return std::unique_ptr<Network>(std::move(net));
+}
+
+}  // namespace vw::server

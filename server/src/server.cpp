@@ -1,0 +1,233 @@
+#include "vw/server/server.hpp"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <csignal>
+#include <vector>
+
+#include <spdlog/spdlog.h>
+
+#include "vw/server/network.hpp"
+#include "vw/world/world_file.hpp"
+
+namespace vw::server {
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double clock_seconds() {
+  return std::chrono::duration<double>(Clock::now().time_since_epoch()).count();
+}
+
+double percentile(std::vector<double>& v, double p) {
+  if (v.empty()) return 0;
+  const auto k = static_cast<std::size_t>(p * static_cast<double>(v.size() - 1) + 0.5);
+  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(k), v.end());
+  return v[k];
+}
+
+}  // namespace
+
+struct Server::Impl {
+  ServerConfig config;
+  ServerOptions options;
+  std::unique_ptr<World> world;
+  Inbox inbox;
+  std::unique_ptr<Network> net;
+  std::unique_ptr<ServerCore> core;
+  std::thread thread;
+  mutable std::mutex stats_mutex;
+  ServerStats stats;
+  std::atomic<bool> ran{false};
+
+  void run();
+  void publish(const ServerStats& s) {
+    std::lock_guard lock(stats_mutex);
+    stats = s;
+  }
+};
+
+Server::Server(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+
+Server::~Server() {
+  stop();
+}
+
+Result<std::unique_ptr<Server>> Server::create(const ServerConfig& config,
+                                               std::unique_ptr<World> world,
+                                               scenes::SceneInfo scene,
+                                               const ServerOptions& options) {
+  if (!world) return fail("Server::create: no world");
+  if (config.tick_rate < 1 || config.max_clients < 1 || config.max_catch_up < 1) {
+    return fail("Server::create: tick_rate, max_clients and max_catch_up must be at least 1");
+  }
+  auto impl = std::make_unique<Impl>();
+  impl->config = config;
+  impl->options = options;
+  impl->world = std::move(world);
+  Impl* raw = impl.get();
+  auto net = Network::open(config, impl->inbox, options.handle_signals, [raw](int signo) {
+    spdlog::info("signal {} ({}): shutting down", signo, signo == SIGTERM ? "SIGTERM" : "SIGINT");
+    raw->inbox.request_stop();
+  });
+  if (!net) return std::unexpected(net.error());
+  impl->net = std::move(*net);
+  CoreOptions co;
+  co.config = config;
+  co.udp_port = impl->net->udp_port();
+  co.clock = &clock_seconds;
+  auto core = ServerCore::create(*impl->world, std::move(scene), co, impl->net->transport());
+  if (!core) return std::unexpected(core.error());
+  impl->core = std::move(*core);
+  return std::unique_ptr<Server>(new Server(std::move(impl)));
+}
+
+std::uint16_t Server::tcp_port() const {
+  return impl_->net->tcp_port();
+}
+std::uint16_t Server::udp_port() const {
+  return impl_->net->udp_port();
+}
+
+void Server::run() {
+  if (impl_->ran.exchange(true)) return;
+  impl_->run();
+}
+
+void Server::start() {
+  impl_->thread = std::thread([this] { run(); });
+}
+
+void Server::stop() {
+  impl_->inbox.request_stop();
+  if (impl_->thread.joinable()) impl_->thread.join();
+}
+
+ServerStats Server::stats() const {
+  std::lock_guard lock(impl_->stats_mutex);
+  return impl_->stats;
+}
+
+// The fixed-tick pump: sleep until the next tick is due, take the events that arrived, run the
+// steps that are due (at most max_catch_up; the rest are counted as dropped), hand the sends to
+// the network. A pump that starts a period or more late is counted and logged.
+void Server::Impl::run() {
+  net->start();
+  spdlog::info("vwserver: {} models, {} Hz, TCP {}:{}{}", world->model_count(), config.tick_rate,
+               config.bind_address(), net->tcp_port(),
+               config.tcp_only
+                   ? std::string(", TCP only")
+                   : ", UDP " + config.bind_address() + ":" + std::to_string(net->udp_port()));
+  const auto period = std::chrono::duration_cast<Clock::duration>(
+      std::chrono::duration<double>(1.0 / config.tick_rate));
+  const auto t0 = Clock::now();
+  auto next = t0;
+  auto stats_due = t0 + std::chrono::duration_cast<Clock::duration>(
+                            std::chrono::duration<double>(config.stats_interval));
+  auto late_log_due = t0;
+  std::uint64_t late_since_log = 0, dropped_since_log = 0;
+  std::vector<NetEvent> events;
+  std::vector<double> pump_ms;
+  ServerStats s;
+  std::uint64_t last_in = 0, last_out = 0;
+  auto last_stats = t0;
+
+  while (!inbox.wait_until(next)) {
+    const auto wake = Clock::now();
+    const auto behind = wake - next;
+    const TickPlan plan = plan_tick(std::chrono::duration<double>(behind).count(),
+                                    1.0 / config.tick_rate, config.max_catch_up);
+    const std::uint64_t due = plan.due, steps = plan.run;
+    ++s.pumps;
+    if (plan.late()) {
+      ++s.late_ticks;
+      ++late_since_log;
+      s.dropped_steps += plan.dropped;
+      dropped_since_log += plan.dropped;
+      if (wake >= late_log_due) {
+        spdlog::warn(
+            "late tick: {:.1f} ms behind; {} late ticks, {} steps dropped since the last "
+            "warning",
+            std::chrono::duration<double, std::milli>(behind).count(), late_since_log,
+            dropped_since_log);
+        late_since_log = dropped_since_log = 0;
+        late_log_due = wake + std::chrono::seconds(1);
+      }
+    }
+    const double now = std::chrono::duration<double>(wake - t0).count();
+    inbox.drain(events);
+    for (NetEvent& e : events) core->handle(std::move(e), now);
+    const auto handled = Clock::now();
+    for (std::uint64_t i = 0; i < steps; ++i) core->tick(now, i + 1 == steps);
+    net->flush();
+    const auto done = Clock::now();
+    next += period * static_cast<Clock::rep>(due);
+
+    pump_ms.push_back(std::chrono::duration<double, std::milli>(done - wake).count());
+    s.clients = core->client_count();
+    s.connections = net->connection_count();
+    s.steps = core->counters().steps;
+    s.core = core->counters();
+    s.last_phases = core->phases();
+    s.events_ms = std::chrono::duration<double, std::milli>(handled - wake).count();
+    s.bytes_in = net->counters().bytes_in.load();
+    s.bytes_out = net->counters().bytes_out.load();
+    s.datagrams_rejected = s.core.datagrams_unknown_client + net->counters().datagrams_oversize +
+                           net->counters().datagrams_dropped_inbox;
+    for (std::uint64_t f : s.core.datagram_faults) s.datagrams_rejected += f;
+    publish(s);
+
+    if (config.stats_interval > 0 && done >= stats_due) {
+      const double secs = std::chrono::duration<double>(done - last_stats).count();
+      const double p50 = percentile(pump_ms, 0.5), p99 = percentile(pump_ms, 0.99);
+      spdlog::info(
+          "stats: {} clients, tick p50 {:.2f} ms p99 {:.2f} ms (period {:.1f} ms), {} late, {} "
+          "dropped steps, in {:.1f} KiB/s, out {:.1f} KiB/s, {} datagrams rejected, {} "
+          "corrections",
+          s.clients, p50, p99, 1000.0 / config.tick_rate, s.late_ticks, s.dropped_steps,
+          static_cast<double>(s.bytes_in - last_in) / 1024.0 / secs,
+          static_cast<double>(s.bytes_out - last_out) / 1024.0 / secs, s.datagrams_rejected,
+          s.core.corrections);
+      last_in = s.bytes_in;
+      last_out = s.bytes_out;
+      last_stats = done;
+      pump_ms.clear();
+      stats_due = done + std::chrono::duration_cast<Clock::duration>(
+                             std::chrono::duration<double>(config.stats_interval));
+    }
+    if (pump_ms.size() > 100000) pump_ms.clear();  // stats off: keep memory bounded
+  }
+
+  spdlog::info("shutting down: Bye to {} clients", core->client_count());
+  core->shutdown("server shutting down");
+  net->flush();
+  net->shutdown(2.0);
+  s.clients = 0;
+  s.connections = net->connection_count();
+  publish(s);
+  spdlog::info("stopped after {} steps", core->counters().steps);
+}
+
+TickPlan plan_tick(double behind, double period, int max_catch_up) {
+  TickPlan p;
+  if (behind > 0 && period > 0) p.due = static_cast<std::uint64_t>(behind / period) + 1;
+  p.run = std::min<std::uint64_t>(p.due, static_cast<std::uint64_t>(std::max(1, max_catch_up)));
+  p.dropped = p.due - p.run;
+  return p;
+}
+
+Result<LoadedScene> load_world(const ServerConfig& config) {
+  if (config.world_file.empty()) {
+    auto world = std::make_unique<World>();
+    auto scene = scenes::build_default_world(*world);
+    if (!scene) return fail("the default world: " + scene.error().message);
+    return LoadedScene{std::move(world), std::move(*scene)};
+  }
+  auto loaded = open_world_file(config.world_file);
+  if (!loaded) return std::unexpected(loaded.error());
+  return LoadedScene{std::move(loaded->world), std::move(loaded->info)};
+}
+
+}  // namespace vw::server

@@ -1,0 +1,209 @@
+// The server's authority, against a real World: inputs (finite, unit, speed, walls, reach) and
+// commands (grab in reach and sight, one holder, capped throws and pushes).
+#include <cmath>
+#include <limits>
+
+#include <gtest/gtest.h>
+
+#include "vw/geometry/primitives.hpp"
+#include "vw/server/authority.hpp"
+#include "vw/world/world.hpp"
+
+namespace {
+
+using namespace vw;
+using namespace vw::server;
+
+// A floor, a wall across x = 1 (0.9 .. 1.1), a ball in front of the avatar, and another ball
+// behind the wall; the avatar stands at the origin looking down -z.
+struct Room {
+  World world;
+  AvatarIds me, other;
+  AvatarPoses spawn;
+  ModelId ball, hidden_ball;
+
+  Room() {
+    auto floor_mesh = world.add_mesh("floor", *primitives::box({5, 0.25f, 5}));
+    auto wall_mesh = world.add_mesh("wall", *primitives::box({0.1f, 1.5f, 5}));
+    auto ball_mesh = world.add_mesh("ball", *primitives::ico_sphere(0.1f, 2));
+    ModelDef floor{
+        "floor", *floor_mesh, ModelKind::Stationary, Pose::translation({0, -0.25f, 0}), {},
+        Vec3(0), Vec3(0)};
+    EXPECT_TRUE(world.add_model(floor));
+    ModelDef wall{"wall",  *wall_mesh, ModelKind::Stationary, Pose::translation({1, 1.5f, 0}), {},
+                  Vec3(0), Vec3(0)};
+    EXPECT_TRUE(world.add_model(wall));
+    ModelDef b{
+        "ball",  *ball_mesh, ModelKind::Dynamic, Pose::translation({0.25f, 1.25f, -0.5f}), {},
+        Vec3(0), Vec3(0)};
+    ball = *world.add_model(b);
+    b.name = "hidden_ball";
+    b.pose = Pose::translation({1.4f, 1.25f, -0.3f});
+    hidden_ball = *world.add_model(b);
+    auto meshes = add_avatar_meshes(world);
+    EXPECT_TRUE(meshes);
+    spawn = spawn_poses(Pose::translation({0, 1.7f, 0}));
+    me = *add_avatar(world, *meshes, "me", spawn, 0xff0000ffu);
+    other = *add_avatar(world, *meshes, "other", spawn_poses(Pose::translation({-1, 1.7f, 0})),
+                        0x00ff00ffu);
+    world.commit();
+  }
+
+  // The spawn moved by d (head and hands together).
+  AvatarPoses moved(const Vec3& d) const {
+    AvatarPoses p = spawn;
+    p.head.p += d;
+    p.left.p += d;
+    p.right.p += d;
+    return p;
+  }
+};
+
+TEST(ServerAuthority, AcceptsOrdinaryMotion) {
+  Room r;
+  const AvatarPoses next = r.moved({0.05f, 0, -0.05f});
+  const InputVerdict v = check_input(r.world, r.me, r.spawn, next, 1.0f / 60);
+  EXPECT_TRUE(v.ok()) << v.reason;
+  EXPECT_EQ(v.accepted.head.p, next.head.p);
+  EXPECT_EQ(v.accepted.right.p, next.right.p);
+}
+
+TEST(ServerAuthority, RefusesNonFiniteAndNonUnitPoses) {
+  Room r;
+  AvatarPoses next = r.spawn;
+  next.head.p.x = std::numeric_limits<float>::quiet_NaN();
+  next.left.q = Quat{0.9f, 0, 0, 0};
+  next.right.p.y = std::numeric_limits<float>::infinity();
+  const InputVerdict v = check_input(r.world, r.me, r.spawn, next, 1.0f / 60);
+  EXPECT_FALSE(v.ok());
+  EXPECT_FALSE(v.part_ok[0]);
+  EXPECT_FALSE(v.part_ok[1]);
+  EXPECT_FALSE(v.part_ok[2]);
+  EXPECT_NE(v.reason.find("not finite"), std::string::npos) << v.reason;
+  EXPECT_NE(v.reason.find("unit quaternion"), std::string::npos) << v.reason;
+  // Refused parts keep the last accepted pose.
+  EXPECT_EQ(v.accepted.head.p, r.spawn.head.p);
+  EXPECT_EQ(v.accepted.left.q, r.spawn.left.q);
+}
+
+TEST(ServerAuthority, RefusesSpeedOverTheLimit) {
+  Room r;
+  // 0.5 m in one 60 Hz tick is 30 m/s: over the head's 10 m/s and the hands' 20 m/s.
+  const AvatarPoses fast = r.moved({-0.5f, 0, 0});
+  const InputVerdict v = check_input(r.world, r.me, r.spawn, fast, 1.0f / 60);
+  EXPECT_FALSE(v.part_ok[0]);
+  EXPECT_NE(v.reason.find("faster than 10 m/s"), std::string::npos) << v.reason;
+  // The same move over 0.1 s is 5 m/s: fine.
+  EXPECT_TRUE(check_input(r.world, r.me, r.spawn, fast, 0.1f).ok());
+  // A long pause does not earn a teleport: elapsed is capped at max_elapsed (0.5 s).
+  EXPECT_FALSE(check_input(r.world, r.me, r.spawn, r.moved({0, 0, 8.0f}), 30.0f).ok());
+  // A hand alone may move faster than a head (15 m/s here).
+  AvatarPoses hand = r.spawn;
+  hand.right.p.z -= 0.25f;
+  EXPECT_TRUE(check_input(r.world, r.me, r.spawn, hand, 1.0f / 60).ok());
+}
+
+TEST(ServerAuthority, RefusesPassingThroughAStationaryModel) {
+  Room r;
+  // 1.5 m in 0.3 s (5 m/s) but through the wall at x = 1.
+  const AvatarPoses through = r.moved({1.5f, 0, 0});
+  const InputVerdict v = check_input(r.world, r.me, r.spawn, through, 0.3f);
+  EXPECT_FALSE(v.ok());
+  EXPECT_FALSE(v.part_ok[0]);
+  EXPECT_NE(v.reason.find("passes through 'wall'"), std::string::npos) << v.reason;
+  EXPECT_EQ(v.accepted.head.p, r.spawn.head.p);
+  // Up to the wall is fine; dynamic models and other avatars are not walls.
+  EXPECT_TRUE(check_input(r.world, r.me, r.spawn, r.moved({0.6f, 0, 0}), 0.3f).ok());
+  AvatarPoses through_ball = r.spawn;
+  through_ball.right.p = {0.25f, 1.25f, -0.8f};  // the right hand sweeps through the ball
+  const InputVerdict vb = check_input(r.world, r.me, r.spawn, through_ball, 0.3f);
+  EXPECT_TRUE(vb.ok()) << vb.reason;
+}
+
+TEST(ServerAuthority, HandsStayWithinReachOfTheHead) {
+  Room r;
+  AvatarPoses far = r.spawn;
+  far.left.p = r.spawn.head.p + Vec3{-1.3f, 0, 0};
+  const InputVerdict v = check_input(r.world, r.me, r.spawn, far, 0.3f);
+  EXPECT_TRUE(v.part_ok[0]);
+  EXPECT_FALSE(v.part_ok[1]);
+  EXPECT_TRUE(v.part_ok[2]);
+  EXPECT_NE(v.reason.find("left hand: out of reach"), std::string::npos) << v.reason;
+  // The head moving away without its hands leaves them out of reach too.
+  AvatarPoses head_only = r.spawn;
+  head_only.head.p.x -= 1.6f;
+  const InputVerdict w = check_input(r.world, r.me, r.spawn, head_only, 0.3f);
+  EXPECT_TRUE(w.part_ok[0]);
+  EXPECT_FALSE(w.part_ok[1]);
+  EXPECT_FALSE(w.part_ok[2]);
+}
+
+TEST(ServerAuthority, GrabNeedsReachSightAndNoOtherHolder) {
+  Room r;
+  // The right hand at spawn is at (0.25, 1.25, -0.3); the ball at (0.25, 1.25, -0.5).
+  EXPECT_TRUE(command_grab(r.world, r.me, Part::RightHand, r.ball).ok);
+  EXPECT_EQ(r.world.held_by(r.me.right), r.ball);
+  // Someone else's hand cannot take it (even when in reach).
+  ASSERT_TRUE(r.world.set_pose(r.other.left, Pose::translation({0.25f, 1.25f, -0.7f})));
+  r.world.commit();
+  const CommandVerdict second = command_grab(r.world, r.other, Part::LeftHand, r.ball);
+  EXPECT_FALSE(second.ok);
+  EXPECT_NE(second.reason.find("already held"), std::string::npos) << second.reason;
+  // Out of reach.
+  const CommandVerdict far = command_grab(r.world, r.me, Part::LeftHand, r.hidden_ball);
+  EXPECT_FALSE(far.ok);
+  EXPECT_NE(far.reason.find("out of reach"), std::string::npos) << far.reason;
+  // In reach of a hand through the wall, but the head cannot see it.
+  ASSERT_TRUE(r.world.set_pose(r.me.left, Pose::translation({1.3f, 1.25f, -0.3f})));
+  r.world.commit();
+  const CommandVerdict hidden = command_grab(r.world, r.me, Part::LeftHand, r.hidden_ball);
+  EXPECT_FALSE(hidden.ok);
+  EXPECT_NE(hidden.reason.find("not in sight"), std::string::npos) << hidden.reason;
+  // Stationary models and heads are refused.
+  EXPECT_FALSE(command_grab(r.world, r.me, Part::RightHand, *r.world.find("wall")).ok);
+  EXPECT_FALSE(command_grab(r.world, r.me, Part::Head, r.ball).ok);
+}
+
+TEST(ServerAuthority, ReleaseCapsTheThrow) {
+  Room r;
+  ASSERT_TRUE(command_grab(r.world, r.me, Part::RightHand, r.ball).ok);
+  AuthorityLimits limits;
+  limits.max_throw_speed = 4.0f;
+  EXPECT_TRUE(command_release(r.world, r.me, Part::RightHand, {100, 0, 0}, limits).ok);
+  EXPECT_FALSE(r.world.held_by(r.me.right));
+  const auto info = r.world.info(r.ball);
+  EXPECT_NEAR(glm::length(info->linear_velocity), 4.0f, 1e-4f);
+  EXPECT_GT(info->linear_velocity.x, 0);
+  // Nothing held: refused.
+  EXPECT_FALSE(command_release(r.world, r.me, Part::RightHand, {}, limits).ok);
+}
+
+TEST(ServerAuthority, PushCapsTheImpulse) {
+  Room r;
+  AuthorityLimits limits;
+  limits.max_push_impulse = 0.5f;
+  const float mass = r.world.info(r.ball)->mass;
+  ASSERT_GT(mass, 0);
+  EXPECT_TRUE(command_push(r.world, r.me, Part::RightHand, r.ball, {0, 0, -1000}, limits).ok);
+  const auto info = r.world.info(r.ball);
+  EXPECT_NEAR(glm::length(info->linear_velocity), 0.5f / mass, 1e-3f * (0.5f / mass));
+  const Vec3 nan{std::numeric_limits<float>::quiet_NaN(), 0, 0};
+  EXPECT_FALSE(command_push(r.world, r.me, Part::RightHand, r.ball, nan, limits).ok);
+  EXPECT_FALSE(command_push(r.world, r.me, Part::LeftHand, r.hidden_ball, {1, 0, 0}, limits).ok);
+}
+
+TEST(ServerAuthority, AvatarComesAndGoes) {
+  Room r;
+  const std::size_t before = r.world.model_count();
+  ASSERT_TRUE(command_grab(r.world, r.me, Part::RightHand, r.ball).ok);
+  remove_avatar(r.world, r.me);
+  EXPECT_EQ(r.world.model_count(), before - 3);
+  EXPECT_FALSE(r.world.valid(r.me.head));
+  r.world.commit();
+  // The ball is free again.
+  ASSERT_TRUE(r.world.set_pose(r.other.left, Pose::translation({0.25f, 1.25f, -0.7f})));
+  r.world.commit();
+  EXPECT_TRUE(command_grab(r.world, r.other, Part::LeftHand, r.ball).ok);
+}
+
+}  // namespace

@@ -1,0 +1,495 @@
+// The server's sessions without sockets: ServerCore fed NetEvents, writing to a recording
+// Transport. Handshake, catalogue and meshes, errors and drops, datagram checks, corrections,
+// timeouts, shutdown.
+#include <map>
+#include <random>
+#include <vector>
+
+#include <gtest/gtest.h>
+
+#include "vw/geometry/primitives.hpp"
+#include "vw/protocol/datagram.hpp"
+#include "vw/protocol/frames.hpp"
+#include "vw/protocol/snapshot.hpp"
+#include "vw/server/core.hpp"
+#include "vw/server/server.hpp"
+
+namespace {
+
+using namespace vw;
+using namespace vw::server;
+using M = proto::Message;
+
+struct Sent {
+  ConnId conn = 0;
+  M type = M::NONE;
+  std::vector<std::uint8_t> bytes;
+  bool snapshot_slot = false;
+  const proto::Envelope* env() const { return flatbuffers::GetRoot<proto::Envelope>(bytes.data()); }
+};
+
+class RecordingTransport : public Transport {
+ public:
+  void send_frame(ConnId conn, SharedBytes framed) override { unframe(conn, *framed, false); }
+  void send_snapshot(ConnId conn, SharedBytes framed) override { unframe(conn, *framed, true); }
+  void send_datagram(const UdpEndpoint& to, std::vector<std::uint8_t> d) override {
+    datagrams.push_back({to, std::move(d)});
+  }
+  void close(ConnId conn) override { closed.push_back(conn); }
+
+  std::vector<Sent> of(ConnId conn, M type) const {
+    std::vector<Sent> out;
+    for (const Sent& s : frames) {
+      if (s.conn == conn && s.type == type) out.push_back(s);
+    }
+    return out;
+  }
+  bool was_closed(ConnId conn) const {
+    return std::find(closed.begin(), closed.end(), conn) != closed.end();
+  }
+
+  std::vector<Sent> frames;
+  std::vector<std::pair<UdpEndpoint, std::vector<std::uint8_t>>> datagrams;
+  std::vector<ConnId> closed;
+
+ private:
+  void unframe(ConnId conn, const std::vector<std::uint8_t>& framed, bool slot) {
+    net::FrameReader reader(net::kMaxMeshesFrameBytes);
+    ASSERT_TRUE(reader.feed(framed));
+    while (auto p = reader.pop()) {
+      auto env = net::open_message(*p);
+      ASSERT_TRUE(env) << env.error().message;
+      frames.push_back({conn, (*env)->message_type(), {p->begin(), p->end()}, slot});
+    }
+    EXPECT_EQ(reader.buffered(), 0u);
+  }
+};
+
+struct Fixture {
+  World world;
+  RecordingTransport transport;
+  std::unique_ptr<ServerCore> core;
+  double now = 0;
+
+  explicit Fixture(ServerConfig config = {}, std::uint16_t udp_port = 9999) {
+    auto floor_mesh = world.add_mesh("floor", *primitives::box({5, 0.25f, 5}));
+    auto wall_mesh = world.add_mesh("wall", *primitives::box({0.1f, 1.5f, 5}));
+    auto ball_mesh = world.add_mesh("ball", *primitives::ico_sphere(0.2f, 2));
+    EXPECT_TRUE(world.add_model({"floor",
+                                 *floor_mesh,
+                                 ModelKind::Stationary,
+                                 Pose::translation({0, -0.25f, 0}),
+                                 {},
+                                 Vec3(0),
+                                 Vec3(0)}));
+    EXPECT_TRUE(world.add_model({"wall",
+                                 *wall_mesh,
+                                 ModelKind::Stationary,
+                                 Pose::translation({1, 1.5f, 0}),
+                                 {},
+                                 Vec3(0),
+                                 Vec3(0)}));
+    EXPECT_TRUE(world.add_model({"ball",
+                                 *ball_mesh,
+                                 ModelKind::Dynamic,
+                                 Pose::translation({0, 2, -2}),
+                                 {},
+                                 Vec3(0),
+                                 Vec3(0)}));
+    scenes::SceneInfo scene{
+        "test", {{"a", Pose::translation({0, 1.7f, 0})}, {"b", Pose::translation({-1, 1.7f, 0})}}};
+    CoreOptions opt;
+    opt.config = config;
+    opt.udp_port = udp_port;
+    auto c = ServerCore::create(world, scene, opt, transport);
+    EXPECT_TRUE(c) << (c ? "" : c.error().message);
+    core = std::move(*c);
+  }
+
+  void connect(ConnId conn) {
+    NetEvent e;
+    e.kind = NetEvent::Kind::Connected;
+    e.conn = conn;
+    core->handle(std::move(e), now);
+  }
+  void frame(ConnId conn, std::vector<std::uint8_t> bytes) {
+    NetEvent e;
+    e.kind = NetEvent::Kind::Frame;
+    e.conn = conn;
+    e.bytes = std::move(bytes);
+    core->handle(std::move(e), now);
+  }
+  void datagram(const UdpEndpoint& from, std::vector<std::uint8_t> bytes) {
+    NetEvent e;
+    e.kind = NetEvent::Kind::Datagram;
+    e.from = from;
+    e.bytes = std::move(bytes);
+    core->handle(std::move(e), now);
+  }
+  void tick() {
+    now += 1.0 / 60;
+    core->tick(now);
+  }
+  // Connected + Hello; returns the Welcome.
+  const proto::Welcome* join(ConnId conn, const std::string& name = "tester") {
+    connect(conn);
+    net::HelloInfo h;
+    h.client_name = name;
+    frame(conn, net::build_hello(h));
+    auto w = transport.of(conn, M::Welcome);
+    if (w.size() != 1) return nullptr;
+    welcomes.push_back(w[0]);
+    return welcomes.back().env()->message_as_Welcome();
+  }
+  std::vector<Sent> welcomes;
+
+  proto::ErrorCode last_error(ConnId conn) const {
+    auto errors = transport.of(conn, M::Error);
+    return errors.empty() ? proto::ErrorCode::None
+                          : errors.back().env()->message_as_Error()->code();
+  }
+};
+
+net::SessionKey key_of(const proto::Welcome* w) {
+  return *net::SessionKey::from_bytes({w->session_key()->data(), w->session_key()->size()});
+}
+
+TEST(ServerCore, HelloGivesWelcomeCatalogueAndMeshes) {
+  Fixture f;
+  const proto::Welcome* w = f.join(1);
+  ASSERT_NE(w, nullptr);
+  EXPECT_EQ(w->protocol_version(), net::kProtocolVersion);
+  EXPECT_NE(w->client_id(), 0u);
+  EXPECT_EQ(w->udp_port(), 9999);
+  EXPECT_EQ(w->session_key()->size(), 32u);
+  EXPECT_EQ(w->tick_rate(), 60);
+  EXPECT_TRUE(net::check_welcome(*w));
+  EXPECT_EQ(f.core->client_count(), 1u);
+  // The avatar is in the world: three kinematic models at the first spawn point.
+  const auto head = f.world.info(ModelId::unpack(w->avatar_head()));
+  ASSERT_TRUE(head);
+  EXPECT_EQ(head->kind, ModelKind::Kinematic);
+  EXPECT_FLOAT_EQ(head->pose.p.y, 1.7f);
+  EXPECT_TRUE(f.world.valid(ModelId::unpack(w->avatar_right_hand())));
+
+  f.tick();
+  auto cat = f.transport.of(1, M::Catalogue);
+  ASSERT_EQ(cat.size(), 1u);
+  const auto* entries = cat[0].env()->message_as_Catalogue()->entries();
+  ASSERT_NE(entries, nullptr);
+  EXPECT_EQ(entries->size(), f.world.model_count());
+  std::vector<std::uint64_t> hashes;
+  bool saw_head = false;
+  for (const auto* e : *entries) {
+    if (e->model_id() == w->avatar_head()) saw_head = true;
+    if (std::find(hashes.begin(), hashes.end(), e->mesh_hash()) == hashes.end()) {
+      hashes.push_back(e->mesh_hash());
+    }
+    EXPECT_NE(e->mesh_hash(), 0u);
+  }
+  EXPECT_TRUE(saw_head);
+  EXPECT_EQ(hashes.size(), 5u);  // floor, wall, ball, avatar head, avatar hand
+
+  f.frame(1, net::build_mesh_request(hashes));
+  f.tick();  // meshes go out with the tick, paced by the client's backlog
+  auto meshes = f.transport.of(1, M::Meshes);
+  ASSERT_EQ(meshes.size(), hashes.size());
+  for (const Sent& s : meshes) {
+    const auto* m = s.env()->message_as_Meshes()->meshes()->Get(0);
+    EXPECT_NE(std::find(hashes.begin(), hashes.end(), m->hash()), hashes.end());
+    EXPECT_GT(m->indices()->size(), 0u);
+  }
+  // Asking again sends nothing more (each mesh goes once per session).
+  f.frame(1, net::build_mesh_request(hashes));
+  f.tick();
+  EXPECT_EQ(f.transport.of(1, M::Meshes).size(), hashes.size());
+  // An unknown hash is answered with a non-fatal error.
+  const std::uint64_t unknown = 12345;
+  f.frame(1, net::build_mesh_request({&unknown, 1}));
+  EXPECT_EQ(f.last_error(1), proto::ErrorCode::Rejected);
+  EXPECT_FALSE(f.transport.was_closed(1));
+}
+
+TEST(ServerCore, SecondClientGetsTheFirstsAvatarAndTheFirstLearnsOfTheSecond) {
+  Fixture f;
+  const proto::Welcome* a = f.join(1, "a");
+  f.tick();
+  const proto::Welcome* b = f.join(2, "b");
+  ASSERT_TRUE(a && b);
+  f.tick();
+  // b's full catalogue holds a's head; a gets a delta with b's three models.
+  auto cat_b = f.transport.of(2, M::Catalogue);
+  ASSERT_EQ(cat_b.size(), 1u);
+  bool a_in_b = false;
+  for (const auto* e : *cat_b[0].env()->message_as_Catalogue()->entries()) {
+    a_in_b |= e->model_id() == a->avatar_head();
+  }
+  EXPECT_TRUE(a_in_b);
+  auto cat_a = f.transport.of(1, M::Catalogue);
+  ASSERT_EQ(cat_a.size(), 2u);
+  EXPECT_EQ(cat_a[1].env()->message_as_Catalogue()->entries()->size(), 3u);
+  // b leaves: a is told which models were removed.
+  f.frame(2, net::build_bye("done"));
+  EXPECT_TRUE(f.transport.was_closed(2));
+  f.tick();
+  cat_a = f.transport.of(1, M::Catalogue);
+  ASSERT_EQ(cat_a.size(), 3u);
+  const auto* removed = cat_a[2].env()->message_as_Catalogue()->removed();
+  ASSERT_NE(removed, nullptr);
+  EXPECT_EQ(removed->size(), 3u);
+  EXPECT_FALSE(f.world.valid(ModelId::unpack(b->avatar_head())));
+  EXPECT_EQ(f.core->client_count(), 1u);
+}
+
+TEST(ServerCore, WrongVersionMalformedAndMisplacedMessagesAreFatal) {
+  Fixture f;
+  f.connect(1);
+  net::HelloInfo h;
+  h.protocol_version = 7;
+  f.frame(1, net::build_hello(h));
+  EXPECT_EQ(f.last_error(1), proto::ErrorCode::BadVersion);
+  EXPECT_TRUE(f.transport.was_closed(1));
+  EXPECT_TRUE(f.transport.of(1, M::Error)[0].env()->message_as_Error()->fatal());
+
+  f.connect(2);
+  f.frame(2, net::build_ping({.client_time_us = 5}));
+  EXPECT_EQ(f.last_error(2), proto::ErrorCode::Malformed);
+  EXPECT_TRUE(f.transport.was_closed(2));
+
+  f.connect(3);
+  std::mt19937 rng(7);
+  std::vector<std::uint8_t> junk(200);
+  for (auto& b : junk) b = static_cast<std::uint8_t>(rng());
+  f.frame(3, junk);
+  EXPECT_EQ(f.last_error(3), proto::ErrorCode::Malformed);
+
+  ASSERT_TRUE(f.join(4));
+  f.frame(4, net::build_pong({.client_time_us = 1, .server_time_us = 2, .server_tick = 3}));
+  EXPECT_EQ(f.last_error(4), proto::ErrorCode::Malformed);  // a server message
+  EXPECT_TRUE(f.transport.was_closed(4));
+  EXPECT_EQ(f.core->session_count(), 0u);
+  EXPECT_EQ(f.core->client_count(), 0u);
+  EXPECT_EQ(f.core->counters().dropped, 4u);
+}
+
+TEST(ServerCore, ServerFullRefusesTheExtraClient) {
+  ServerConfig c;
+  c.max_clients = 1;
+  Fixture f(c);
+  ASSERT_TRUE(f.join(1));
+  EXPECT_EQ(f.join(2), nullptr);
+  EXPECT_EQ(f.last_error(2), proto::ErrorCode::ServerFull);
+  EXPECT_TRUE(f.transport.was_closed(2));
+  EXPECT_FALSE(f.transport.was_closed(1));
+}
+
+TEST(ServerCore, DatagramsAreAuthenticatedBeforeTheyAreRead) {
+  Fixture f;
+  const proto::Welcome* w = f.join(1);
+  ASSERT_NE(w, nullptr);
+  const auto key = key_of(w);
+  UdpEndpoint from;
+  from.port = 4242;
+  f.tick();
+  EXPECT_TRUE(f.transport.datagrams.empty());  // no endpoint known yet
+
+  // Garbage, a stranger's id, the right id with the wrong key, a truncated seal.
+  f.datagram(from, {1, 2, 3});
+  const auto stranger = net::seal(net::SessionKey::random(), net::Direction::ClientToServer,
+                                  w->client_id() + 1, 0, net::build_ping({}));
+  f.datagram(from, *stranger);
+  const auto forged = net::seal(net::SessionKey::random(), net::Direction::ClientToServer,
+                                w->client_id(), 0, net::build_ping({}));
+  f.datagram(from, *forged);
+  auto good = *net::seal(key, net::Direction::ClientToServer, w->client_id(), 0,
+                         net::build_ping({.client_time_us = 77}));
+  f.datagram(from, {good.begin(), good.end() - 5});
+  const auto& c = f.core->counters();
+  EXPECT_EQ(c.datagrams_unroutable, 1u);
+  EXPECT_EQ(c.datagrams_unknown_client, 1u);
+  EXPECT_GE(c.datagram_faults[std::size_t(net::DatagramFault::BadTag)], 2u);
+  EXPECT_TRUE(f.transport.datagrams.empty());
+  EXPECT_FALSE(f.transport.was_closed(1));
+
+  // The real one is answered over UDP, to where it came from; its replay is dropped.
+  f.datagram(from, good);
+  ASSERT_EQ(f.transport.datagrams.size(), 1u);
+  EXPECT_EQ(f.transport.datagrams[0].first, from);
+  auto pong = net::open(key, net::Direction::ServerToClient, f.transport.datagrams[0].second);
+  ASSERT_TRUE(pong);
+  auto env = net::open_message(pong->payload);
+  ASSERT_TRUE(env);
+  ASSERT_EQ((*env)->message_type(), M::Pong);
+  EXPECT_EQ((*env)->message_as_Pong()->client_time_us(), 77u);
+  f.datagram(from, good);
+  EXPECT_EQ(c.datagram_faults[std::size_t(net::DatagramFault::Replayed)], 1u);
+  EXPECT_EQ(f.transport.datagrams.size(), 1u);
+
+  // Now the endpoint is known: snapshots flow, and decode.
+  f.tick();
+  ASSERT_GT(f.transport.datagrams.size(), 1u);
+  net::SnapshotReceiver receiver({.codec = *net::codec_from_welcome(*w)});
+  for (std::size_t i = 1; i < f.transport.datagrams.size(); ++i) {
+    auto d = net::open(key, net::Direction::ServerToClient, f.transport.datagrams[i].second);
+    ASSERT_TRUE(d);
+    EXPECT_NE(receiver.apply_envelope(d->payload), net::PartStatus::Malformed);
+  }
+  ASSERT_TRUE(receiver.latest_complete_tick());
+  const auto ball = f.world.find("ball");
+  ASSERT_TRUE(receiver.pose(ball->slot()));
+  EXPECT_NEAR(receiver.pose(ball->slot())->p.y, f.world.info(*ball)->pose.p.y, 1e-3f);
+}
+
+TEST(ServerCore, AMoveThroughAWallIsCorrected) {
+  Fixture f;
+  const proto::Welcome* w = f.join(1);
+  ASSERT_NE(w, nullptr);
+  for (int i = 0; i < 18; ++i) f.tick();  // 0.3 s: time enough for 1.5 m at 5 m/s
+  const AvatarPoses spawn = spawn_poses(net::from_proto(*w->spawn()));
+  auto input = [&](std::uint32_t seq, const Vec3& d) {
+    net::InputInfo in;
+    in.sequence = seq;
+    in.head = spawn.head;
+    in.left_hand = spawn.left;
+    in.right_hand = spawn.right;
+    in.head.p += d;
+    in.left_hand.p += d;
+    in.right_hand.p += d;
+    return net::build_input(in);
+  };
+  f.frame(1, input(1, {1.5f, 0, 0}));
+  f.tick();
+  auto corrections = f.transport.of(1, M::Correction);
+  ASSERT_EQ(corrections.size(), 1u);
+  const auto* c = corrections[0].env()->message_as_Correction();
+  EXPECT_EQ(c->input_sequence(), 1u);
+  EXPECT_NE(c->reason()->str().find("passes through 'wall'"), std::string::npos)
+      << c->reason()->str();
+  EXPECT_NEAR(c->head()->p().x(), 0.0f, 1e-6f);
+  EXPECT_NEAR(f.world.info(ModelId::unpack(w->avatar_head()))->pose.p.x, 0.0f, 1e-5f);
+
+  // A move that stays on this side (after time enough for it) is obeyed.
+  for (int i = 0; i < 18; ++i) f.tick();
+  f.frame(1, input(2, {0.5f, 0.1f, 0}));
+  f.tick();
+  EXPECT_EQ(f.transport.of(1, M::Correction).size(), 1u);
+  EXPECT_NEAR(f.world.info(ModelId::unpack(w->avatar_head()))->pose.p.x, 0.5f, 1e-4f);
+  // A stale (reordered) input is ignored.
+  f.frame(1, input(1, {0, 0, 0}));
+  f.tick();
+  EXPECT_NEAR(f.world.info(ModelId::unpack(w->avatar_head()))->pose.p.x, 0.5f, 1e-4f);
+  EXPECT_EQ(f.core->counters().inputs_stale, 1u);
+  // A NaN pose is corrected too (not obeyed, not a crash).
+  net::InputInfo bad;
+  bad.sequence = 3;
+  bad.head.p.x = std::numeric_limits<float>::quiet_NaN();
+  f.frame(1, net::build_input(bad));
+  f.tick();
+  EXPECT_EQ(f.transport.of(1, M::Correction).size(), 2u);
+  EXPECT_FALSE(f.transport.was_closed(1));
+}
+
+TEST(ServerCore, CommandsAreJudgedAndFloodsDropped) {
+  Fixture f;
+  const proto::Welcome* w = f.join(1);
+  ASSERT_NE(w, nullptr);
+  f.tick();
+  net::CommandInfo grab;
+  grab.sequence = 1;
+  grab.kind = proto::CommandKind::Grab;
+  grab.target = f.world.find("ball")->pack();  // 2 m away: out of reach
+  f.frame(1, net::build_command(grab));
+  f.tick();
+  ASSERT_EQ(f.last_error(1), proto::ErrorCode::Rejected);
+  const auto errors = f.transport.of(1, M::Error);
+  EXPECT_FALSE(errors.back().env()->message_as_Error()->fatal());
+  EXPECT_NE(errors.back().env()->message_as_Error()->reason()->str().find("out of reach"),
+            std::string::npos);
+  EXPECT_FALSE(f.transport.was_closed(1));
+  // Hundreds of commands at once: over the 30/s budget, the client is dropped.
+  for (std::uint32_t i = 0; i < 200 && !f.transport.was_closed(1); ++i) {
+    grab.sequence = 2 + i;
+    f.frame(1, net::build_command(grab));
+  }
+  EXPECT_TRUE(f.transport.was_closed(1));
+  EXPECT_EQ(f.last_error(1), proto::ErrorCode::RateLimited);
+  EXPECT_FALSE(f.world.valid(ModelId::unpack(w->avatar_head())));
+}
+
+TEST(ServerCore, SilentClientsTimeOut) {
+  ServerConfig c;
+  c.timeout = 1.0;
+  c.hello_timeout = 0.5;
+  Fixture f(c);
+  f.connect(1);                           // never says Hello
+  ASSERT_TRUE(f.join(2));                 // says Hello, then nothing
+  for (int i = 0; i < 40; ++i) f.tick();  // 0.67 s
+  EXPECT_EQ(f.last_error(1), proto::ErrorCode::Timeout);
+  EXPECT_FALSE(f.transport.was_closed(2));
+  for (int i = 0; i < 40; ++i) f.tick();  // 1.33 s
+  EXPECT_EQ(f.last_error(2), proto::ErrorCode::Timeout);
+  EXPECT_TRUE(f.transport.was_closed(2));
+}
+
+TEST(ServerCore, ShutdownSaysByeToEveryone) {
+  Fixture f;
+  ASSERT_TRUE(f.join(1));
+  ASSERT_TRUE(f.join(2));
+  f.connect(3);
+  f.core->shutdown("maintenance");
+  for (ConnId c : {1u, 2u, 3u}) {
+    auto byes = f.transport.of(c, M::Bye);
+    ASSERT_EQ(byes.size(), 1u) << c;
+    EXPECT_EQ(byes[0].env()->message_as_Bye()->reason()->str(), "maintenance");
+    EXPECT_TRUE(f.transport.was_closed(c));
+  }
+  EXPECT_EQ(f.core->session_count(), 0u);
+}
+
+TEST(ServerCore, TcpOnlyClientsGetSnapshotsInTheirSlot) {
+  ServerConfig c;
+  c.tcp_only = true;
+  Fixture f(c, 0);
+  const proto::Welcome* w = f.join(1);
+  ASSERT_NE(w, nullptr);
+  EXPECT_EQ(w->udp_port(), 0);
+  f.tick();
+  f.tick();
+  std::size_t slot = 0;
+  for (const Sent& s : f.transport.frames) slot += s.snapshot_slot && s.type == M::Snapshot;
+  EXPECT_GE(slot, 2u);
+  EXPECT_TRUE(f.transport.datagrams.empty());
+}
+
+TEST(ServerCore, MeshHashIsContentOnly) {
+  const Mesh a = *primitives::box({1, 2, 3});
+  const Mesh b = *primitives::box({1, 2, 3});
+  const Mesh c = *primitives::box({1, 2, 3.001f});
+  EXPECT_EQ(mesh_hash(a), mesh_hash(b));
+  EXPECT_NE(mesh_hash(a), mesh_hash(c));
+}
+
+}  // namespace
+
+namespace {
+
+TEST(ServerCore, LateTicksCatchUpWithoutSpiralling) {
+  using vw::server::plan_tick;
+  const double period = 1.0 / 60;
+  auto on_time = plan_tick(0.0, period, 4);
+  EXPECT_EQ(on_time.due, 1u);
+  EXPECT_EQ(on_time.run, 1u);
+  EXPECT_FALSE(on_time.late());
+  auto slightly = plan_tick(0.5 * period, period, 4);  // jitter within the period: not late
+  EXPECT_FALSE(slightly.late());
+  auto two = plan_tick(1.5 * period, period, 4);
+  EXPECT_TRUE(two.late());
+  EXPECT_EQ(two.run, 2u);
+  EXPECT_EQ(two.dropped, 0u);
+  auto stalled = plan_tick(10.0, period, 4);  // ten seconds stopped: four steps, the rest dropped
+  EXPECT_EQ(stalled.run, 4u);
+  EXPECT_EQ(stalled.due, 601u);
+  EXPECT_EQ(stalled.dropped, 597u);
+}
+
+}  // namespace
