@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# The main job on a built tree: the world on its embedded default world.
-# Until the world server (vwserver) exists, this steps the default world offline for 10 s of
-# simulated time and prints its summary; extra arguments go to `vwsim run`.
+# The main job on a built tree: the world server on its embedded default world, on loopback
+# (TCP and UDP port 7777). Extra arguments go to vwserver (see `vwserver --help`), e.g.
+# --world FILE, --bind-all, --tick-rate 90. Stop it with Ctrl-C (SIGINT) or SIGTERM.
 set -euo pipefail
 build=${1:-build/release}
 shift || true
-exec "$build/sim/vwsim" run --ticks 600 "$@"
+exec "$build/server/vwserver" "$@"

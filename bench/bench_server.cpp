@@ -1,0 +1,111 @@
+// Server CPU per tick against clients and bodies: the whole tick of ServerCore (inputs applied,
+// World::step, snapshots encoded for every client) with no sockets, clients fed as NetEvents.
+//   ./build/release/bench/vw_bench --benchmark_filter='ServerTick'
+// Clients run in TCP-only mode here (snapshots as frames; no AEAD per datagram), each sending
+// one Input per tick that also acknowledges the previous tick, so deltas have baselines.
+#include <cmath>
+#include <memory>
+#include <vector>
+
+#include <benchmark/benchmark.h>
+#include <spdlog/spdlog.h>
+
+#include "vw/protocol/frames.hpp"
+#include "vw/server/core.hpp"
+#include "vw/world/scenes.hpp"
+
+namespace {
+
+using namespace vw;
+using namespace vw::server;
+
+class CountingTransport : public Transport {
+ public:
+  void send_frame(ConnId, SharedBytes framed) override { bytes += framed->size(); }
+  void send_snapshot(ConnId, SharedBytes framed) override { bytes += framed->size(); }
+  void send_datagram(const UdpEndpoint&, std::vector<std::uint8_t> d) override {
+    bytes += d.size();
+  }
+  void close(ConnId) override { ++closed; }
+  std::size_t bytes = 0, closed = 0;
+};
+
+void BM_ServerTick(benchmark::State& state) {
+  spdlog::set_level(spdlog::level::warn);  // 800 "joined" lines would drown the figures
+  const int clients = static_cast<int>(state.range(0));
+  const int bodies = static_cast<int>(state.range(1));
+  World world;
+  auto scene = scenes::build_pile(world, bodies, 11);
+  if (!scene) {
+    state.SkipWithError(scene.error().message.c_str());
+    return;
+  }
+  CountingTransport transport;
+  CoreOptions opt;
+  opt.config.tcp_only = true;
+  opt.config.max_clients = clients + 1;
+  opt.config.timeout = 3600;
+  auto created = ServerCore::create(world, *scene, opt, transport);
+  if (!created) {
+    state.SkipWithError(created.error().message.c_str());
+    return;
+  }
+  ServerCore& core = **created;
+  double now = 0;
+  const double dt = 1.0 / 60;
+  for (int c = 1; c <= clients; ++c) {
+    NetEvent e;
+    e.kind = NetEvent::Kind::Connected;
+    e.conn = static_cast<ConnId>(c);
+    core.handle(std::move(e), now);
+    net::HelloInfo h;
+    h.client_name = "bot";
+    h.tcp_only = true;
+    NetEvent f;
+    f.kind = NetEvent::Kind::Frame;
+    f.conn = static_cast<ConnId>(c);
+    f.bytes = net::build_hello(h);
+    core.handle(std::move(f), now);
+  }
+  // One second of falling bodies before timing, as in the step benchmark.
+  for (int i = 0; i < 60; ++i) core.tick(now += dt);
+  std::uint32_t sequence = 0;
+  transport.bytes = 0;
+  for (auto _ : state) {
+    ++sequence;
+    for (int c = 1; c <= clients; ++c) {
+      net::InputInfo in;
+      in.sequence = sequence;
+      const float a = 0.01f * static_cast<float>(sequence) + static_cast<float>(c);
+      const Vec3 spawn = scene->spawns[static_cast<std::size_t>(c) % scene->spawns.size()].pose.p;
+      in.head = Pose::translation(spawn + Vec3(0.1f * std::sin(a), 0, 0.1f * std::cos(a)));
+      in.left_hand = Pose::translation(in.head.p + Vec3(-0.2f, -0.4f, -0.2f));
+      in.right_hand = Pose::translation(in.head.p + Vec3(0.2f, -0.4f, -0.2f));
+      in.ack_tick = static_cast<std::uint32_t>(world.tick());
+      NetEvent f;
+      f.kind = NetEvent::Kind::Frame;
+      f.conn = static_cast<ConnId>(c);
+      f.bytes = net::build_input(in);
+      core.handle(std::move(f), now);
+    }
+    core.tick(now += dt);
+  }
+  const double ticks = static_cast<double>(state.iterations());
+  state.counters["clients"] = static_cast<double>(core.client_count());
+  state.counters["kbit_s_per_client"] =
+      static_cast<double>(transport.bytes) * 8 * 60 / 1000 / ticks / std::max(1, clients);
+  state.counters["dropped"] = static_cast<double>(transport.closed);
+}
+
+}  // namespace
+
+BENCHMARK(BM_ServerTick)
+    ->Args({50, 1000})
+    ->Args({100, 1000})
+    ->Args({200, 1000})
+    ->Args({400, 1000})
+    ->Args({800, 1000})
+    ->Args({100, 100})
+    ->Args({100, 5000})
+    ->Iterations(120)
+    ->Unit(benchmark::kMillisecond);
