@@ -10,6 +10,7 @@ target_compile_definitions(vw_tests PRIVATE
   VW_TEST_DATA="${CMAKE_CURRENT_SOURCE_DIR}/data"
   VWSIM_PATH="$<TARGET_FILE:vwsim>"
   VWCLIENT_PATH="$<TARGET_FILE:vwclient>"
-  VWSERVER_PATH="$<TARGET_FILE:vwserver>")
-add_dependencies(vw_tests vwsim vwclient vwserver)
+  VWSERVER_PATH="$<TARGET_FILE:vwserver>"
+  VWBOTS_PATH="$<TARGET_FILE:vwbots>")
+add_dependencies(vw_tests vwsim vwclient vwserver vwbots)
 gtest_discover_tests(vw_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)

@@ -120,6 +120,10 @@ TEST(ProtocolFrames, OversizeAndEmptyHeadersAreStickyErrors) {
   FrameReader after(kMaxClientFrameBytes);
   EXPECT_FALSE(after.feed(stream));
   EXPECT_TRUE(after.failed());
+  auto first = after.pop();
+  ASSERT_TRUE(first);
+  EXPECT_TRUE(open_message(*first));
+  EXPECT_FALSE(after.pop());
 
   EXPECT_FALSE(frame(Bytes{}));
   EXPECT_FALSE(frame(Bytes(kMaxFrameBytes + 1, 0)));

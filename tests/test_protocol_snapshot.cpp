@@ -43,7 +43,9 @@ TickState quantised_state(const PoseCodecConfig& cfg, const std::vector<EntityPo
   return s;
 }
 
-TEST(ProtocolSnapshot, LossyLinkReconstructsEveryCompleteTickExactly) {
+// sealed: through seal/open and replay windows (which drop the link's duplicates); raw: the
+// envelopes themselves, so the receiver meets duplicates too.
+void run_lossy_link(bool sealed) {
   const PoseCodecConfig cfg = default_codec();
   SnapshotSender sender({.codec = cfg});
   SnapshotReceiver receiver({.codec = cfg});
@@ -77,18 +79,26 @@ TEST(ProtocolSnapshot, LossyLinkReconstructsEveryCompleteTickExactly) {
       if (sender.last_stats().baseline_tick != 0) ++delta_ticks;
       ASSERT_EQ(*sender.state(tick), truth[tick]);  // no budget: the client gets everything
       for (const auto& p : *parts) {
+        if (!sealed) {
+          down.send(p, now);
+          continue;
+        }
         auto d = seal(key, Direction::ServerToClient, 9, down_seq++, p);
         ASSERT_TRUE(d);
         down.send(std::move(*d), now);
       }
     }
     for (auto& d : down.receive(now)) {
-      auto o = open(key, Direction::ServerToClient, d, &client_window);
-      if (!o) {
-        ASSERT_EQ(o.error().fault, DatagramFault::Replayed);  // the simulator's duplicates
-        continue;
+      Bytes payload = d;
+      if (sealed) {
+        auto o = open(key, Direction::ServerToClient, d, &client_window);
+        if (!o) {
+          ASSERT_EQ(o.error().fault, DatagramFault::Replayed);  // the simulator's duplicates
+          continue;
+        }
+        payload = std::move(o->payload);
       }
-      auto env = open_message(o->payload);
+      auto env = open_message(payload);
       ASSERT_TRUE(env) << env.error().message;
       const auto status = receiver.apply(*(*env)->message_as_Snapshot());
       ASSERT_NE(status, PartStatus::Malformed) << receiver.last_error();
@@ -131,6 +141,17 @@ TEST(ProtocolSnapshot, LossyLinkReconstructsEveryCompleteTickExactly) {
   for (std::uint32_t e = 0; e < 700; ++e) {
     ASSERT_TRUE(receiver.pose(e).has_value());
   }
+  if (!sealed) {
+    EXPECT_GT(st.duplicate, 10u);
+  }
+}
+
+TEST(ProtocolSnapshot, LossyLinkReconstructsEveryCompleteTickExactly) {
+  run_lossy_link(true);
+}
+
+TEST(ProtocolSnapshot, LossyLinkWithDuplicatesReachingTheReceiver) {
+  run_lossy_link(false);
 }
 
 TEST(ProtocolSnapshot, StillSceneCostsOnlyTheHeader) {
@@ -267,15 +288,19 @@ TEST(ProtocolSnapshot, BudgetDefersBodiesWithoutBreakingBaselines) {
   }
   EXPECT_EQ(total_sent, 500u);
   EXPECT_EQ(*receiver.state(tick), quantised_state(cfg, poses));
-  // Bytes: the parts together stay within the limit.
+  // Bytes: the parts together stay within the limit, whatever it is.
   const auto moved = scene(500, 500, 7);
-  auto parts = sender.encode(++tick, 0, moved, kMaxDatagramPayload, {.max_bytes = 600});
-  ASSERT_TRUE(parts);
-  EXPECT_LE(sender.last_stats().bytes, 600u);
-  EXPECT_GT(sender.last_stats().sent, 10u);
-  EXPECT_GT(sender.last_stats().deferred, 0u);
-  for (const auto& p : *parts) receiver.apply_envelope(p);
-  EXPECT_EQ(*receiver.state(tick), *sender.state(tick));
+  for (std::size_t limit : {200u, 600u, 1500u, 2500u, 4000u}) {
+    auto parts = sender.encode(++tick, 0, moved, kMaxDatagramPayload, {.max_bytes = limit});
+    ASSERT_TRUE(parts);
+    EXPECT_LE(sender.last_stats().bytes, limit);
+    EXPECT_GT(sender.last_stats().bytes, limit / 2);
+    EXPECT_GT(sender.last_stats().deferred, 0u);
+    for (const auto& p : *parts) receiver.apply_envelope(p);
+    ASSERT_EQ(receiver.latest_complete_tick(), tick);
+    EXPECT_EQ(*receiver.state(tick), *sender.state(tick));
+    // Not acknowledged: the next limit re-sends against the same baseline.
+  }
   // A zero budget still sends the header (the client can Ack and keep time).
   auto none = sender.encode(++tick, 0, moved, kMaxDatagramPayload, {.max_bodies = 0});
   ASSERT_TRUE(none);

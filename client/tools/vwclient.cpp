@@ -1,5 +1,9 @@
 // vwclient: a thin client's command line. `matrices` prints the viewing chain a client builds
 // for its own display and eyes: T_eye, T_can, T_vp, T_left, T_right and the full chains.
+// `connect` joins a server and prints a status line about once a second (or poses as JSON
+// lines); `render` joins, waits, and writes the world as its eye sees it to a PNG.
+#include <chrono>
+#include <cstdio>
 #include <iostream>
 #include <memory>
 #include <string>
@@ -7,6 +11,8 @@
 #include <CLI/CLI.hpp>
 
 #include "cli_util.hpp"
+#include "vw/client/connection.hpp"
+#include "vw/client/render.hpp"
 #include "vw/geometry/viewing.hpp"
 
 namespace {
@@ -101,6 +107,145 @@ int run_matrices(const MatricesArgs& a) {
   return 0;
 }
 
+// ---- connect / render ----
+
+struct NetArgs {
+  std::string server = "127.0.0.1:7777", name = "vwclient", out, eye, target, trace;
+  bool tcp_only = false, dump = false, stereo = false;
+  double duration = 0, at = 1.0;
+  int width = 640, height = 360;
+};
+
+int net_fail(const std::string& cmd, const std::string& m) {
+  return vw::cli::error_exit("vwclient", cmd + ": " + m);
+}
+
+std::string pose_json(const vw::Pose& p) {
+  char buf[256];
+  std::snprintf(buf, sizeof buf, "[%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g]", double(p.q.a),
+                double(p.q.b), double(p.q.c), double(p.q.d), double(p.p.x), double(p.p.y),
+                double(p.p.z));
+  return buf;
+}
+
+int run_connect(const NetArgs& a) {
+  const std::string cmd = "connect";
+  auto addr = vw::client::ServerAddress::parse(a.server);
+  if (!addr) return net_fail(cmd, addr.error().message);
+  if (!(a.duration >= 0 && a.duration <= 86400)) {
+    return net_fail(cmd, "--duration must be in [0, 86400] seconds (0: until the server closes)");
+  }
+  std::shared_ptr<vw::client::PoseSource> source;
+  if (!a.trace.empty()) {
+    auto t = vw::client::TraceMotion::load(a.trace);
+    if (!t) return net_fail(cmd, "--trace: " + t.error().message);
+    source = *t;
+  }
+  vw::client::ClientOptions o;
+  o.name = a.name;
+  o.tcp_only = a.tcp_only;
+  auto c = vw::client::Connection::connect(*addr, o);
+  if (!c) return net_fail(cmd, c.error().message);
+  auto& s = (*c)->session();
+  if (source) s.set_pose_source(source);
+  (void)s.take_events();  // the initial catalogue's model_added: summarised below
+  std::fprintf(stderr, "vwclient: joined %s as client %llu (%s), %zu models\n", addr->str().c_str(),
+               static_cast<unsigned long long>(s.client_id()),
+               s.tcp_only() ? "TCP only" : "UDP snapshots", s.models().size());
+  using Clock = std::chrono::steady_clock;
+  const auto t0 = Clock::now();
+  const auto end = a.duration > 0 ? t0 + std::chrono::microseconds(std::int64_t(a.duration * 1e6))
+                                  : Clock::time_point::max();
+  auto last = t0;
+  auto prev = s.stats();
+  while (Clock::now() < end && !s.closed()) {
+    (*c)->poll(std::chrono::milliseconds(a.dump ? 50 : 100));
+    const auto now = Clock::now();
+    const std::int64_t now_us = vw::client::Connection::now_us();
+    for (const auto& e : s.take_events()) {
+      if (e.kind != vw::client::EventKind::Disconnected) {
+        std::fprintf(stderr, "vwclient: %s %llu %s\n", vw::client::event_name(e.kind),
+                     static_cast<unsigned long long>(e.model_id), e.reason.c_str());
+      }
+    }
+    if (a.dump) {
+      const auto st = s.server_time(now_us);
+      for (const auto& mp : s.poses_at(now_us)) {
+        std::printf("{\"t_us\":%lld,\"model_id\":%llu,\"name\":\"%s\",\"pose\":%s}\n",
+                    static_cast<long long>(st), static_cast<unsigned long long>(mp.model_id),
+                    s.models().at(mp.model_id).name.c_str(), pose_json(mp.pose).c_str());
+      }
+    }
+    const double dt = std::chrono::duration<double>(now - last).count();
+    if (dt >= 1.0) {
+      const auto& st = s.stats();
+      const double snaps = double(st.ticks_completed - prev.ticks_completed) / dt;
+      const double down = double(st.bytes_down - prev.bytes_down) * 8 / 1000 / dt;
+      const double up = double(st.bytes_up - prev.bytes_up) * 8 / 1000 / dt;
+      std::fprintf(a.dump ? stderr : stdout,
+                   "status: rtt %.2f ms, %.1f snapshots/s, %.1f kbit/s down, %.1f kbit/s up, "
+                   "interp delay %.1f ms, %zu/%zu models in view, tick %u\n",
+                   s.rtt().rtt_us() / 1000, snaps, down, up,
+                   double(s.interpolation_delay_us()) / 1000, s.models_in_view(now_us),
+                   s.models().size(), s.latest_tick().value_or(0));
+      std::fflush(stdout);
+      prev = st;
+      last = now;
+    }
+  }
+  if (s.closed()) {
+    return net_fail(cmd, "disconnected: " + s.close_reason());
+  }
+  (*c)->close("vwclient done");
+  return 0;
+}
+
+int run_render(const NetArgs& a) {
+  const std::string cmd = "render";
+  auto addr = vw::client::ServerAddress::parse(a.server);
+  if (!addr) return net_fail(cmd, addr.error().message);
+  if (a.out.empty()) return net_fail(cmd, "--out FILE.png is required");
+  if (a.width <= 0 || a.height <= 0 || a.width > 8192 || a.height > 8192) {
+    return net_fail(cmd, "--width and --height must be in 1..8192 pixels");
+  }
+  if (!(a.at >= 0 && a.at <= 3600)) return net_fail(cmd, "--at must be in [0, 3600] seconds");
+  if (a.eye.empty() != a.target.empty())
+    return net_fail(cmd, "give both --eye and --target, or neither");
+  std::optional<vw::Pose> look;
+  if (!a.eye.empty()) {
+    auto e = vw::cli::parse_list("--eye", a.eye, 3);
+    if (!e) return net_fail(cmd, e.error().message);
+    auto t = vw::cli::parse_list("--target", a.target, 3);
+    if (!t) return net_fail(cmd, t.error().message);
+    auto p = vw::look_at_pose({(*e)[0], (*e)[1], (*e)[2]}, {(*t)[0], (*t)[1], (*t)[2]}, {0, 1, 0});
+    if (!p) return net_fail(cmd, "--eye/--target: " + p.error().message);
+    look = *p;
+  }
+  vw::client::ClientOptions o;
+  o.name = a.name;
+  o.tcp_only = a.tcp_only;
+  o.display.width = a.width;
+  o.display.height = a.height;
+  auto c = vw::client::Connection::connect(*addr, o);
+  if (!c) return net_fail(cmd, c.error().message);
+  auto& s = (*c)->session();
+  if (look) s.set_head(*look);
+  (*c)->poll(std::chrono::milliseconds(static_cast<std::int64_t>(a.at * 1000)));
+  if (s.closed()) return net_fail(cmd, "disconnected: " + s.close_reason());
+  auto viewer = s.viewer();
+  if (!viewer) return net_fail(cmd, viewer.error().message);
+  const auto drawables = s.drawables(vw::client::Connection::now_us());
+  vw::client::RenderOptions ro;
+  ro.stereo = a.stereo;
+  vw::client::RenderStats rs;
+  const auto img = vw::client::render(drawables, *viewer, ro, &rs);
+  if (auto w = vw::client::write_png(a.out, img); !w) return net_fail(cmd, w.error().message);
+  std::fprintf(stderr, "vwclient: wrote %s (%dx%d, %zu models, %zu triangles, %zu pixels drawn)\n",
+               a.out.c_str(), img.width, img.height, drawables.size(), rs.triangles, rs.pixels);
+  (*c)->close("vwclient done");
+  return 0;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -123,6 +268,30 @@ int main(int argc, char** argv) {
   cmd->add_option("--ipd", m->ipd, "Interpupillary distance in metres (default 0.064)");
   cmd->add_option("--convention", m->convention, "book (default), opengl or vulkan");
   cmd->callback([m, &status] { status = run_matrices(*m); });
+
+  auto n = std::make_shared<NetArgs>();
+  CLI::App* conn = app.add_subcommand("connect", "Join a server and print a live status line");
+  conn->add_option("--server", n->server, "Server HOST:PORT (default 127.0.0.1:7777)");
+  conn->add_option("--name", n->name, "Client name (default vwclient)");
+  conn->add_flag("--tcp-only", n->tcp_only, "Snapshots and inputs over TCP, no UDP");
+  conn->add_option("--duration", n->duration, "Seconds to stay (default 0: until closed)");
+  conn->add_flag("--dump", n->dump, "Print every model's pose as JSON lines (status to stderr)");
+  conn->add_option("--trace", n->trace, "Head and hands from a JSON-lines trace file");
+  conn->callback([n, &status] { status = run_connect(*n); });
+
+  auto r = std::make_shared<NetArgs>();
+  CLI::App* ren = app.add_subcommand("render", "Join a server and write what the eye sees");
+  ren->add_option("--server", r->server, "Server HOST:PORT (default 127.0.0.1:7777)");
+  ren->add_option("--name", r->name, "Client name (default vwclient)");
+  ren->add_flag("--tcp-only", r->tcp_only, "Snapshots over TCP, no UDP");
+  ren->add_option("--out", r->out, "PNG file to write")->required();
+  ren->add_flag("--stereo", r->stereo, "Left and right eye side by side");
+  ren->add_option("--width", r->width, "Pixels per eye (default 640)");
+  ren->add_option("--height", r->height, "Pixels (default 360)");
+  ren->add_option("--at", r->at, "Seconds to wait after joining (default 1)");
+  ren->add_option("--eye", r->eye, "Eye position X,Y,Z (default: the spawn)");
+  ren->add_option("--target", r->target, "Point looked at X,Y,Z (with --eye)");
+  ren->callback([r, &status] { status = run_render(*r); });
 
   try {
     app.parse(argc, argv);

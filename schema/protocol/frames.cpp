@@ -68,11 +68,15 @@ Result<void> FrameReader::feed(std::span<const std::uint8_t> bytes) {
   }
   buffer_.insert(buffer_.end(), bytes.begin(), bytes.end());
   // Every header now in the buffer is checked at once: a bad one fails the stream as soon as
-  // its 4 bytes arrive, and no more than one announced (bounded) frame is ever awaited.
+  // its 4 bytes arrive (the complete frames before it can still be popped), and no more than
+  // one announced, bounded frame is ever awaited.
   std::size_t at = 0;
   while (buffer_.size() - at >= kFrameHeaderBytes) {
     const std::uint32_t len = get_u32_le(buffer_.data() + at);
-    if (auto ok = check_header(len); !ok) return ok;
+    if (auto ok = check_header(len); !ok) {
+      good_end_ = at;
+      return ok;
+    }
     if (buffer_.size() - at - kFrameHeaderBytes < len) break;
     at += kFrameHeaderBytes + len;
   }
@@ -80,10 +84,10 @@ Result<void> FrameReader::feed(std::span<const std::uint8_t> bytes) {
 }
 
 std::optional<std::span<const std::uint8_t>> FrameReader::pop() {
-  if (failed_ || buffered() < kFrameHeaderBytes) return std::nullopt;
+  const std::size_t end = failed_ ? good_end_ : buffer_.size();
+  if (read_ >= end || end - read_ < kFrameHeaderBytes) return std::nullopt;
   const std::uint32_t len = get_u32_le(buffer_.data() + read_);
-  if (len == 0 || len > max_frame_bytes_) return std::nullopt;  // feed() reported it
-  if (buffered() - kFrameHeaderBytes < len) return std::nullopt;
+  if (end - read_ - kFrameHeaderBytes < len) return std::nullopt;
   const std::span<const std::uint8_t> payload(buffer_.data() + read_ + kFrameHeaderBytes, len);
   read_ += kFrameHeaderBytes + len;
   return payload;

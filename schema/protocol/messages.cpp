@@ -312,6 +312,10 @@ Result<void> check_catalogue(const proto::Catalogue& m) {
       const auto* e = es->Get(i);
       const std::string what = "Catalogue.entries[" + std::to_string(i) + "]";
       if (e->model_id() == 0) return fail(what + ".model_id is 0 (the null id)");
+      if (e->entity() >= kMaxEntities) {
+        return fail(what + ".entity " + std::to_string(e->entity()) + " is past the limit of " +
+                    std::to_string(kMaxEntities));
+      }
       if (!in_enum(e->kind())) return fail(what + ".kind is not a ModelKind");
       if (auto r = check_string(e->name(), what + ".name", 256); !r) return r;
       if (auto r = check_pose_ptr(e->pose(), what + ".pose"); !r) return r;

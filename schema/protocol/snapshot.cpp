@@ -207,15 +207,18 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
   const std::size_t part_data_bits = (max_part_bytes - part_overhead) * 8;
   std::size_t selected = std::min(changes.size(), limits.max_bodies);
   if (limits.max_bytes != std::numeric_limits<std::size_t>::max()) {
+    // Bound the bytes before packing: a part wastes at most one record's worth of space, so
+    // parts <= bits / (capacity - largest record) rounded up.
     BitWriter scratch;
+    const std::size_t largest_record = 41 + 224;  // the longest index code + an exact pose
+    const std::size_t usable = part_data_bits - std::min(part_data_bits / 2, largest_record);
     std::size_t bits = 0;
     std::size_t n = 0;
     for (; n < selected; ++n) {
       const std::size_t b =
           record_bits_bound(cfg_.codec, changes[n].entity, base, changes[n].q, scratch);
-      const std::size_t parts = (bits + b + part_data_bits - 1) / part_data_bits;
-      if ((bits + b + 7) / 8 + std::max<std::size_t>(parts, 1) * part_overhead > limits.max_bytes)
-        break;
+      const std::size_t parts = std::max<std::size_t>(1, (bits + b + usable - 1) / usable);
+      if ((bits + b + 7) / 8 + parts * (part_overhead + 1) > limits.max_bytes) break;
       bits += b;
     }
     selected = n;

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstring>
 #include <deque>
+#include <numeric>
 #include <random>
 #include <unordered_set>
 
@@ -133,7 +134,6 @@ struct ServerCore::Session {
   std::unordered_set<std::uint64_t> meshes_sent;
   std::deque<std::size_t> meshes_pending;  // indices into meshes_, sent as the backlog allows
   std::shared_ptr<const std::atomic<std::size_t>> backlog;
-  std::vector<net::EntityPose> order;  // scratch for snapshot priority
 };
 
 ServerCore::ServerCore(World& world, scenes::SceneInfo scene, const CoreOptions& options,
@@ -697,17 +697,40 @@ void ServerCore::send_snapshots(double now) {
   }
   net::SnapshotLimits limits;
   limits.max_bytes = opt_.snapshot_bytes_per_tick;
+  // Quantising is the same for every client of one codec: once per tick, not once per client.
+  std::vector<net::EntityCode> quantised, quantised_exact;
+  bool have_quantised = false, have_exact = false;
+  // An entity's delta costs at most this many bytes; under it the budget cannot bind, and the
+  // per-client priority sort is skipped.
+  constexpr std::size_t kMaxBytesPerEntity = 24;
+  const bool budget_binds = poses.size() * kMaxBytesPerEntity > limits.max_bytes;
+  std::vector<std::uint32_t> by_distance;
+  std::vector<net::EntityCode> ordered;
   for (auto& [conn, sp] : sessions_) {
     Session& s = *sp;
     if (s.state != Session::State::Active || (!s.tcp_only && !s.udp)) continue;
-    // Nearest first: what is over the budget this tick goes out in a later one.
-    const Vec3 eye = s.accepted.head.p;
-    s.order = poses;
-    std::sort(s.order.begin(), s.order.end(), [&eye](const auto& a, const auto& b) {
-      const Vec3 da = a.pose.p - eye, db = b.pose.p - eye;
-      return glm::dot(da, da) < glm::dot(db, db);
-    });
-    auto parts = s.sender->encode(tick, micros(now), s.order,
+    const bool exact = s.sender->config().codec.exact;
+    std::vector<net::EntityCode>& codes = exact ? quantised_exact : quantised;
+    bool& have = exact ? have_exact : have_quantised;
+    if (!have) {
+      codes = net::quantise_all(s.sender->config().codec, poses);
+      have = true;
+    }
+    std::span<const net::EntityCode> view = codes;
+    if (budget_binds) {
+      // Nearest first: what is over the budget this tick goes out in a later one.
+      const Vec3 eye = s.accepted.head.p;
+      by_distance.resize(poses.size());
+      std::iota(by_distance.begin(), by_distance.end(), 0u);
+      std::sort(by_distance.begin(), by_distance.end(), [&](std::uint32_t a, std::uint32_t b) {
+        const Vec3 da = poses[a].pose.p - eye, db = poses[b].pose.p - eye;
+        return glm::dot(da, da) < glm::dot(db, db);
+      });
+      ordered.clear();
+      for (std::uint32_t i : by_distance) ordered.push_back(codes[i]);
+      view = ordered;
+    }
+    auto parts = s.sender->encode(tick, micros(now), view,
                                   s.tcp_only ? kTcpSnapshotPart : net::kMaxDatagramPayload, limits);
     if (!parts) {
       ++counters_.snapshots_failed;

@@ -52,13 +52,14 @@ inline constexpr int kVerifierMaxDepth = 16;
 inline constexpr int kVerifierMaxTables = 1 << 17;
 
 // Rate limits a server enforces (docs/PROTOCOL.md, "Limits"); RateLimiter in connection.hpp.
-inline constexpr std::uint32_t kMaxInputHz = 120;    // Input messages per second
-inline constexpr std::uint32_t kMaxCommandHz = 30;   // Command messages per second
-inline constexpr std::uint32_t kMaxPingHz = 10;      // Ping messages per second
-inline constexpr std::size_t kMaxNameBytes = 64;     // Hello.client_name
-inline constexpr std::size_t kMaxTokenBytes = 1024;  // Hello.auth_token
-inline constexpr std::size_t kMaxReasonBytes = 256;  // Error.reason, Bye.reason
-inline constexpr std::size_t kSessionKeyBytes = 32;  // Welcome.session_key
+inline constexpr std::uint32_t kMaxInputHz = 120;        // Input messages per second
+inline constexpr std::uint32_t kMaxCommandHz = 30;       // Command messages per second
+inline constexpr std::uint32_t kMaxPingHz = 10;          // Ping messages per second
+inline constexpr std::size_t kMaxNameBytes = 64;         // Hello.client_name
+inline constexpr std::size_t kMaxTokenBytes = 1024;      // Hello.auth_token
+inline constexpr std::size_t kMaxReasonBytes = 256;      // Error.reason, Bye.reason
+inline constexpr std::size_t kSessionKeyBytes = 32;      // Welcome.session_key
+inline constexpr std::uint32_t kMaxEntities = 1u << 20;  // CatalogueEntry.entity, snapshots
 
 // ---- Framing ----------------------------------------------------------------------------------
 
@@ -72,7 +73,8 @@ Result<void> append_frame(std::vector<std::uint8_t>& out, std::span<const std::u
 
 // Incremental reader of a TCP byte stream. It holds at most one partial frame plus the bytes of
 // the last feed(); a header announcing an empty or oversize frame is a sticky error (the stream
-// cannot be resynchronised: close the connection).
+// cannot be resynchronised: close the connection). Complete frames before the bad header can
+// still be popped.
 class FrameReader {
  public:
   explicit FrameReader(std::size_t max_frame_bytes = kMaxFrameBytes);
@@ -90,6 +92,7 @@ class FrameReader {
   Result<void> check_header(std::uint32_t len);
   std::vector<std::uint8_t> buffer_{};
   std::size_t read_ = 0;
+  std::size_t good_end_ = 0;  // after a failure: where the bad header starts
   std::size_t max_frame_bytes_;
   bool failed_ = false;
   std::string error_{};

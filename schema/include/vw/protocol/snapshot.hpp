@@ -31,6 +31,7 @@
 #include "vw/geometry/pose.hpp"
 #include "vw/geometry/types.hpp"
 #include "vw/protocol/datagram.hpp"
+#include "vw/protocol/frames.hpp"
 #include "vw/protocol/pose_codec.hpp"
 #include "vw/schema/vw_generated.h"
 
@@ -72,7 +73,7 @@ struct SnapshotLimits {
 struct SenderConfig {
   PoseCodecConfig codec{};
   std::uint32_t history_ticks = 64;  // baselines older than tick - history_ticks: full snapshot
-  std::uint32_t max_entities = 1u << 20;
+  std::uint32_t max_entities = kMaxEntities;
 };
 
 struct EncodeStats {
@@ -151,7 +152,7 @@ struct ReceiverConfig {
   PoseCodecConfig codec{};
   std::uint32_t history_ticks = 128;  // complete ticks kept as baselines (>= the server's)
   std::uint32_t max_pending_ticks = 8;
-  std::uint32_t max_entities = 1u << 20;
+  std::uint32_t max_entities = kMaxEntities;
 };
 
 class SnapshotReceiver {

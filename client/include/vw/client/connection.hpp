@@ -1,0 +1,107 @@
+#pragma once
+// The thin transport around a ClientSession (session.hpp): one TCP socket and one UDP socket on
+// Asio, nothing else. Asio stays in connection.cpp; this header is plain C++.
+//
+//   // one client, its own I/O, blocking calls with bounded waits
+//   auto c = vw::client::Connection::connect({"127.0.0.1", 7777}, {.name = "alice"});
+//   if (!c) die(c.error().message);        // "cannot connect to ...: Connection refused", or
+//                                          // "server error BadVersion: ...", or a timeout
+//   (*c)->poll(100ms);                     // runs I/O and timers for 100 ms
+//   auto poses = (*c)->session().poses_at(vw::client::Connection::now_us());
+//
+//   // many clients on one shared context (bots): everything runs in the context's handlers
+//   vw::client::IoContext io;
+//   vw::client::Connection bot(io, addr, options, cache);
+//   bot.set_on_tick([](vw::client::Connection& c, std::int64_t now) { ... });
+//   bot.start();
+//   io.run_for(20s);
+
+#include <chrono>
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+
+#include "vw/client/session.hpp"
+#include "vw/geometry/types.hpp"
+
+namespace vw::client {
+
+struct ServerAddress {
+  std::string host = "127.0.0.1";
+  std::uint16_t port = 7777;
+  // "HOST:PORT" or "HOST" (port 7777); the error names `flag`.
+  static Result<ServerAddress> parse(const std::string& text, const std::string& flag = "--server");
+  std::string str() const { return host + ":" + std::to_string(port); }
+};
+
+// One asio::io_context, run by whoever owns it (one thread).
+class IoContext {
+ public:
+  IoContext();
+  ~IoContext();
+  IoContext(const IoContext&) = delete;
+  IoContext& operator=(const IoContext&) = delete;
+  // Runs handlers for at most `d` (returns earlier only when stop() is called).
+  void run_for(std::chrono::milliseconds d);
+  void poll();  // ready handlers only
+  void stop();
+
+  struct Impl;
+  Impl& impl() { return *impl_; }
+
+ private:
+  std::unique_ptr<Impl> impl_;
+};
+
+class Connection {
+ public:
+  // A connection with its own context: connects, completes the handshake and the mesh download,
+  // and returns once Streaming, or the reason it could not (within options.handshake_timeout_us).
+  static Result<std::unique_ptr<Connection>> connect(const ServerAddress& server,
+                                                     ClientOptions options,
+                                                     std::shared_ptr<MeshCache> cache = nullptr);
+
+  // On a shared context; nothing happens until start().
+  Connection(IoContext& io, ServerAddress server, ClientOptions options,
+             std::shared_ptr<MeshCache> cache = nullptr);
+  ~Connection();  // closes without Bye if still open
+  Connection(const Connection&) = delete;
+  Connection& operator=(const Connection&) = delete;
+
+  void start();
+  // Runs the context this connection was made with for `d` (own or shared).
+  void poll(std::chrono::milliseconds d);
+  template <class Pred>
+  bool poll_until(Pred pred, std::chrono::milliseconds timeout) {
+    const auto deadline = std::chrono::steady_clock::now() + timeout;
+    while (!pred()) {
+      if (std::chrono::steady_clock::now() >= deadline) return false;
+      poll(std::chrono::milliseconds(5));
+    }
+    return true;
+  }
+  // Bye, flushes it (at most 500 ms of handlers later), closes both sockets.
+  void close(const std::string& reason = "client closing");
+  bool closed() const;  // the session ended and the sockets are closed
+
+  ClientSession& session();
+  const ClientSession& session() const;
+  const ServerAddress& server() const { return server_; }
+  // Called on the context's thread at the session's input rate, before inputs are sent: bots
+  // update their pose source or send commands here.
+  void set_on_tick(std::function<void(Connection&, std::int64_t now_us)> fn);
+
+  // The local steady clock in microseconds: the time every session call is given.
+  static std::int64_t now_us();
+
+  struct Impl;
+
+ private:
+  std::unique_ptr<IoContext> own_io_;  // destroyed after impl_
+  IoContext* io_ = nullptr;
+  ServerAddress server_;
+  std::shared_ptr<Impl> impl_;
+};
+
+}  // namespace vw::client

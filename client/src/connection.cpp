@@ -1,0 +1,335 @@
+// The only Asio in the client: sockets and timers around the pure ClientSession. Every handler
+// runs on the thread that runs the context; each holds the Impl alive (shared_from_this), so a
+// Connection may be destroyed while operations are still pending.
+#include "vw/client/connection.hpp"
+
+#include <array>
+#include <charconv>
+#include <deque>
+
+#include <asio.hpp>
+
+namespace vw::client {
+
+using namespace std::chrono_literals;
+
+Result<ServerAddress> ServerAddress::parse(const std::string& text, const std::string& flag) {
+  ServerAddress a;
+  const auto colon = text.rfind(':');
+  a.host = colon == std::string::npos ? text : text.substr(0, colon);
+  if (a.host.empty()) return fail(flag + ": expected HOST:PORT, got '" + text + "'");
+  if (colon != std::string::npos) {
+    const std::string p = text.substr(colon + 1);
+    unsigned v = 0;
+    auto [ptr, ec] = std::from_chars(p.data(), p.data() + p.size(), v);
+    if (ec != std::errc{} || ptr != p.data() + p.size() || v == 0 || v > 65535) {
+      return fail(flag + ": the port must be a number in 1..65535, got '" + p + "'");
+    }
+    a.port = static_cast<std::uint16_t>(v);
+  }
+  return a;
+}
+
+struct IoContext::Impl {
+  asio::io_context io{1};
+};
+
+IoContext::IoContext() : impl_(std::make_unique<Impl>()) {}
+IoContext::~IoContext() = default;
+void IoContext::run_for(std::chrono::milliseconds d) {
+  impl_->io.restart();
+  impl_->io.run_for(d);
+}
+void IoContext::poll() {
+  impl_->io.restart();
+  impl_->io.poll();
+}
+void IoContext::stop() {
+  impl_->io.stop();
+}
+
+std::int64_t Connection::now_us() {
+  return std::chrono::duration_cast<std::chrono::microseconds>(
+             std::chrono::steady_clock::now().time_since_epoch())
+      .count();
+}
+
+struct Connection::Impl : std::enable_shared_from_this<Connection::Impl> {
+  Impl(asio::io_context& io, ServerAddress server, ClientOptions options,
+       std::shared_ptr<MeshCache> cache)
+      : tcp(io),
+        udp(io),
+        timer(io),
+        server_(std::move(server)),
+        session(std::move(options), std::move(cache)) {}
+
+  asio::ip::tcp::socket tcp;
+  asio::ip::udp::socket udp;
+  asio::steady_timer timer;
+  ServerAddress server_;
+  ClientSession session;
+  std::function<void(Connection&, std::int64_t)> on_tick;
+  Connection* owner = nullptr;
+
+  asio::ip::address address{};
+  std::vector<std::uint8_t> tcp_buf = std::vector<std::uint8_t>(16 * 1024);
+  std::array<std::uint8_t, 1500> udp_buf{};
+  std::deque<std::vector<std::uint8_t>> write_queue;
+  std::size_t queued_bytes = 0;
+  bool writing = false, tcp_up = false, udp_up = false, sockets_closed = false;
+  std::int64_t close_deadline_us = 0;  // while closing: give up flushing after this
+
+  static constexpr std::size_t kMaxQueuedBytes = 4u << 20;
+
+  void start() {
+    asio::error_code ec;
+    address = asio::ip::make_address(server_.host, ec);
+    if (ec) {
+      asio::ip::tcp::resolver resolver(tcp.get_executor());
+      auto results = resolver.resolve(server_.host, std::to_string(server_.port), ec);
+      if (ec || results.empty()) {
+        return fail_transport("cannot resolve " + server_.host + ": " + ec.message());
+      }
+      address = results.begin()->endpoint().address();
+    }
+    auto self = shared_from_this();
+    tcp.async_connect({address, server_.port}, [self](asio::error_code e) { self->connected(e); });
+    arm_timer(session.options().handshake_timeout_us);
+  }
+
+  void connected(asio::error_code ec) {
+    if (sockets_closed) return;
+    if (ec) {
+      return fail_transport("cannot connect to " + server_.str() + ": " + ec.message());
+    }
+    tcp_up = true;
+    asio::error_code ignored;
+    tcp.set_option(asio::ip::tcp::no_delay(true), ignored);
+    session.on_connected(Connection::now_us());
+    flush();
+    read_tcp();
+    arm_timer(0);
+  }
+
+  void arm_timer(std::int64_t delay_us) {
+    if (sockets_closed) return;
+    if (delay_us <= 0) {
+      delay_us = static_cast<std::int64_t>(1e6 / session.options().input_rate_hz);
+      if (session.state() != SessionState::Streaming)
+        delay_us = std::min<std::int64_t>(delay_us, 5000);
+    }
+    timer.expires_after(std::chrono::microseconds(delay_us));
+    auto self = shared_from_this();
+    timer.async_wait([self](asio::error_code ec) {
+      if (ec || self->sockets_closed) return;
+      self->tick();
+    });
+  }
+
+  void tick() {
+    const std::int64_t now = Connection::now_us();
+    if (!tcp_up) {
+      return fail_transport("cannot connect to " + server_.str() + ": timed out after " +
+                            std::to_string(session.options().handshake_timeout_us / 1000) + " ms");
+    }
+    if (close_deadline_us != 0) {
+      if (!writing || now >= close_deadline_us) return close_sockets();
+      return arm_timer(2000);
+    }
+    if (on_tick && session.streaming() && owner) on_tick(*owner, now);
+    session.advance(now);
+    flush();
+    if (session.closed()) return begin_close(now);
+    arm_timer(0);
+  }
+
+  void read_tcp() {
+    auto self = shared_from_this();
+    tcp.async_read_some(asio::buffer(tcp_buf), [self](asio::error_code ec, std::size_t n) {
+      if (self->sockets_closed) return;
+      const std::int64_t now = Connection::now_us();
+      if (ec) {
+        self->session.on_transport_closed(
+            ec == asio::error::eof
+                ? "connection closed by the server"
+                : "connection to " + self->server_.str() + " lost: " + ec.message(),
+            now);
+        return self->close_sockets();
+      }
+      self->session.on_tcp_bytes(std::span<const std::uint8_t>(self->tcp_buf.data(), n), now);
+      self->open_udp();
+      self->flush();
+      if (self->session.closed()) return self->begin_close(now);
+      self->read_tcp();
+    });
+  }
+
+  void open_udp() {
+    if (udp_up || session.udp_port() == 0) return;
+    asio::error_code ec;
+    udp.open(address.is_v6() ? asio::ip::udp::v6() : asio::ip::udp::v4(), ec);
+    if (!ec) udp.connect({address, session.udp_port()}, ec);
+    if (!ec) udp.non_blocking(true, ec);
+    if (ec)
+      return fail_transport("UDP to " + server_.host + ":" + std::to_string(session.udp_port()) +
+                            ": " + ec.message());
+    udp_up = true;
+    read_udp();
+  }
+
+  void read_udp() {
+    auto self = shared_from_this();
+    udp.async_receive(asio::buffer(udp_buf), [self](asio::error_code ec, std::size_t n) {
+      if (self->sockets_closed || ec == asio::error::operation_aborted) return;
+      const std::int64_t now = Connection::now_us();
+      if (!ec) {
+        self->session.on_datagram(std::span<const std::uint8_t>(self->udp_buf.data(), n), now);
+        self->flush();
+      }
+      // Connection refused on a connected UDP socket (ICMP): keep listening, TCP decides.
+      self->read_udp();
+    });
+  }
+
+  void flush() {
+    if (sockets_closed || !tcp_up) return;
+    auto bytes = session.take_tcp_bytes();
+    if (!bytes.empty()) {
+      queued_bytes += bytes.size();
+      write_queue.push_back(std::move(bytes));
+      if (queued_bytes > kMaxQueuedBytes) {
+        session.on_transport_closed("send queue to the server over 4 MiB: server not reading",
+                                    Connection::now_us());
+        return close_sockets();
+      }
+      write_next();
+    }
+    if (udp_up) {
+      for (auto& d : session.take_datagrams()) {
+        asio::error_code ec;
+        udp.send(asio::buffer(d), 0, ec);  // would_block or ICMP errors: a lost datagram
+      }
+    } else {
+      (void)session.take_datagrams();  // none before Welcome gave the port
+    }
+  }
+
+  void write_next() {
+    if (writing || write_queue.empty() || sockets_closed) return;
+    writing = true;
+    auto self = shared_from_this();
+    asio::async_write(tcp, asio::buffer(write_queue.front()),
+                      [self](asio::error_code ec, std::size_t) {
+                        self->writing = false;
+                        if (self->sockets_closed) return;
+                        self->queued_bytes -= self->write_queue.front().size();
+                        self->write_queue.pop_front();
+                        if (ec) {
+                          self->session.on_transport_closed(
+                              "connection to " + self->server_.str() + " lost: " + ec.message(),
+                              Connection::now_us());
+                          return self->close_sockets();
+                        }
+                        if (self->write_queue.empty() && self->close_deadline_us != 0) {
+                          return self->close_sockets();
+                        }
+                        self->write_next();
+                      });
+  }
+
+  void fail_transport(const std::string& reason) {
+    session.on_transport_closed(reason, Connection::now_us());
+    close_sockets();
+  }
+
+  // The session is closed: flush what it queued (a Bye), then close.
+  void begin_close(std::int64_t now) {
+    if (sockets_closed) return;
+    if (!writing && write_queue.empty()) return close_sockets();
+    if (close_deadline_us == 0) close_deadline_us = now + 500'000;
+    arm_timer(2000);
+  }
+
+  void close_sockets() {
+    if (sockets_closed) return;
+    sockets_closed = true;
+    asio::error_code ec;
+    timer.cancel();
+    tcp.shutdown(asio::ip::tcp::socket::shutdown_both, ec);
+    tcp.close(ec);
+    udp.close(ec);
+    write_queue.clear();
+    queued_bytes = 0;
+  }
+};
+
+Connection::Connection(IoContext& io, ServerAddress server, ClientOptions options,
+                       std::shared_ptr<MeshCache> cache)
+    : io_(&io),
+      server_(server),
+      impl_(std::make_shared<Impl>(io.impl().io, std::move(server), std::move(options),
+                                   std::move(cache))) {
+  impl_->owner = this;
+}
+
+Connection::~Connection() {
+  impl_->owner = nullptr;
+  asio::post(impl_->tcp.get_executor(), [impl = impl_] { impl->close_sockets(); });
+  if (own_io_) {
+    impl_->close_sockets();
+    own_io_->poll();  // the aborted handlers run and release their references
+  }
+}
+
+void Connection::start() {
+  auto impl = impl_;
+  asio::post(impl_->tcp.get_executor(), [impl] { impl->start(); });
+}
+
+void Connection::poll(std::chrono::milliseconds d) {
+  io_->run_for(d);
+}
+
+void Connection::close(const std::string& reason) {
+  impl_->session.close(reason, now_us());
+  impl_->flush();
+  impl_->begin_close(now_us());
+  if (own_io_) {
+    const auto deadline = std::chrono::steady_clock::now() + 600ms;
+    while (!impl_->sockets_closed && std::chrono::steady_clock::now() < deadline) poll(5ms);
+    impl_->close_sockets();
+  }
+}
+
+bool Connection::closed() const {
+  return impl_->sockets_closed && impl_->session.closed();
+}
+ClientSession& Connection::session() {
+  return impl_->session;
+}
+const ClientSession& Connection::session() const {
+  return impl_->session;
+}
+void Connection::set_on_tick(std::function<void(Connection&, std::int64_t)> fn) {
+  impl_->on_tick = std::move(fn);
+}
+
+Result<std::unique_ptr<Connection>> Connection::connect(const ServerAddress& server,
+                                                        ClientOptions options,
+                                                        std::shared_ptr<MeshCache> cache) {
+  auto io = std::make_unique<IoContext>();
+  const auto timeout = std::chrono::microseconds(options.handshake_timeout_us) + 500ms;
+  auto c = std::make_unique<Connection>(*io, server, std::move(options), std::move(cache));
+  c->own_io_ = std::move(io);
+  c->start();
+  c->poll_until([&] { return c->session().streaming() || c->session().closed(); },
+                std::chrono::duration_cast<std::chrono::milliseconds>(timeout));
+  if (!c->session().streaming()) {
+    std::string why = c->session().closed() ? c->session().close_reason()
+                                            : "no answer from " + server.str() + " in time";
+    return fail(why);
+  }
+  return c;
+}
+
+}  // namespace vw::client

@@ -1,0 +1,76 @@
+#!/usr/bin/env bash
+# Load test on loopback: starts vwserver from a build directory, runs vwbots against it, prints
+# the bots' report and the server's stats lines, stops the server with SIGTERM and checks it
+# exits 0. Builds nothing. Exit status: the bots' (non-zero when a threshold is broken), or 1
+# when the server failed to start or to stop cleanly.
+#
+#   bash scripts/load-test.sh build/bots                 # 100 bots, 20 s, 60 Hz
+#   BOTS=300 DURATION=30 bash scripts/load-test.sh build/bots
+set -euo pipefail
+
+BUILD=${1:?usage: load-test.sh BUILD_DIR}
+BOTS=${BOTS:-100}
+DURATION=${DURATION:-20}
+RATE=${RATE:-60}
+MAX_P99_MS=${MAX_P99_MS:-250}
+TCP_PORT=${TCP_PORT:-27777}
+UDP_PORT=${UDP_PORT:-27778}
+SERVER_BIN="$BUILD/server/vwserver"
+BOTS_BIN="$BUILD/client/vwbots"
+for b in "$SERVER_BIN" "$BOTS_BIN"; do
+  [[ -x "$b" ]] || { echo "load-test: $b not found: build the vwserver and vwbots targets" >&2; exit 1; }
+done
+
+WORK=$(mktemp -d /tmp/vw-load-test.XXXXXX)
+SERVER_LOG="$WORK/server.log"
+REPORT="$WORK/report.json"
+SERVER_PID=""
+cleanup() {
+  if [[ -n "$SERVER_PID" ]] && kill -0 "$SERVER_PID" 2>/dev/null; then
+    kill -TERM "$SERVER_PID" 2>/dev/null || true
+    for _ in $(seq 50); do kill -0 "$SERVER_PID" 2>/dev/null || break; sleep 0.1; done
+    kill -KILL "$SERVER_PID" 2>/dev/null || true
+  fi
+}
+trap cleanup EXIT INT TERM
+
+"$SERVER_BIN" --tcp-port "$TCP_PORT" --udp-port "$UDP_PORT" --max-clients $((BOTS + 16)) \
+  --stats-interval 5 --timeout 10 >"$SERVER_LOG" 2>&1 &
+SERVER_PID=$!
+
+# Wait (at most 20 s) for "vwserver: ... TCP 127.0.0.1:PORT".
+for _ in $(seq 200); do
+  grep -q "TCP 127.0.0.1:$TCP_PORT" "$SERVER_LOG" 2>/dev/null && break
+  kill -0 "$SERVER_PID" 2>/dev/null || { echo "load-test: vwserver exited:" >&2; cat "$SERVER_LOG" >&2; exit 1; }
+  sleep 0.1
+done
+grep -q "TCP 127.0.0.1:$TCP_PORT" "$SERVER_LOG" || { echo "load-test: vwserver not listening after 20 s" >&2; cat "$SERVER_LOG" >&2; exit 1; }
+
+set +e
+timeout $((DURATION + 60)) "$BOTS_BIN" --server "127.0.0.1:$TCP_PORT" --bots "$BOTS" \
+  --duration "$DURATION" --rate "$RATE" --max-drops 0 --max-p99-ms "$MAX_P99_MS" \
+  --report "$REPORT"
+BOTS_STATUS=$?
+set -e
+
+echo "--- report (without per_bot): $REPORT"
+python3 -c 'import json,sys; r=json.load(open(sys.argv[1])); r.pop("per_bot",None); print(json.dumps(r,indent=2))' "$REPORT" 2>/dev/null || cat "$REPORT"
+echo "--- server stats lines"
+grep "stats:" "$SERVER_LOG" || true
+
+kill -TERM "$SERVER_PID"
+SERVER_STATUS=-1
+for _ in $(seq 100); do
+  if ! kill -0 "$SERVER_PID" 2>/dev/null; then break; fi
+  sleep 0.1
+done
+kill -0 "$SERVER_PID" 2>/dev/null && { echo "load-test: vwserver still running 10 s after SIGTERM: killed" >&2; kill -KILL "$SERVER_PID"; }
+if wait "$SERVER_PID"; then SERVER_STATUS=0; else SERVER_STATUS=$?; fi
+SERVER_PID=""
+echo "--- vwserver exit status $SERVER_STATUS, vwbots exit status $BOTS_STATUS"
+if [[ "$SERVER_STATUS" -ne 0 ]]; then
+  echo "load-test: vwserver did not exit 0 on SIGTERM" >&2
+  tail -20 "$SERVER_LOG" >&2
+  exit 1
+fi
+exit "$BOTS_STATUS"
