@@ -28,8 +28,10 @@ if(VW_WERROR)
   target_compile_options(vw_options INTERFACE -Werror)
 endif()
 if(VW_SANITIZE)
+  # GCC 12's sanitizer instrumentation makes -Wmaybe-uninitialized misfire inside libstdc++
+  # (<regex>, std::function); the release CI build keeps it as an error.
   target_compile_options(vw_options INTERFACE -fsanitize=${VW_SANITIZE} -fno-omit-frame-pointer
-    -fno-sanitize-recover=all)
+    -fno-sanitize-recover=all -Wno-error=maybe-uninitialized)
   target_link_options(vw_options INTERFACE -fsanitize=${VW_SANITIZE})
 endif()
 

@@ -73,4 +73,9 @@ if [[ "$SERVER_STATUS" -ne 0 ]]; then
   tail -20 "$SERVER_LOG" >&2
   exit 1
 fi
+# Every bot joined: the report must say so in so many words, whatever the thresholds said.
+if ! grep -Eq "\"joined\": $BOTS,?$" "$REPORT"; then
+  echo "load-test: not every one of the $BOTS bots joined" >&2
+  exit 1
+fi
 exit "$BOTS_STATUS"

@@ -7,8 +7,10 @@
 #include <thread>
 
 #include <gtest/gtest.h>
+
 #include <stb_image.h>
 #include <nlohmann/json.hpp>
+#include "test_server_world.hpp"
 
 #include "cli_runner.hpp"
 #include "vw/client/connection.hpp"
@@ -26,46 +28,7 @@ using namespace std::chrono_literals;
 using client::ClientOptions;
 using client::Connection;
 
-// Floor, a wall across x = 1, a ball high above the floor; spawns west of the wall.
-std::unique_ptr<server::Server> start_server(server::ServerConfig config = {}) {
-  auto world = std::make_unique<World>();
-  auto floor_mesh = world->add_mesh("floor", *primitives::box({5, 0.25f, 5}));
-  auto wall_mesh = world->add_mesh("wall", *primitives::box({0.1f, 1.5f, 5}));
-  auto ball_mesh = world->add_mesh("ball", *primitives::ico_sphere(0.2f, 2));
-  EXPECT_TRUE(world->add_model({"floor",
-                                *floor_mesh,
-                                ModelKind::Stationary,
-                                Pose::translation({0, -0.25f, 0}),
-                                {},
-                                Vec3(0),
-                                Vec3(0)}));
-  EXPECT_TRUE(world->add_model({"wall",
-                                *wall_mesh,
-                                ModelKind::Stationary,
-                                Pose::translation({1, 1.5f, 0}),
-                                {},
-                                Vec3(0),
-                                Vec3(0)}));
-  EXPECT_TRUE(world->add_model({"ball",
-                                *ball_mesh,
-                                ModelKind::Dynamic,
-                                Pose::translation({0, 6, -2}),
-                                {},
-                                Vec3(0),
-                                Vec3(0)}));
-  scenes::SceneInfo scene{
-      "client", {{"a", Pose::translation({0, 1.7f, 0})}, {"b", Pose::translation({-1, 1.7f, 0})}}};
-  config.tcp_port = 0;
-  config.udp_port = 0;
-  config.stats_interval = 0;
-  config.log_level = "warn";
-  spdlog::set_level(spdlog::level::warn);
-  auto s = server::Server::create(config, std::move(world), scene, {.handle_signals = false});
-  EXPECT_TRUE(s) << (s ? "" : s.error().message);
-  if (!s) return nullptr;
-  (*s)->start();
-  return std::move(*s);
-}
+using vwtest::start_server;
 
 client::ServerAddress addr(const server::Server& s) {
   return {"127.0.0.1", s.tcp_port()};

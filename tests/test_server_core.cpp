@@ -7,6 +7,8 @@
 
 #include <gtest/gtest.h>
 
+#include "test_server_world.hpp"
+
 #include "vw/geometry/primitives.hpp"
 #include "vw/protocol/datagram.hpp"
 #include "vw/protocol/frames.hpp"
@@ -72,32 +74,7 @@ struct Fixture {
   double now = 0;
 
   explicit Fixture(ServerConfig config = {}, std::uint16_t udp_port = 9999) {
-    auto floor_mesh = world.add_mesh("floor", *primitives::box({5, 0.25f, 5}));
-    auto wall_mesh = world.add_mesh("wall", *primitives::box({0.1f, 1.5f, 5}));
-    auto ball_mesh = world.add_mesh("ball", *primitives::ico_sphere(0.2f, 2));
-    EXPECT_TRUE(world.add_model({"floor",
-                                 *floor_mesh,
-                                 ModelKind::Stationary,
-                                 Pose::translation({0, -0.25f, 0}),
-                                 {},
-                                 Vec3(0),
-                                 Vec3(0)}));
-    EXPECT_TRUE(world.add_model({"wall",
-                                 *wall_mesh,
-                                 ModelKind::Stationary,
-                                 Pose::translation({1, 1.5f, 0}),
-                                 {},
-                                 Vec3(0),
-                                 Vec3(0)}));
-    EXPECT_TRUE(world.add_model({"ball",
-                                 *ball_mesh,
-                                 ModelKind::Dynamic,
-                                 Pose::translation({0, 2, -2}),
-                                 {},
-                                 Vec3(0),
-                                 Vec3(0)}));
-    scenes::SceneInfo scene{
-        "test", {{"a", Pose::translation({0, 1.7f, 0})}, {"b", Pose::translation({-1, 1.7f, 0})}}};
+    scenes::SceneInfo scene = vwtest::build_wall_and_ball(world, 2, "test");
     CoreOptions opt;
     opt.config = config;
     opt.udp_port = udp_port;

@@ -17,6 +17,8 @@
 
 #include <gtest/gtest.h>
 
+#include "test_server_world.hpp"
+
 #include "cli_runner.hpp"
 #include "server_harness.hpp"
 #include "vw/geometry/primitives.hpp"
@@ -32,46 +34,7 @@ using namespace vw;
 using namespace vwtest;
 using M = proto::Message;
 
-// Floor, a wall across x = 1, a ball high above the floor; two spawn points west of the wall.
-std::unique_ptr<server::Server> start_server(server::ServerConfig config = {}) {
-  auto world = std::make_unique<World>();
-  auto floor_mesh = world->add_mesh("floor", *primitives::box({5, 0.25f, 5}));
-  auto wall_mesh = world->add_mesh("wall", *primitives::box({0.1f, 1.5f, 5}));
-  auto ball_mesh = world->add_mesh("ball", *primitives::ico_sphere(0.2f, 2));
-  EXPECT_TRUE(world->add_model({"floor",
-                                *floor_mesh,
-                                ModelKind::Stationary,
-                                Pose::translation({0, -0.25f, 0}),
-                                {},
-                                Vec3(0),
-                                Vec3(0)}));
-  EXPECT_TRUE(world->add_model({"wall",
-                                *wall_mesh,
-                                ModelKind::Stationary,
-                                Pose::translation({1, 1.5f, 0}),
-                                {},
-                                Vec3(0),
-                                Vec3(0)}));
-  EXPECT_TRUE(world->add_model({"ball",
-                                *ball_mesh,
-                                ModelKind::Dynamic,
-                                Pose::translation({0, 6, -2}),
-                                {},
-                                Vec3(0),
-                                Vec3(0)}));
-  scenes::SceneInfo scene{
-      "e2e", {{"a", Pose::translation({0, 1.7f, 0})}, {"b", Pose::translation({-1, 1.7f, 0})}}};
-  config.tcp_port = 0;
-  config.udp_port = 0;
-  config.stats_interval = 0;
-  config.log_level = "warn";
-  spdlog::set_level(spdlog::level::warn);
-  auto s = server::Server::create(config, std::move(world), scene, {.handle_signals = false});
-  EXPECT_TRUE(s) << (s ? "" : s.error().message);
-  if (!s) return nullptr;
-  (*s)->start();
-  return std::move(*s);
-}
+using vwtest::start_server;
 
 // The poses of the spawn, moved by d.
 server::AvatarPoses moved(const Pose& spawn, const Vec3& d) {
