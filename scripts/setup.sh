@@ -27,4 +27,10 @@ fi
 cmake --preset ci
 cmake --build --preset ci -j "$jobs"
 bash scripts/check-format.sh
+
+# The load test: vwserver on the default world and 100 bots for 20 s at 60 Hz on loopback;
+# every bot must join and none may be dropped.
+bash scripts/load-test.sh build/ci
+
+# Everything, last, so that its summary closes the run.
 ctest --preset ci -j "$jobs" --timeout 600

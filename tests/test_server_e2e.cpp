@@ -290,7 +290,13 @@ TEST(ServerE2E, HostileDatagramsAreDroppedAndCounted) {
   // A joined client flooding authenticated datagrams is dropped.
   TestClient f(server->tcp_port());
   ASSERT_TRUE(f.join("udp-flooder"));
-  for (int i = 0; i < 3000; ++i) f.send_udp(net::build_ping({.client_time_us = 1}));
+  // In bursts, for at most 5 s: a loaded machine's kernel may drop part of one big burst
+  // before the server reads it, and the flood must still be seen as one.
+  const auto flood_end = std::chrono::steady_clock::now() + 5s;
+  while (!f.closed() && std::chrono::steady_clock::now() < flood_end) {
+    for (int i = 0; i < 300; ++i) f.send_udp(net::build_ping({.client_time_us = 1}));
+    f.poll_until([&] { return f.closed(); }, 20ms);
+  }
   EXPECT_TRUE(dropped_with(f, proto::ErrorCode::RateLimited));
   EXPECT_TRUE(v.still_served());
 }
