@@ -213,10 +213,6 @@ void tangents(const Vec3& n, Vec3& t1, Vec3& t2) {
   t2 = glm::cross(n, t1);
 }
 
-float bound_radius(const MeshData& m) {
-  return m.radius;
-}
-
 }  // namespace
 
 void World::Impl::dynamics_forget(std::uint32_t slot) {
@@ -315,7 +311,7 @@ struct Step {
   float reach(std::uint32_t slot) const {
     const BodyState& st = w.states[slot];
     const MeshData& m = w.meshes[w.slots[slot].mesh.slot()];
-    return (glm::length(st.v) + glm::length(st.w) * bound_radius(m)) * dt;
+    return (glm::length(st.v) + glm::length(st.w) * m.radius) * dt;
   }
 
   void kinematic_velocities() {
