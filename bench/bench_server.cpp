@@ -3,6 +3,7 @@
 //   ./build/release/bench/vw_bench --benchmark_filter='ServerTick'
 // Clients run in TCP-only mode here (snapshots as frames; no AEAD per datagram), each sending
 // one Input per tick that also acknowledges the previous tick, so deltas have baselines.
+#include <chrono>
 #include <cmath>
 #include <memory>
 #include <vector>
@@ -19,6 +20,10 @@ namespace {
 using namespace vw;
 using namespace vw::server;
 
+double seconds_now() {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
+}
+
 class CountingTransport : public Transport {
  public:
   void send_frame(ConnId, SharedBytes framed) override { bytes += framed->size(); }
@@ -34,6 +39,7 @@ void BM_ServerTick(benchmark::State& state) {
   spdlog::set_level(spdlog::level::warn);  // 800 "joined" lines would drown the figures
   const int clients = static_cast<int>(state.range(0));
   const int bodies = static_cast<int>(state.range(1));
+  const bool interest = state.range(2) != 0;
   World world;
   auto scene = scenes::build_pile(world, bodies, 11);
   if (!scene) {
@@ -45,6 +51,8 @@ void BM_ServerTick(benchmark::State& state) {
   opt.config.tcp_only = true;
   opt.config.max_clients = clients + 1;
   opt.config.timeout = 3600;
+  opt.config.interest = interest;
+  opt.clock = &seconds_now;
   auto created = ServerCore::create(world, *scene, opt, transport);
   if (!created) {
     state.SkipWithError(created.error().message.c_str());
@@ -71,6 +79,7 @@ void BM_ServerTick(benchmark::State& state) {
   for (int i = 0; i < 60; ++i) core.tick(now += dt);
   std::uint32_t sequence = 0;
   transport.bytes = 0;
+  double interest_ms = 0;
   for (auto _ : state) {
     ++sequence;
     for (int c = 1; c <= clients; ++c) {
@@ -89,23 +98,33 @@ void BM_ServerTick(benchmark::State& state) {
       core.handle(std::move(f), now);
     }
     core.tick(now += dt);
+    interest_ms += core.phases().interest;
   }
   const double ticks = static_cast<double>(state.iterations());
   state.counters["clients"] = static_cast<double>(core.client_count());
   state.counters["kbit_s_per_client"] =
       static_cast<double>(transport.bytes) * 8 * 60 / 1000 / ticks / std::max(1, clients);
   state.counters["dropped"] = static_cast<double>(transport.closed);
+  state.counters["interest_ms"] = interest_ms / ticks;
 }
 
 }  // namespace
 
 BENCHMARK(BM_ServerTick)
-    ->Args({50, 1000})
-    ->Args({100, 1000})
-    ->Args({200, 1000})
-    ->Args({400, 1000})
-    ->Args({800, 1000})
-    ->Args({100, 100})
-    ->Args({100, 5000})
+    ->ArgNames({"clients", "bodies", "interest"})
+    ->Args({50, 1000, 0})
+    ->Args({50, 1000, 1})
+    ->Args({100, 1000, 0})
+    ->Args({100, 1000, 1})
+    ->Args({200, 1000, 0})
+    ->Args({200, 1000, 1})
+    ->Args({400, 1000, 0})
+    ->Args({400, 1000, 1})
+    ->Args({800, 1000, 0})
+    ->Args({800, 1000, 1})
+    ->Args({100, 100, 0})
+    ->Args({100, 100, 1})
+    ->Args({100, 5000, 0})
+    ->Args({100, 5000, 1})
     ->Iterations(120)
     ->Unit(benchmark::kMillisecond);

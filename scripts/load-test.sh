@@ -6,6 +6,10 @@
 #
 #   bash scripts/load-test.sh build/bots                 # 100 bots, 20 s, 60 Hz
 #   BOTS=300 DURATION=30 bash scripts/load-test.sh build/bots
+#   SERVER_ARGS="--scene large" BOTS_ARGS="--min-grabs 50" bash scripts/load-test.sh build/bots
+#
+# SERVER_ARGS and BOTS_ARGS (empty by default) are appended to the vwserver and vwbots command
+# lines, split at spaces.
 set -euo pipefail
 
 BUILD=${1:?usage: load-test.sh BUILD_DIR}
@@ -15,6 +19,8 @@ RATE=${RATE:-60}
 MAX_P99_MS=${MAX_P99_MS:-250}
 TCP_PORT=${TCP_PORT:-27777}
 UDP_PORT=${UDP_PORT:-27778}
+read -r -a SERVER_EXTRA <<<"${SERVER_ARGS:-}"
+read -r -a BOTS_EXTRA <<<"${BOTS_ARGS:-}"
 SERVER_BIN="$BUILD/server/vwserver"
 BOTS_BIN="$BUILD/client/vwbots"
 for b in "$SERVER_BIN" "$BOTS_BIN"; do
@@ -35,7 +41,7 @@ cleanup() {
 trap cleanup EXIT INT TERM
 
 "$SERVER_BIN" --tcp-port "$TCP_PORT" --udp-port "$UDP_PORT" --max-clients $((BOTS + 16)) \
-  --stats-interval 5 --timeout 10 >"$SERVER_LOG" 2>&1 &
+  --stats-interval 5 --timeout 10 ${SERVER_EXTRA[@]+"${SERVER_EXTRA[@]}"} >"$SERVER_LOG" 2>&1 &
 SERVER_PID=$!
 
 # Wait (at most 20 s) for "vwserver: ... TCP 127.0.0.1:PORT".
@@ -49,7 +55,7 @@ grep -q "TCP 127.0.0.1:$TCP_PORT" "$SERVER_LOG" || { echo "load-test: vwserver n
 set +e
 timeout $((DURATION + 60)) "$BOTS_BIN" --server "127.0.0.1:$TCP_PORT" --bots "$BOTS" \
   --duration "$DURATION" --rate "$RATE" --max-drops 0 --max-p99-ms "$MAX_P99_MS" \
-  --report "$REPORT"
+  --report "$REPORT" ${BOTS_EXTRA[@]+"${BOTS_EXTRA[@]}"}
 BOTS_STATUS=$?
 set -e
 

@@ -1,11 +1,12 @@
 # vw_server: the authoritative server. Everything but src/network.cpp is pure (no Asio): the
 # sessions, authority and tick logic are tested without sockets.
 find_package(Threads REQUIRED)
+find_package(SQLite3 REQUIRED)  # persistence.cpp (CMake's FindSQLite3)
 file(GLOB VW_SERVER_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)
 add_library(vw_server STATIC ${VW_SERVER_SOURCES})
 target_include_directories(vw_server PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(vw_server PUBLIC vw_world vw_protocol spdlog::spdlog Threads::Threads
-  PRIVATE CLI11::CLI11 vw_options)
+  PRIVATE CLI11::CLI11 SQLite::SQLite3 vw_options)
 # Standalone Asio (header-only), in network.cpp only.
 target_compile_definitions(vw_server PRIVATE ASIO_STANDALONE ASIO_NO_DEPRECATED)
 

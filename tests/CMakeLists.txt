@@ -13,4 +13,6 @@ target_compile_definitions(vw_tests PRIVATE
   VWSERVER_PATH="$<TARGET_FILE:vwserver>"
   VWBOTS_PATH="$<TARGET_FILE:vwbots>")
 add_dependencies(vw_tests vwsim vwclient vwserver vwbots)
+find_package(SQLite3 REQUIRED)
+target_link_libraries(vw_tests PRIVATE SQLite::SQLite3)  # test_persistence.cpp
 gtest_discover_tests(vw_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)

@@ -113,6 +113,10 @@ const char* event_name(EventKind k) {
       return "server_error";
     case EventKind::Disconnected:
       return "disconnected";
+    case EventKind::ModelHidden:
+      return "model_hidden";
+    case EventKind::ModelShown:
+      return "model_shown";
   }
   return "?";
 }
@@ -428,6 +432,19 @@ void ClientSession::on_catalogue(const proto::Catalogue& m) {
       md.mesh_hash = e->mesh_hash();
       md.colour = colour_of(e->color());
       md.catalogue_pose = net::from_proto(*e->pose());
+      md.streamed_only = e->streamed_only();
+      if (auto b = by_entity_.find(md.entity);
+          b != by_entity_.end() && b->second != md.model_id && entity_hidden(md.entity)) {
+        hidden_[md.entity] = 0;  // the entity's previous model was hidden; this is another
+        --hidden_count_;
+      }
+      if (md.streamed_only && !received_pose(md.entity)) {
+        if (md.entity >= hidden_.size()) hidden_.resize(std::size_t{md.entity} + 1, 0);
+        if (!hidden_[md.entity]) {
+          hidden_[md.entity] = 1;
+          ++hidden_count_;
+        }
+      }
       if (md.mesh_hash != 0) {
         md.mesh = cache_->find(md.mesh_hash);
         if (md.mesh) {
@@ -519,9 +536,29 @@ void ClientSession::on_snapshot(const proto::Snapshot& m, std::int64_t now_us) {
   last_acked_ = *tick;
   send_fast(net::build_ack(*tick));
   ++stats_.acks_sent;
-  if (!opt_.interpolate) return;
   const net::TickState* st = receiver_->state(*tick);
   if (!st) return;
+  // Interest management: what the server culled is hidden until it is streamed again.
+  for (std::uint32_t e : st->removed) {
+    if (e >= hidden_.size()) hidden_.resize(std::size_t{e} + 1, 0);
+    if (e < pushed_present_.size()) pushed_present_[e] = 0;
+    buffer_.erase(e);
+    if (!hidden_[e]) {
+      hidden_[e] = 1;
+      ++hidden_count_;
+      model_event(EventKind::ModelHidden, e);
+    }
+  }
+  if (hidden_count_ > 0) {
+    for (std::uint32_t e = 0; e < st->present.size() && e < hidden_.size(); ++e) {
+      if (st->present[e] && hidden_[e]) {
+        hidden_[e] = 0;
+        --hidden_count_;
+        model_event(EventKind::ModelShown, e);
+      }
+    }
+  }
+  if (!opt_.interpolate) return;
   // The entities whose resolved pose changed since the previously pushed tick.
   if (pushed_.size() < st->present.size()) {
     pushed_.resize(st->present.size());
@@ -660,6 +697,12 @@ bool ClientSession::push(proto::Hand hand, std::uint64_t target, const Vec3& imp
   return true;
 }
 
+void ClientSession::model_event(EventKind kind, std::uint32_t entity) {
+  if (auto it = by_entity_.find(entity); it != by_entity_.end()) {
+    emit({kind, it->second, proto::ErrorCode::None, {}});
+  }
+}
+
 std::optional<std::uint64_t> ClientSession::find_model(const std::string& name) const {
   for (const auto& [id, m] : models_) {
     if (m.name == name) return id;
@@ -704,6 +747,7 @@ std::vector<ModelPose> ClientSession::poses_at(std::int64_t now_us) {
             [](const ModelPose& a, const ModelPose& b) { return a.model_id < b.model_id; });
   std::vector<ModelPose> rest;
   for (const auto& [id, m] : models_) {
+    if (entity_hidden(m.entity)) continue;
     const bool have = std::binary_search(
         out.begin(), out.end(), ModelPose{id, {}},
         [](const ModelPose& a, const ModelPose& b) { return a.model_id < b.model_id; });
@@ -715,7 +759,7 @@ std::vector<ModelPose> ClientSession::poses_at(std::int64_t now_us) {
 
 std::optional<Pose> ClientSession::pose_at(std::uint64_t model_id, std::int64_t now_us) {
   auto it = models_.find(model_id);
-  if (it == models_.end()) return std::nullopt;
+  if (it == models_.end() || entity_hidden(it->second.entity)) return std::nullopt;
   if (opt_.interpolate && buffer_.newest_tick()) {
     const std::int64_t t = buffer_.render_time(server_time(now_us));
     if (auto p = buffer_.pose_at(it->second.entity, t)) return p;

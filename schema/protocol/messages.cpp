@@ -88,7 +88,7 @@ std::vector<std::uint8_t> build_catalogue(std::uint32_t tick,
     const auto name = string_or_null(fbb, e.name);
     const proto::Pose pose = to_proto(e.pose);
     offsets.push_back(proto::CreateCatalogueEntry(fbb, e.model_id, name, e.kind, e.mesh_hash,
-                                                  e.color, &pose, e.entity));
+                                                  e.color, &pose, e.entity, e.streamed_only));
   }
   const auto vec = fbb.CreateVector(offsets);
   const auto rem = fbb.CreateVector(removed.data(), removed.size());
@@ -119,12 +119,14 @@ std::vector<std::uint8_t> build_meshes(std::span<const MeshDataInfo> meshes) {
 std::vector<std::uint8_t> build_snapshot(const SnapshotInfo& m) {
   fb::FlatBufferBuilder fbb(128 + m.data.size());
   const auto data = fbb.CreateVector(m.data.data(), m.data.size());
+  fb::Offset<fb::Vector<std::uint32_t>> removed;
+  if (!m.removed.empty()) removed = fbb.CreateVector(m.removed.data(), m.removed.size());
   return finish(fbb, proto::Message::Snapshot,
                 proto::CreateSnapshot(fbb, m.tick, m.baseline_tick, m.server_time_us, m.part,
-                                      m.part_count, m.body_count, data));
+                                      m.part_count, m.body_count, data, removed));
 }
 
-std::size_t snapshot_envelope_bytes(std::size_t data_bytes) {
+std::size_t snapshot_envelope_bytes(std::size_t data_bytes, std::size_t removed) {
   // Measured on the largest header (every field non-default); +8 covers alignment padding.
   static const std::size_t overhead = [] {
     const std::uint8_t one = 0;
@@ -137,7 +139,8 @@ std::size_t snapshot_envelope_bytes(std::size_t data_bytes) {
                                        .data = std::span<const std::uint8_t>(&one, 1)});
     return bytes.size() - 1;
   }();
-  return overhead + data_bytes + 8;
+  // A removed list adds its vector (length word + entries) and one more vtable slot and offset.
+  return overhead + data_bytes + 8 + (removed == 0 ? 0 : 4 * removed + 16);
 }
 
 std::vector<std::uint8_t> build_ack(std::uint32_t tick) {
@@ -373,6 +376,14 @@ Result<void> check_snapshot(const proto::Snapshot& m) {
                 std::to_string(m.part_count()));
   }
   const std::size_t data_bits = m.data() ? std::size_t{m.data()->size()} * 8 : 0;
+  if (const auto* removed = m.removed(); removed != nullptr && removed->size() > 0) {
+    if (m.part() != 0) return fail("Snapshot.removed is only allowed in part 0");
+    for (flatbuffers::uoffset_t i = 1; i < removed->size(); ++i) {
+      if (removed->Get(i) <= removed->Get(i - 1)) {
+        return fail("Snapshot.removed is not strictly ascending at index " + std::to_string(i));
+      }
+    }
+  }
   if (m.body_count() > data_bits) {
     return fail("Snapshot.body_count " + std::to_string(m.body_count()) + " exceeds what " +
                 std::to_string(data_bits / 8) + " data bytes can hold");

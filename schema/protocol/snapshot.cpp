@@ -23,6 +23,13 @@ void TickState::set(std::uint32_t e, const QuantisedPose& q) {
   poses[e] = q;
 }
 
+void TickState::erase(std::uint32_t e) {
+  if (e < present.size() && present[e]) {
+    present[e] = 0;
+    --count;
+  }
+}
+
 bool TickState::operator==(const TickState& o) const {
   if (count != o.count) return false;
   for (std::uint32_t e = 0; e < present.size(); ++e) {
@@ -131,6 +138,21 @@ bool SnapshotSender::acknowledge(std::uint32_t tick) {
   return true;
 }
 
+bool SnapshotSender::settled(std::uint32_t e, const QuantisedPose& q) const {
+  if (acked_ == 0 || !history_.contains(acked_)) return false;
+  for (auto it = history_.find(acked_); it != history_.end(); ++it) {
+    const TickState& st = it->second;
+    if (!st.has(e) || st.poses[e] != q) return false;
+  }
+  return true;
+}
+
+void SnapshotSender::unsettled_states(std::vector<const TickState*>& out) const {
+  out.clear();
+  if (acked_ == 0) return;
+  for (auto it = history_.find(acked_); it != history_.end(); ++it) out.push_back(&it->second);
+}
+
 void SnapshotSender::reset() {
   acked_ = 0;
   history_.clear();
@@ -163,7 +185,8 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
 
 Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
     std::uint32_t tick, std::uint64_t server_time_us, std::span<const EntityCode> current,
-    std::size_t max_part_bytes, const SnapshotLimits& limits) {
+    std::size_t max_part_bytes, const SnapshotLimits& limits,
+    std::span<const std::uint32_t> removed) {
   if (tick == 0) return fail("snapshot: tick 0 is reserved (\"no baseline\"); start at 1");
   if (tick <= last_tick_) {
     return fail("snapshot: tick " + std::to_string(tick) + " is not after the last one (" +
@@ -174,6 +197,21 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
                 " is too small; at least " + std::to_string(snapshot_envelope_bytes(64)));
   }
   if (auto ok = cfg_.codec.validate(); !ok) return std::unexpected(ok.error());
+  if (removed.size() > kMaxRemovedPerTick) {
+    return fail("snapshot: " + std::to_string(removed.size()) + " removed entities; at most " +
+                std::to_string(kMaxRemovedPerTick) + " per tick");
+  }
+  for (std::size_t i = 0; i < removed.size(); ++i) {
+    if (removed[i] >= cfg_.max_entities || (i > 0 && removed[i] <= removed[i - 1])) {
+      return fail("snapshot: removed entity " + std::to_string(removed[i]) +
+                  " is out of range or not in ascending order");
+    }
+  }
+  const std::size_t removed_bytes = removed.empty() ? 0 : 4 * removed.size() + 16;
+  if (max_part_bytes < snapshot_envelope_bytes(64, removed.size())) {
+    return fail("snapshot: max_part_bytes " + std::to_string(max_part_bytes) +
+                " is too small for " + std::to_string(removed.size()) + " removed entities");
+  }
 
   // Baseline: the acknowledged tick, if still held and inside the window.
   const TickState* base = nullptr;
@@ -198,6 +236,9 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
       return fail("snapshot: entity " + std::to_string(ep.entity) + " is listed twice");
     }
     seen[ep.entity] = 1;
+    if (std::binary_search(removed.begin(), removed.end(), ep.entity)) {
+      return fail("snapshot: entity " + std::to_string(ep.entity) + " is both sent and removed");
+    }
     const QuantisedPose& q = ep.code;
     if (base != nullptr && base->has(ep.entity) && base->poses[ep.entity] == q) continue;
     changes.push_back({ep.entity, q});
@@ -218,7 +259,9 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
       const std::size_t b =
           record_bits_bound(cfg_.codec, changes[n].entity, base, changes[n].q, scratch);
       const std::size_t parts = std::max<std::size_t>(1, (bits + b + usable - 1) / usable);
-      if ((bits + b + 7) / 8 + parts * (part_overhead + 1) > limits.max_bytes) break;
+      if ((bits + b + 7) / 8 + parts * (part_overhead + 1) + removed_bytes > limits.max_bytes) {
+        break;
+      }
       bits += b;
     }
     selected = n;
@@ -230,7 +273,13 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
   TickState next = base ? *base : TickState{};
   next.tick = tick;
   next.server_time_us = server_time_us;
-  for (std::size_t i = 0; i < selected; ++i) next.set(changes[i].entity, changes[i].q);
+  next.removed.assign(removed.begin(), removed.end());
+  for (std::uint32_t e : removed) next.erase(e);
+  last_sent_.clear();
+  for (std::size_t i = 0; i < selected; ++i) {
+    next.set(changes[i].entity, changes[i].q);
+    last_sent_.push_back(changes[i].entity);
+  }
 
   // Records into parts, each part restarting the index chain so that it decodes on its own.
   struct PartBits {
@@ -242,10 +291,12 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
   std::uint32_t bodies = 0;
   std::int64_t prev = -1;
   std::size_t data_bits = 0;
+  const std::size_t part0_data_bits = part_data_bits - std::min(part_data_bits, removed_bytes * 8);
   for (std::size_t i = 0; i < selected; ++i) {
     const std::size_t mark = w.bit_count();
     write_record(w, cfg_.codec, prev, changes[i].entity, base, changes[i].q);
-    if (w.bit_count() > part_data_bits && bodies > 0) {
+    const std::size_t capacity = parts.empty() ? part0_data_bits : part_data_bits;
+    if (w.bit_count() > capacity && bodies > 0) {
       w.truncate(mark);
       data_bits += w.bit_count();
       parts.push_back({w.take(), bodies});
@@ -271,7 +322,8 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
                                   .part = static_cast<std::uint16_t>(i),
                                   .part_count = static_cast<std::uint16_t>(parts.size()),
                                   .body_count = parts[i].bodies,
-                                  .data = parts[i].data}));
+                                  .data = parts[i].data,
+                                  .removed = i == 0 ? removed : std::span<const std::uint32_t>()}));
     bytes += out.back().size();
   }
 
@@ -283,6 +335,7 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
                        .changed = changes.size(),
                        .sent = selected,
                        .deferred = changes.size() - selected,
+                       .removed = removed.size(),
                        .parts = out.size(),
                        .bytes = bytes,
                        .data_bits = data_bits};
@@ -335,7 +388,9 @@ std::optional<std::uint32_t> SnapshotReceiver::latest_complete_tick() const {
 }
 
 std::optional<QuantisedPose> SnapshotReceiver::quantised_pose(std::uint32_t e) const {
-  if (e >= current_tick_.size() || current_tick_[e] == 0) return std::nullopt;
+  if (e >= current_tick_.size() || current_tick_[e] == 0 || !current_present_[e]) {
+    return std::nullopt;
+  }
   return current_[e];
 }
 
@@ -349,10 +404,20 @@ void SnapshotReceiver::update_current(std::uint32_t tick, std::uint32_t e, const
   if (e >= current_.size()) {
     current_.resize(std::size_t{e} + 1);
     current_tick_.resize(std::size_t{e} + 1, 0);
+    current_present_.resize(std::size_t{e} + 1, 0);
   }
   if (tick >= current_tick_[e]) {
     current_[e] = q;
     current_tick_[e] = tick;
+    current_present_[e] = 1;
+  }
+}
+
+void SnapshotReceiver::remove_current(std::uint32_t tick, std::uint32_t e) {
+  if (e >= current_.size()) return;  // never known
+  if (tick >= current_tick_[e]) {
+    current_tick_[e] = tick;
+    current_present_[e] = 0;
   }
 }
 
@@ -364,6 +429,7 @@ void SnapshotReceiver::complete(std::uint32_t tick) {
   for (std::uint32_t e = 0; e < st.present.size(); ++e) {
     if (st.present[e]) update_current(tick, e, st.poses[e]);
   }
+  for (std::uint32_t e : st.removed) remove_current(tick, e);
   // Older incomplete ticks can no longer matter; old complete ones fall out of the window.
   while (!pending_.empty() && pending_.begin()->first < tick) {
     pending_.erase(pending_.begin());
@@ -413,6 +479,15 @@ PartStatus SnapshotReceiver::apply(const proto::Snapshot& part) {
   if (auto ok = decode_part(cfg_.codec, part, base, cfg_.max_entities, records); !ok) {
     return malformed(ok.error().message);
   }
+  const auto* removed = part.removed();
+  if (removed != nullptr) {
+    for (std::uint32_t e : *removed) {
+      if (e >= cfg_.max_entities) {
+        return malformed("Snapshot.removed names entity " + std::to_string(e) +
+                         ", past the limit of " + std::to_string(cfg_.max_entities));
+      }
+    }
+  }
 
   if (it == pending_.end()) {
     if (pending_.size() >= cfg_.max_pending_ticks) {
@@ -425,6 +500,7 @@ PartStatus SnapshotReceiver::apply(const proto::Snapshot& part) {
     }
     Pending p;
     p.state = base ? *base : TickState{};
+    p.state.removed.clear();
     p.state.tick = tick;
     p.state.server_time_us = part.server_time_us();
     p.baseline_tick = part.baseline_tick();
@@ -433,6 +509,13 @@ PartStatus SnapshotReceiver::apply(const proto::Snapshot& part) {
     it = pending_.emplace(tick, std::move(p)).first;
   }
   Pending& p = it->second;
+  if (removed != nullptr) {
+    for (std::uint32_t e : *removed) {
+      p.state.erase(e);
+      p.state.removed.push_back(e);
+      remove_current(tick, e);
+    }
+  }
   for (const auto& [e, q] : records) {
     p.state.set(e, q);
     update_current(tick, e, q);

@@ -12,6 +12,11 @@ std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const c
                  "World file (JSON, docs/WORLD_FORMAT.md); default: "
                  "the embedded default world")
       ->check(CLI::ExistingFile);
+  auto* scene = app.add_option("--scene", c.scene,
+                               "Built-in world when no --world is given: default (one room) or "
+                               "large (3 x 3 rooms, 5000 bodies)")
+                    ->check(CLI::IsMember({"default", "large"}))
+                    ->capture_default_str();
   app.add_option("--tcp-port", c.tcp_port, "TCP port for sessions (0: ephemeral)")
       ->capture_default_str();
   app.add_option("--udp-port", c.udp_port, "UDP port for snapshots and inputs (0: ephemeral)")
@@ -33,6 +38,40 @@ std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const c
   app.add_option("--timeout", c.timeout, "Seconds without traffic before a client is dropped")
       ->check(CLI::Range(0.5, 3600.0))
       ->capture_default_str();
+  // Interest management.
+  app.add_flag("!--no-interest", c.interest,
+               "Send every movable model to every client (no budget, no culling)");
+  app.add_option("--bandwidth-kbps", c.bandwidth_kbps, "Per-client snapshot budget, kbit/s")
+      ->check(CLI::Range(16.0, 1.0e6))
+      ->capture_default_str();
+  app.add_option("--floor-hz", c.floor_hz,
+                 "Every relevant moving body is refreshed at least this often (0: no floor)")
+      ->check(CLI::Range(0.0, 120.0))
+      ->capture_default_str();
+  app.add_flag("--cull-bodies", c.cull_bodies,
+               "Also cull bodies no ray from the client's eye reaches (avatars always are)");
+  app.add_option("--visibility-margin", c.visibility_margin,
+                 "Metres added to a model's bounds for visibility, so it is sent before it "
+                 "comes into view")
+      ->check(CLI::Range(0.0, 10.0))
+      ->capture_default_str();
+  // Metrics and health (docs/OPERATIONS.md).
+  std::uint16_t http_port = 0;
+  app.add_option("--http-port", http_port,
+                 "HTTP port for GET /metrics (Prometheus) and GET /healthz, on the same "
+                 "address as the game ports (0: off)")
+      ->capture_default_str();
+  // Persistence.
+  auto* db = app.add_option("--db", c.db_path,
+                            "SQLite database (WAL) for the world's dynamic state: restored on "
+                            "start, checkpointed while running and on SIGTERM/SIGINT; default: "
+                            "no persistence");
+  app.add_option("--checkpoint-interval", c.checkpoint_interval,
+                 "Seconds between checkpoints to --db (> 0)")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
+  app.add_flag("--fresh", c.fresh, "Start from the world file, ignoring and overwriting --db")
+      ->needs(db);
   try {
     app.parse(argc, argv);
   } catch (const CLI::CallForHelp&) {
@@ -40,6 +79,12 @@ std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const c
   } catch (const CLI::ParseError& e) {
     return CommandLineExit{2,
                            std::string("vwserver: ") + e.what() + "\nRun with --help for usage."};
+  }
+  if (http_port != 0) c.http_port = http_port;
+  if (scene->count() > 0 && !c.world_file.empty()) {
+    return CommandLineExit{2,
+                           "vwserver: --world and --scene: give one of them (a world file or a "
+                           "built-in scene)\nRun with --help for usage."};
   }
   return c;
 }

@@ -131,6 +131,7 @@ struct ServerCore::Session {
   net::RateLimiter datagrams{kDatagramHz, kDatagramBurst};
   net::RateLimiter mesh_requests{kMeshRequestHz, kMeshRequestBurst};
   std::unique_ptr<net::SnapshotSender> sender;
+  std::unique_ptr<ClientInterest> interest;
   std::unordered_set<std::uint64_t> meshes_sent;
   std::deque<std::size_t> meshes_pending;  // indices into meshes_, sent as the backlog allows
   std::shared_ptr<const std::atomic<std::size_t>> backlog;
@@ -142,7 +143,18 @@ ServerCore::ServerCore(World& world, scenes::SceneInfo scene, const CoreOptions&
       scene_(std::move(scene)),
       opt_(options),
       transport_(transport),
-      tick_dt_(1.0 / std::clamp(options.config.tick_rate, 1, 1000)) {}
+      tick_dt_(1.0 / std::clamp(options.config.tick_rate, 1, 1000)),
+      interest_(options.interest ? *options.interest : interest_from(options.config)) {}
+
+InterestConfig interest_from(const ServerConfig& config) {
+  InterestConfig ic;
+  ic.enabled = config.interest;
+  ic.budget_kbps = config.bandwidth_kbps;
+  ic.floor_hz = config.floor_hz;
+  ic.cull_bodies = config.cull_bodies;
+  ic.visibility_margin = config.visibility_margin;
+  return ic;
+}
 
 ServerCore::~ServerCore() = default;
 
@@ -542,6 +554,9 @@ void ServerCore::drop(Session& s, proto::ErrorCode code, std::string reason) {
                proto::EnumNameErrorCode(code));
   send(s, net::build_error(code, clip(reason), true));
   ++counters_.dropped;
+  if (static_cast<std::size_t>(code) < counters_.dropped_by_code.size()) {
+    ++counters_.dropped_by_code[static_cast<std::size_t>(code)];
+  }
   close(s, reason, false);
 }
 
@@ -592,6 +607,12 @@ net::CatalogueEntryInfo ServerCore::entry(ModelId id) const {
   e.mesh_hash = info->mesh.is_null() ? 0 : meshes_[info->mesh.slot()].hash;
   e.color = info->material.color;
   e.pose = info->pose;
+  // Interest management may cull avatars: their catalogue pose would tell where they are.
+  const bool avatar = info->mesh == avatar_meshes_.head || info->mesh == avatar_meshes_.hand;
+  if (avatar && interest_.enabled && interest_.cull_avatars) {
+    e.streamed_only = true;
+    e.pose = Pose{};
+  }
   return e;
 }
 
@@ -687,9 +708,169 @@ void ServerCore::apply_commands() {
   }
 }
 
+void ServerCore::send_parts(Session& s, std::uint32_t tick,
+                            Result<std::vector<std::vector<std::uint8_t>>>& parts) {
+  if (!parts) {
+    ++counters_.snapshots_failed;
+    spdlog::error("client {}: snapshot {}: {}", s.client_id, tick, parts.error().message);
+    return;
+  }
+  const std::size_t sent = s.sender->last_stats().sent;
+  counters_.bodies_sent += sent;
+  counters_.last_tick_bodies_sent += sent;
+  ++counters_.last_tick_clients_sent;
+  if (s.tcp_only) {
+    std::vector<std::uint8_t> framed;
+    for (const auto& p : *parts) {
+      if (net::append_frame(framed, p)) {
+        ++counters_.snapshot_parts;
+        counters_.snapshot_bytes += p.size();
+      }
+    }
+    transport_.send_snapshot(s.conn, share(std::move(framed)));
+  } else {
+    for (const auto& p : *parts) {
+      send_udp(s, p);
+      ++counters_.snapshot_parts;
+      counters_.snapshot_bytes += p.size();
+    }
+  }
+}
+
+float ServerCore::model_radius(MeshId mesh) {
+  if (auto it = mesh_radius_.find(mesh.index); it != mesh_radius_.end()) return it->second;
+  float r = 0;
+  if (const Mesh* m = world_.mesh(mesh)) {
+    for (const Vec3& v : m->vertices) r = std::max(r, glm::length(v));
+  }
+  mesh_radius_[mesh.index] = r;
+  return r;
+}
+
+// Interest management (interest.hpp): per client, the relevant entities it does not hold yet,
+// by priority, within its byte budget; what it must no longer see, removed.
+void ServerCore::send_snapshots_interest(double now) {
+  const auto tick = static_cast<std::uint32_t>(world_.tick());
+  const double t_start = clock_or_zero(opt_.clock);
+  // The tick's entities: every movable model, quantised once per codec.
+  std::vector<net::EntityPose> poses;
+  poses.reserve(movable_.size());
+  std::uint32_t max_entity = 0;
+  im_entities_.clear();
+  im_units_.clear();
+  im_units_.push_back({});  // unit 0: never culled
+  for (ModelId id : movable_) {
+    auto info = world_.info(id);
+    if (!info) continue;
+    poses.push_back({id.slot(), info->pose});
+    max_entity = std::max(max_entity, id.slot() + 1);
+    InterestEntity e;
+    e.entity = id.slot();
+    e.position = info->pose.p;
+    if (interest_.cull_bodies && info->kind == ModelKind::Dynamic) {
+      e.unit = static_cast<std::uint32_t>(im_units_.size());
+      im_units_.push_back({.center = info->pose.p,
+                           .radius = model_radius(info->mesh),
+                           .owner = 0,
+                           .cullable = true,
+                           .key = id.slot() + 1});
+    }
+    im_entities_.push_back(e);
+  }
+  // Avatars: one unit per client, around its head, big enough for its hands.
+  if (unit_of_entity_.size() < max_entity) unit_of_entity_.resize(max_entity, 0);
+  for (auto& [conn, sp] : sessions_) {
+    Session& s = *sp;
+    if (s.state != Session::State::Active || s.avatar.head.is_null()) continue;
+    const auto unit = static_cast<std::uint32_t>(im_units_.size());
+    im_units_.push_back({.center = s.accepted.head.p,
+                         .radius = opt_.limits.hand_reach + 0.3f,
+                         .owner = s.client_id,
+                         .cullable = interest_.cull_avatars,
+                         .key = s.avatar.head.slot() + 1});
+    for (ModelId part : s.avatar.all()) {
+      if (part.slot() < unit_of_entity_.size()) unit_of_entity_[part.slot()] = unit;
+    }
+  }
+  for (InterestEntity& e : im_entities_) {
+    if (e.unit == 0) e.unit = unit_of_entity_[e.entity];
+    unit_of_entity_[e.entity] = 0;
+  }
+  std::vector<net::EntityCode> codes, codes_exact;
+  bool have_exact = false;
+  // Changed since the previous tick, by the default codec of the first client that needs it.
+  const net::PoseCodecConfig* codec = nullptr;
+  for (auto& [conn, sp] : sessions_) {
+    if (sp->sender && !sp->sender->config().codec.exact) {
+      codec = &sp->sender->config().codec;
+      break;
+    }
+  }
+  if (codec != nullptr) codes = net::quantise_all(*codec, poses);
+  if (prev_codes_.size() < max_entity) {
+    prev_codes_.resize(max_entity);
+    prev_present_.resize(max_entity, 0);
+  }
+  if (!codes.empty()) {
+    for (std::size_t i = 0; i < codes.size(); ++i) {
+      const std::uint32_t ent = codes[i].entity;
+      im_entities_[i].changed = !prev_present_[ent] || prev_codes_[ent] != codes[i].code;
+    }
+    for (auto& p : prev_present_) p = 0;
+    for (const auto& c : codes) {
+      prev_codes_[c.entity] = c.code;
+      prev_present_[c.entity] = 1;
+    }
+  }
+
+  InterestTick t;
+  t.tick = tick;
+  t.now = now;
+  t.dt = tick_dt_;
+  t.entities = im_entities_;
+  t.units = im_units_;
+  t.max_entity = max_entity;
+  t.clients = std::max<std::size_t>(1, client_count());
+  double im_seconds = clock_or_zero(opt_.clock) - t_start;
+  for (auto& [conn, sp] : sessions_) {
+    Session& s = *sp;
+    if (s.state != Session::State::Active || (!s.tcp_only && !s.udp)) continue;
+    const bool exact = s.sender->config().codec.exact;
+    if (exact && !have_exact) {
+      codes_exact = net::quantise_all(s.sender->config().codec, poses);
+      have_exact = true;
+    }
+    t.codes = exact ? std::span<const net::EntityCode>(codes_exact)
+                    : std::span<const net::EntityCode>(codes);
+    if (exact) {
+      // Exact poses are a debug mode: any change counts.
+      for (InterestEntity& e : im_entities_) e.changed = true;
+    }
+    if (!s.interest) s.interest = std::make_unique<ClientInterest>(interest_, s.client_id);
+    const double t0 = clock_or_zero(opt_.clock);
+    s.interest->select(t, s.accepted.head, *s.sender, world_, opt_.snapshot_bytes_per_tick,
+                       im_selection_);
+    im_seconds += clock_or_zero(opt_.clock) - t0;
+    if (im_selection_.skip) continue;
+    net::SnapshotLimits limits;
+    limits.max_bytes = im_selection_.max_bytes;
+    auto parts = s.sender->encode(tick, micros(now), im_selection_.send,
+                                  s.tcp_only ? kTcpSnapshotPart : net::kMaxDatagramPayload, limits,
+                                  im_selection_.removed);
+    if (parts) {
+      s.interest->sent(t, *s.sender,
+                       s.tcp_only ? 4 : net::kDatagramHeaderBytes + net::kDatagramTagBytes);
+    }
+    send_parts(s, tick, parts);
+  }
+  phases_.interest = im_seconds * 1e3;
+}
+
 void ServerCore::send_snapshots(double now) {
   const auto tick = static_cast<std::uint32_t>(world_.tick());
   if (tick == 0) return;
+  counters_.last_tick_bodies_sent = counters_.last_tick_clients_sent = 0;
+  if (interest_.enabled) return send_snapshots_interest(now);
   std::vector<net::EntityPose> poses;
   poses.reserve(movable_.size());
   for (ModelId id : movable_) {
@@ -732,27 +913,7 @@ void ServerCore::send_snapshots(double now) {
     }
     auto parts = s.sender->encode(tick, micros(now), view,
                                   s.tcp_only ? kTcpSnapshotPart : net::kMaxDatagramPayload, limits);
-    if (!parts) {
-      ++counters_.snapshots_failed;
-      spdlog::error("client {}: snapshot {}: {}", s.client_id, tick, parts.error().message);
-      continue;
-    }
-    if (s.tcp_only) {
-      std::vector<std::uint8_t> framed;
-      for (const auto& p : *parts) {
-        if (net::append_frame(framed, p)) {
-          ++counters_.snapshot_parts;
-          counters_.snapshot_bytes += p.size();
-        }
-      }
-      transport_.send_snapshot(s.conn, share(std::move(framed)));
-    } else {
-      for (const auto& p : *parts) {
-        send_udp(s, p);
-        ++counters_.snapshot_parts;
-        counters_.snapshot_bytes += p.size();
-      }
-    }
+    send_parts(s, tick, parts);
   }
 }
 
@@ -792,8 +953,9 @@ void ServerCore::tick(double now, bool send) {
   check_timeouts(now);
   remove_closed();
   const double t5 = clock_or_zero(opt_.clock);
-  phases_ = {(t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3,
-             (t4 - t3) * 1e3, (t5 - t4) * 1e3, (t5 - t0) * 1e3};
+  const double interest = send ? phases_.interest : 0.0;
+  phases_ = {(t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3, (t4 - t3) * 1e3,
+             (t5 - t4) * 1e3, (t5 - t0) * 1e3, interest};
 }
 
 }  // namespace vw::server

@@ -1,9 +1,11 @@
 // The only translation unit of the server that includes Asio. One io thread runs everything
 // here: the acceptor, a reader and a writer coroutine per connection, the UDP receive loop, the
-// signal set and a sweep timer. Errors come back as values (as_tuple); nothing here interprets
-// a message, it only frames, budgets and moves bytes.
+// signal set, a sweep timer and (with --http-port) the HTTP listener for /metrics and /healthz.
+// Errors come back as values (as_tuple); nothing here interprets a message, it only frames, budgets
+// and moves bytes.
 #include "vw/server/network.hpp"
 
+#include <algorithm>
 #include <array>
 #include <chrono>
 #include <csignal>
@@ -98,7 +100,8 @@ class AsioNetwork final : public Network, public Transport {
         io_(1),
         acceptor_(io_),
         signals_(io_),
-        sweep_(io_) {}
+        sweep_(io_),
+        http_acceptor_(io_) {}
 
   ~AsioNetwork() override { shutdown(0.0); }
 
@@ -135,6 +138,21 @@ class AsioNetwork final : public Network, public Transport {
       udp_->non_blocking(true, ec);  // a full send buffer drops a datagram, never blocks
       udp_port_ = udp_->local_endpoint().port();
     }
+    if (config_.http_port) {
+      const tcp::endpoint hep(address, *config_.http_port);
+      if (http_acceptor_.open(hep.protocol(), ec); ec) {
+        return fail("cannot open " + where("HTTP", *config_.http_port) + ": " + ec.message());
+      }
+      http_acceptor_.set_option(tcp::acceptor::reuse_address(true), ec);
+      if (http_acceptor_.bind(hep, ec); ec) {
+        return fail("cannot listen on " + where("HTTP", *config_.http_port) + ": " + ec.message() +
+                    " (choose another --http-port)");
+      }
+      if (http_acceptor_.listen(asio::socket_base::max_listen_connections, ec); ec) {
+        return fail("cannot listen on " + where("HTTP", *config_.http_port) + ": " + ec.message());
+      }
+      http_port_ = http_acceptor_.local_endpoint().port();
+    }
     if (handle_signals) {
       signals_.add(SIGINT, ec);
       signals_.add(SIGTERM, ec);
@@ -146,6 +164,8 @@ class AsioNetwork final : public Network, public Transport {
 
   std::uint16_t tcp_port() const override { return tcp_port_; }
   std::uint16_t udp_port() const override { return udp_port_; }
+  std::uint16_t http_port() const override { return http_port_; }
+  void set_http_handlers(http::Handlers handlers) override { http_handlers_ = std::move(handlers); }
   Transport& transport() override { return *this; }
   const NetworkCounters& counters() const override { return counters_; }
   std::size_t connection_count() const override { return connection_count_.load(); }
@@ -153,6 +173,7 @@ class AsioNetwork final : public Network, public Transport {
   void start() override {
     asio::co_spawn(io_, accept_loop(), asio::detached);
     if (udp_) asio::co_spawn(io_, udp_loop(), asio::detached);
+    if (http_acceptor_.is_open()) asio::co_spawn(io_, http_accept_loop(), asio::detached);
     if (handle_signals_) wait_signal();
     sweep();
     thread_ = std::thread([this] {
@@ -200,6 +221,7 @@ class AsioNetwork final : public Network, public Transport {
       stopping_ = true;
       asio::error_code ec;
       acceptor_.close(ec);
+      http_acceptor_.close(ec);
       signals_.cancel(ec);
       sweep_.cancel();
     });
@@ -274,6 +296,7 @@ class AsioNetwork final : public Network, public Transport {
       return;
     }
     counters_.bytes_out += n;
+    ++counters_.datagrams_out;
   }
 
   // The peer is gone or hopeless: close now, tell the tick.
@@ -453,6 +476,90 @@ class AsioNetwork final : public Network, public Transport {
     }
   }
 
+  // ---- HTTP: GET /metrics and /healthz (http.hpp) ----
+  // Each request is bounded (kMaxHeaderBytes, kTimeoutSeconds from accept to the last byte
+  // written, kMaxConnections at once) and touches no game connection: its own acceptor, its own
+  // counters; a rendering is a copy of the last published stats, never a wait on the tick.
+  struct HttpConnection {
+    explicit HttpConnection(tcp::socket s)
+        : socket(std::move(s)), deadline(socket.get_executor()) {}
+    tcp::socket socket;
+    asio::steady_timer deadline;
+  };
+
+  asio::awaitable<void> http_accept_loop() {
+    asio::steady_timer backoff(io_);
+    for (;;) {
+      auto [ec, socket] = co_await http_acceptor_.async_accept(use_nothrow);
+      if (stopping_ || ec == asio::error::operation_aborted) co_return;
+      if (ec) {
+        spdlog::warn("HTTP accept failed: {}", ec.message());
+        backoff.expires_after(std::chrono::milliseconds(50));
+        co_await backoff.async_wait(use_nothrow);
+        continue;
+      }
+      asio::error_code ignored;
+      if (http_active_ >= http::kMaxConnections) {
+        ++counters_.http_refused;
+        socket.close(ignored);
+        continue;
+      }
+      ++http_active_;
+      asio::co_spawn(io_, http_session(std::make_shared<HttpConnection>(std::move(socket))),
+                     asio::detached);
+    }
+  }
+
+  asio::awaitable<void> http_session(std::shared_ptr<HttpConnection> c) {
+    // The watchdog: closing the socket ends whichever read or write is pending.
+    auto arm = [c](Clock::time_point at) {
+      c->deadline.expires_at(at);
+      c->deadline.async_wait([c](const asio::error_code& ec) {
+        if (ec) return;
+        asio::error_code ignored;
+        c->socket.close(ignored);
+      });
+    };
+    arm(Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                           std::chrono::duration<double>(http::kTimeoutSeconds)));
+    std::string received;
+    std::array<char, 2048> buf;
+    http::ParseResult parsed;
+    bool open = true;
+    while (parsed.status == http::Parse::Incomplete) {
+      auto [ec, n] = co_await c->socket.async_read_some(asio::buffer(buf), use_nothrow);
+      if (ec) {
+        open = false;  // closed by the peer or by the watchdog: nothing to answer
+        break;
+      }
+      received.append(buf.data(), n);
+      parsed = http::parse_request(received);
+      if (parsed.status == http::Parse::Incomplete && received.size() > http::kMaxHeaderBytes) {
+        parsed.status = http::Parse::TooLarge;
+      }
+    }
+    if (open && !stopping_) {
+      const std::string reply = http::respond(parsed, http_handlers_);
+      auto [ec, written] = co_await asio::async_write(c->socket, asio::buffer(reply), use_nothrow);
+      if (!ec) {
+        ++counters_.http_requests;
+        // Our FIN, then drain what the client still sends (closing with unread bytes would
+        // reset the connection and could lose the response), until its FIN or the deadline.
+        asio::error_code ignored;
+        c->socket.shutdown(tcp::socket::shutdown_send, ignored);
+        arm(std::min(c->deadline.expiry(), Clock::now() + std::chrono::seconds(1)));
+        for (;;) {
+          auto [rec, rn] = co_await c->socket.async_read_some(asio::buffer(buf), use_nothrow);
+          if (rec) break;
+        }
+      }
+    }
+    c->deadline.cancel();
+    asio::error_code ignored;
+    c->socket.close(ignored);
+    --http_active_;
+  }
+
   void wait_signal() {
     signals_.async_wait([this](const asio::error_code& ec, int signo) {
       if (ec || stopping_) return;
@@ -492,6 +599,10 @@ class AsioNetwork final : public Network, public Transport {
   bool handle_signals_ = false;
   std::thread thread_;
   std::uint16_t tcp_port_ = 0, udp_port_ = 0;
+  tcp::acceptor http_acceptor_;  // closed when there is no --http-port
+  std::uint16_t http_port_ = 0;
+  http::Handlers http_handlers_;
+  std::size_t http_active_ = 0;  // io thread only
 
   // io thread only
   std::map<ConnId, ConnectionPtr> connections_;

@@ -9,6 +9,7 @@
 #include <spdlog/spdlog.h>
 
 #include "vw/server/network.hpp"
+#include "vw/server/persistence.hpp"
 #include "vw/world/world_file.hpp"
 
 namespace vw::server {
@@ -41,6 +42,10 @@ struct Server::Impl {
   mutable std::mutex stats_mutex;
   ServerStats stats;
   std::atomic<bool> ran{false};
+  // Persistence (--db): the writer, and the tick thread's buffer for the next checkpoint.
+  std::unique_ptr<Checkpointer> checkpointer;
+  WorldState checkpoint_state;
+  std::atomic<bool> serving{false};  // the tick loop runs: GET /healthz answers 200
 
   void run();
   void publish(const ServerStats& s) {
@@ -67,6 +72,40 @@ Result<std::unique_ptr<Server>> Server::create(const ServerConfig& config,
   impl->config = config;
   impl->options = options;
   impl->world = std::move(world);
+  // ---- Persistence (--db): restore before the network opens, then open the writer. ----
+  if (!config.db_path.empty()) {
+    if (!config.fresh) {
+      auto stored = read_state(config.db_path);
+      if (!stored) return std::unexpected(stored.error());
+      if (*stored) {
+        const StoredState& st = **stored;
+        const std::string here = config.world_file.empty() ? config.scene : config.world_file;
+        if (st.world != here) {
+          spdlog::warn(
+              "persistence: '{}' was written for world '{}', this is '{}'; matching by "
+              "model name",
+              config.db_path, st.world, here);
+        }
+        const RestoreReport r = apply_state(*impl->world, st.state);
+        spdlog::info(
+            "persistence: restored {} of {} saved models from '{}' (tick {}){}", r.restored,
+            st.state.bodies.size() + st.bad_rows.size(), config.db_path, st.state.tick,
+            st.bad_rows.empty() ? std::string()
+                                : ", " + std::to_string(st.bad_rows.size()) + " bad rows skipped");
+      } else {
+        spdlog::info("persistence: '{}' holds no state yet; starting from the world",
+                     config.db_path);
+      }
+    } else {
+      spdlog::info("persistence: --fresh: starting from the world, overwriting '{}'",
+                   config.db_path);
+    }
+    auto cp = Checkpointer::open(
+        config.db_path, config.world_file.empty() ? config.scene : config.world_file, config.fresh);
+    if (!cp) return std::unexpected(cp.error());
+    impl->checkpointer = std::move(*cp);
+  }
+  // ---- end persistence ----
   Impl* raw = impl.get();
   auto net = Network::open(config, impl->inbox, options.handle_signals, [raw](int signo) {
     spdlog::info("signal {} ({}): shutting down", signo, signo == SIGTERM ? "SIGTERM" : "SIGINT");
@@ -74,6 +113,18 @@ Result<std::unique_ptr<Server>> Server::create(const ServerConfig& config,
   });
   if (!net) return std::unexpected(net.error());
   impl->net = std::move(*net);
+  // GET /metrics and /healthz, answered on the io thread from the last published stats.
+  http::Handlers http_handlers;
+  http_handlers.metrics = [raw] {
+    ServerStats copy;
+    {
+      std::lock_guard lock(raw->stats_mutex);
+      copy = raw->stats;
+    }
+    return render_metrics(copy);
+  };
+  http_handlers.healthy = [raw] { return raw->serving.load(); };
+  impl->net->set_http_handlers(std::move(http_handlers));
   CoreOptions co;
   co.config = config;
   co.udp_port = impl->net->udp_port();
@@ -89,6 +140,9 @@ std::uint16_t Server::tcp_port() const {
 }
 std::uint16_t Server::udp_port() const {
   return impl_->net->udp_port();
+}
+std::uint16_t Server::http_port() const {
+  return impl_->net->http_port();
 }
 
 void Server::run() {
@@ -120,6 +174,10 @@ void Server::Impl::run() {
                config.tcp_only
                    ? std::string(", TCP only")
                    : ", UDP " + config.bind_address() + ":" + std::to_string(net->udp_port()));
+  if (net->http_port() != 0) {
+    spdlog::info("vwserver: metrics and health on HTTP {}:{} (GET /metrics, GET /healthz)",
+                 config.bind_address(), net->http_port());
+  }
   const auto period = std::chrono::duration_cast<Clock::duration>(
       std::chrono::duration<double>(1.0 / config.tick_rate));
   const auto t0 = Clock::now();
@@ -133,7 +191,13 @@ void Server::Impl::run() {
   ServerStats s;
   std::uint64_t last_in = 0, last_out = 0;
   auto last_stats = t0;
+  // Persistence: the next checkpoint (captured on this thread, written by the Checkpointer).
+  const auto checkpoint_every =
+      std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(
+          config.checkpoint_interval > 0 ? config.checkpoint_interval : 1.0));
+  auto checkpoint_due = t0 + checkpoint_every;
 
+  serving = true;
   while (!inbox.wait_until(next)) {
     const auto wake = Clock::now();
     const auto behind = wake - next;
@@ -177,6 +241,29 @@ void Server::Impl::run() {
     s.datagrams_rejected = s.core.datagrams_unknown_client + net->counters().datagrams_oversize +
                            net->counters().datagrams_dropped_inbox;
     for (std::uint64_t f : s.core.datagram_faults) s.datagrams_rejected += f;
+    // Persistence: copy the state (a plain struct) and hand it to the writer; never waits.
+    if (checkpointer) {
+      if (done >= checkpoint_due) {
+        capture_state(*world, checkpoint_state);
+        checkpointer->submit(checkpoint_state);
+        checkpoint_due += checkpoint_every;
+        if (checkpoint_due <= done) checkpoint_due = done + checkpoint_every;
+      }
+      const CheckpointStats cs = checkpointer->stats();
+      s.checkpoints = cs.checkpoints;
+      s.checkpoint_failures = cs.failures;
+      s.last_checkpoint_ms = cs.last_ms;
+    }
+    // Metrics (GET /metrics).
+    s.tick_seconds.observe(std::chrono::duration<double>(done - wake).count());
+    s.interest_seconds_total += s.last_phases.interest / 1000.0;
+    s.datagrams_out = net->counters().datagrams_out.load();
+    s.datagrams_send_failed = net->counters().datagrams_send_failed.load();
+    s.datagrams_oversize = net->counters().datagrams_oversize.load();
+    s.datagrams_inbox_full = net->counters().datagrams_dropped_inbox.load();
+    s.slow_clients = net->counters().slow_clients.load();
+    s.http_requests = net->counters().http_requests.load();
+    s.http_refused = net->counters().http_refused.load();
     publish(s);
 
     if (config.stats_interval > 0 && done >= stats_due) {
@@ -200,9 +287,24 @@ void Server::Impl::run() {
     if (pump_ms.size() > 100000) pump_ms.clear();  // stats off: keep memory bounded
   }
 
+  serving = false;
   spdlog::info("shutting down: Bye to {} clients", core->client_count());
   core->shutdown("server shutting down");
   net->flush();
+  // Persistence: the final checkpoint, synchronously (the clean shutdown path).
+  if (checkpointer) {
+    capture_state(*world, checkpoint_state);
+    const std::size_t n = checkpoint_state.bodies.size();
+    if (auto ok = checkpointer->flush(checkpoint_state); ok) {
+      spdlog::info("persistence: final checkpoint of {} models written to '{}'", n, config.db_path);
+    } else {
+      spdlog::error("persistence: the final checkpoint failed: {}", ok.error().message);
+    }
+    const CheckpointStats cs = checkpointer->stats();
+    s.checkpoints = cs.checkpoints;
+    s.checkpoint_failures = cs.failures;
+    s.last_checkpoint_ms = cs.last_ms;
+  }
   net->shutdown(2.0);
   s.clients = 0;
   s.connections = net->connection_count();
@@ -221,8 +323,15 @@ TickPlan plan_tick(double behind, double period, int max_catch_up) {
 Result<LoadedScene> load_world(const ServerConfig& config) {
   if (config.world_file.empty()) {
     auto world = std::make_unique<World>();
-    auto scene = scenes::build_default_world(*world);
-    if (!scene) return fail("the default world: " + scene.error().message);
+    Result<scenes::SceneInfo> scene = fail("--scene: unknown scene '" + config.scene + "'");
+    if (config.scene == "default" || config.scene.empty()) {
+      scene = scenes::build_default_world(*world);
+    } else if (config.scene == "large") {
+      scene = scenes::build_large_world(*world);
+    } else {
+      return std::unexpected(scene.error());
+    }
+    if (!scene) return fail("the " + config.scene + " world: " + scene.error().message);
     return LoadedScene{std::move(world), std::move(*scene)};
   }
   auto loaded = open_world_file(config.world_file);

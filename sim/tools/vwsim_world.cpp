@@ -70,8 +70,8 @@ vw::Result<OpenWorld> open_world(const WorldArgs& a) {
     return out;
   }
   const std::string scene = a.scene.empty() ? "default" : a.scene;
-  if (a.bodies >= 0 && scene != "pile" && scene != "stack") {
-    return vw::fail("--bodies: only for --scene pile or stack");
+  if (a.bodies >= 0 && scene != "pile" && scene != "stack" && scene != "large") {
+    return vw::fail("--bodies: only for --scene pile, stack or large");
   }
   out.world = std::make_unique<vw::World>(def);
   vw::Result<vw::scenes::SceneInfo> info = vw::fail("");
@@ -79,12 +79,18 @@ vw::Result<OpenWorld> open_world(const WorldArgs& a) {
     info = vw::scenes::build_default_world(*out.world);
   } else if (scene == "pile") {
     info = vw::scenes::build_pile(*out.world, a.bodies < 0 ? 1000 : a.bodies, a.seed);
+  } else if (scene == "large") {
+    vw::scenes::LargeWorldDef large;
+    if (a.bodies >= 0) large.bodies = a.bodies;
+    large.seed = a.seed;
+    info = vw::scenes::build_large_world(*out.world, large);
   } else if (scene == "pusher_grid") {
     info = vw::scenes::build_pusher_grid(*out.world);
   } else if (scene == "stack") {
     info = vw::scenes::build_stack(*out.world, a.bodies < 0 ? 10 : a.bodies);
   } else {
-    return vw::fail("--scene: unknown scene '" + scene + "' (default, pile, pusher_grid, stack)");
+    return vw::fail("--scene: unknown scene '" + scene +
+                    "' (default, large, pile, pusher_grid, stack)");
   }
   if (!info) return vw::fail("--scene " + scene + ": " + info.error().message);
   out.info = std::move(*info);
@@ -93,9 +99,10 @@ vw::Result<OpenWorld> open_world(const WorldArgs& a) {
 
 void add_world_options(CLI::App* cmd, WorldArgs& a) {
   cmd->add_option("--world", a.world, "World file (JSON, docs/WORLD_FORMAT.md)");
-  cmd->add_option("--scene", a.scene, "Built-in scene: default, pile, pusher_grid, stack");
-  cmd->add_option("--bodies", a.bodies, "Bodies of the pile (1000) or boxes of the stack (10)");
-  cmd->add_option("--seed", a.seed, "Seed of the pile");
+  cmd->add_option("--scene", a.scene, "Built-in scene: default, large, pile, pusher_grid, stack");
+  cmd->add_option("--bodies", a.bodies,
+                  "Bodies of the pile (1000), the large world (5000) or boxes of the stack (10)");
+  cmd->add_option("--seed", a.seed, "Seed of the pile or the large world");
   cmd->add_option("--rate", a.rate, "Tick rate in Hz, 30..240 (60)");
 }
 
@@ -145,9 +152,12 @@ int run_run(const RunArgs& a) {
   }
 
   double total_ms = 0, max_ms = 0;
+  std::vector<double> step_ms;
+  step_ms.reserve(static_cast<std::size_t>(std::max(a.world.ticks, 0)));
   for (int t = 0; t < a.world.ticks; ++t) {
     world.step(dt);
     total_ms += world.profile().total;
+    step_ms.push_back(world.profile().total);
     max_ms = std::max(max_ms, world.profile().total);
     if (!a.json) continue;
     Json line;
@@ -177,7 +187,16 @@ int run_run(const RunArgs& a) {
               counts[static_cast<int>(vw::ModelKind::Stationary)]);
   std::printf("ticks: %d at %g Hz (%.3f s simulated)\n", a.world.ticks, a.world.rate,
               a.world.ticks / a.world.rate);
-  std::printf("step: mean %.3f ms, max %.3f ms\n", mean_ms, max_ms);
+  auto percentile = [&](double p) {  // nearest rank
+    if (step_ms.empty()) return 0.0;
+    std::vector<double> v = step_ms;
+    const auto k = static_cast<std::size_t>(std::ceil(p / 100 * static_cast<double>(v.size())));
+    const std::size_t i = std::min(v.size() - 1, k == 0 ? 0 : k - 1);
+    std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(i), v.end());
+    return v[i];
+  };
+  std::printf("step: mean %.3f ms, p50 %.3f ms, p99 %.3f ms, max %.3f ms\n", mean_ms,
+              percentile(50), percentile(99), max_ms);
   std::printf("asleep: %d of %d dynamic bodies\n", asleep, dynamic);
   std::printf("state hash: 0x%016" PRIx64 "\n", world.state_hash());
   return 0;

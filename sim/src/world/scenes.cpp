@@ -460,6 +460,198 @@ Result<SceneInfo> build_pile(World& world, int bodies, std::uint32_t seed) {
   return SceneInfo{"pile", ring_spawns(4.6f)};
 }
 
+Vec3 large_room_centre(const LargeWorldDef& def, int ix, int iz) {
+  return {kLargeRoomPitch * (static_cast<float>(ix) - 0.5f * static_cast<float>(def.rooms_x - 1)),
+          0.0f,
+          kLargeRoomPitch * (static_cast<float>(iz) - 0.5f * static_cast<float>(def.rooms_z - 1))};
+}
+
+Result<SceneInfo> build_large_world(World& world, const LargeWorldDef& def) {
+  constexpr int kCellsPerSide = 7, kMaxLevels = 4, kRiders = 6;
+  constexpr float kCellPitch = 0.6f, kBoxHalf = 0.15f, kBallRadius = 0.15f, kGap = 0.001f;
+  constexpr float kRiderHalf = 0.1f;
+  const Vec3 turntable_half{1.0f, 0.05f, 1.0f};
+  constexpr int kCells = 4 * kCellsPerSide * kCellsPerSide;
+  constexpr int kPerRoomMax = kCells * kMaxLevels + kRiders;
+  if (def.rooms_x < 1 || def.rooms_x > 8 || def.rooms_z < 1 || def.rooms_z > 8) {
+    return fail("large world: rooms_x and rooms_z must be in 1..8, got " +
+                std::to_string(def.rooms_x) + " x " + std::to_string(def.rooms_z));
+  }
+  const int rooms = def.rooms_x * def.rooms_z;
+  if (def.bodies < 0 || def.bodies > rooms * kPerRoomMax) {
+    return fail("large world: bodies must be in 0.." + std::to_string(rooms * kPerRoomMax) +
+                " for " + std::to_string(rooms) + " rooms, got " + std::to_string(def.bodies));
+  }
+  Builder b{world, "large world"};
+  const float half = kRoomHalf, t = kWallThickness / 2;
+  const float extent_x = 0.5f * kLargeRoomPitch * static_cast<float>(def.rooms_x) + t;
+  const float extent_z = 0.5f * kLargeRoomPitch * static_cast<float>(def.rooms_z) + t;
+  if (auto r = b.add_box("floor", {extent_x, kFloorThickness / 2, extent_z},
+                         Pose::translation({0, -kFloorThickness / 2, 0}),
+                         stationary_material(0x8a8d91, 0.8f));
+      !r) {
+    return std::unexpected(r.error());
+  }
+
+  // Walls: along z on the lines x = const (between columns), along x on z = const (between
+  // rows, spanning the corners). Inner walls have a door at the middle of each room's side:
+  // two pieces beside it and a lintel above.
+  const Material wall = stationary_material(0xd8cfc0);
+  const float lintel_half = (kWallHeight - kDoorHeight) / 2;
+  auto add_wall = [&](const std::string& stem, bool along_x, float line, float centre,
+                      float half_len, bool door) -> Result<void> {
+    auto piece = [&](const std::string& name, float from, float to, float y0,
+                     float y1) -> Result<void> {
+      const float mid = (from + to) / 2, len = (to - from) / 2, hy = (y1 - y0) / 2;
+      const Vec3 at = along_x ? Vec3{mid, y0 + hy, line} : Vec3{line, y0 + hy, mid};
+      const Vec3 h = along_x ? Vec3{len, hy, t} : Vec3{t, hy, len};
+      if (auto r = b.add_box(name, h, Pose::translation(at), wall); !r) {
+        return std::unexpected(r.error());
+      }
+      return {};
+    };
+    if (!door) return piece(stem, centre - half_len, centre + half_len, 0, kWallHeight);
+    if (auto r = piece(stem + "_a", centre - half_len, centre - kDoorHalfWidth, 0, kWallHeight);
+        !r) {
+      return r;
+    }
+    if (auto r = piece(stem + "_b", centre + kDoorHalfWidth, centre + half_len, 0, kWallHeight);
+        !r) {
+      return r;
+    }
+    return piece(stem + "_lintel", centre - kDoorHalfWidth, centre + kDoorHalfWidth, kDoorHeight,
+                 kDoorHeight + 2 * lintel_half);
+  };
+  for (int line = 0; line <= def.rooms_x; ++line) {
+    const float x =
+        kLargeRoomPitch * (static_cast<float>(line) - 0.5f * static_cast<float>(def.rooms_x));
+    const bool inner = line > 0 && line < def.rooms_x;
+    for (int iz = 0; iz < def.rooms_z; ++iz) {
+      const float cz = large_room_centre(def, 0, iz).z;
+      const std::string stem = "wall_x" + std::to_string(line) + "_" + std::to_string(iz);
+      if (auto r = add_wall(stem, false, x, cz, half, inner); !r) return std::unexpected(r.error());
+    }
+  }
+  for (int line = 0; line <= def.rooms_z; ++line) {
+    const float z =
+        kLargeRoomPitch * (static_cast<float>(line) - 0.5f * static_cast<float>(def.rooms_z));
+    const bool inner = line > 0 && line < def.rooms_z;
+    for (int ix = 0; ix < def.rooms_x; ++ix) {
+      const float cx = large_room_centre(def, ix, 0).x;
+      const std::string stem = "wall_z" + std::to_string(line) + "_" + std::to_string(ix);
+      if (auto r = add_wall(stem, true, z, cx, half + 2 * t, inner); !r) {
+        return std::unexpected(r.error());
+      }
+    }
+  }
+
+  auto box = b.meshes.box("large_box", Vec3(kBoxHalf));
+  if (!box) return fail(b.scene + ": " + box.error().message);
+  auto ball = b.meshes.get("large_ball", [] { return primitives::ico_sphere(kBallRadius, 2); });
+  if (!ball) return fail(b.scene + ": " + ball.error().message);
+  auto rider = b.meshes.box("large_rider", Vec3(kRiderHalf));
+  if (!rider) return fail(b.scene + ": " + rider.error().message);
+  auto table = b.meshes.box("large_turntable", turntable_half);
+  if (!table) return fail(b.scene + ": " + table.error().message);
+
+  static constexpr std::uint32_t kRoomColours[] = {0xb08d57, 0xc49a6c, 0x9c6b3e, 0xd2b48c,
+                                                   0xa0522d, 0xcd853f, 0xdeb887, 0xbc8f8f};
+  static constexpr std::uint32_t kBallColours[] = {0xe63946, 0x457b9d, 0xf4d35e,
+                                                   0x2a9d8f, 0xf77f00, 0x9b5de5};
+  std::mt19937 rng(def.seed);
+  std::vector<SpawnPoint> spawns;
+  for (int iz = 0; iz < def.rooms_z; ++iz) {
+    for (int ix = 0; ix < def.rooms_x; ++ix) {
+      const int room = iz * def.rooms_x + ix;
+      const Vec3 c = large_room_centre(def, ix, iz);
+      const std::string prefix = "r" + std::to_string(ix) + "_" + std::to_string(iz);
+      const std::uint32_t colour = kRoomColours[room % 8];
+      // This room's share of the bodies, the riders first.
+      const int quota = def.bodies / rooms + (room < def.bodies % rooms ? 1 : 0);
+      const int riders = std::min(kRiders, quota);
+
+      // The turntable and its riders.
+      ModelDef spinner;
+      spinner.name = prefix + "_turntable";
+      spinner.mesh = *table;
+      spinner.kind = ModelKind::Kinematic;
+      spinner.pose = Pose::translation(c + Vec3(0, turntable_half.y, 0));
+      spinner.material = movable(0x4a4e69, 500, 0.1f, 0.9f);
+      spinner.angular_velocity = {0, (room % 2 == 0 ? 1.0f : -1.0f) * def.spin, 0};
+      if (auto r = world.add_model(spinner); !r) {
+        return fail(b.scene + ": model \"" + spinner.name + "\": " + r.error().message);
+      }
+      for (int i = 0; i < riders; ++i) {
+        const float a = static_cast<float>(i) * (2 * kPi / kRiders);
+        const Vec3 p = c + Vec3(0.65f * std::cos(a), 2 * turntable_half.y + kRiderHalf + kGap,
+                                0.65f * std::sin(a));
+        if (auto r = b.add(prefix + "_rider_" + std::to_string(i), *rider, ModelKind::Dynamic,
+                           Pose{yaw_quat(-a), p}, movable(0xf4d35e, 400, 0.1f, 0.9f));
+            !r) {
+          return std::unexpected(r.error());
+        }
+      }
+
+      // How many bodies each cell holds (0..4): random, then evened out to the quota.
+      std::vector<int> height(kCells);
+      for (int& h : height) h = 1 + static_cast<int>(rng() % kMaxLevels);
+      int total = 0;
+      for (int h : height) total += h;
+      const int want = quota - riders;
+      while (total > want) {
+        int& h = height[rng() % kCells];
+        if (h > 0) --h, --total;
+      }
+      while (total < want) {
+        int& h = height[rng() % kCells];
+        if (h < kMaxLevels) ++h, ++total;
+      }
+
+      int n = 0;
+      for (int cell = 0; cell < kCells; ++cell) {
+        if (height[cell] == 0) continue;
+        const int quadrant = cell / (kCellsPerSide * kCellsPerSide);
+        const int k = cell % (kCellsPerSide * kCellsPerSide);
+        const float sx = (quadrant & 1) ? 1.0f : -1.0f, sz = (quadrant & 2) ? 1.0f : -1.0f;
+        const float u = kAisleHalf + kCellPitch * (0.5f + static_cast<float>(k % kCellsPerSide));
+        const float v = kAisleHalf + kCellPitch * (0.5f + static_cast<float>(k / kCellsPerSide));
+        const Vec3 base = c + Vec3(sx * u, 0, sz * v);
+        const Quat q = yaw_quat(uniform(rng, -kPi, kPi));
+        char name[64];
+        if (height[cell] == 1 && rng() % 10 < 3) {  // a ball on the floor
+          std::snprintf(name, sizeof name, "%s_ball_%04d", prefix.c_str(), n++);
+          if (auto r = b.add(name, *ball, ModelKind::Dynamic,
+                             Pose{q, base + Vec3(0, kBallRadius + kGap, 0)},
+                             movable(kBallColours[rng() % 6], 400, 0.4f, 0.6f));
+              !r) {
+            return std::unexpected(r.error());
+          }
+          continue;
+        }
+        for (int level = 0; level < height[cell]; ++level) {
+          const float h = kBoxHalf + static_cast<float>(level) * (2 * kBoxHalf + kGap) + kGap;
+          std::snprintf(name, sizeof name, "%s_box_%04d", prefix.c_str(), n++);
+          if (auto r = b.add(name, *box, ModelKind::Dynamic, Pose{q, base + Vec3(0, h, 0)},
+                             movable(colour, 500, 0.1f, 0.7f));
+              !r) {
+            return std::unexpected(r.error());
+          }
+        }
+      }
+
+      // Spawn points in the aisles, looking at the turntable.
+      static const char* const kSides[] = {"east", "north", "west", "south"};
+      for (int i = 0; i < 4; ++i) {
+        const float angle = static_cast<float>(i) * (kPi / 2);
+        const Vec3 off{3.4f * std::cos(angle), kEyeHeight, -3.4f * std::sin(angle)};
+        spawns.push_back({"spawn_" + prefix + "_" + kSides[i],
+                          Pose{yaw_quat(std::atan2(off.x, off.z)), c + off}});
+      }
+    }
+  }
+  return SceneInfo{"large", spawns};
+}
+
 Result<SceneInfo> build_pusher_grid(World& world) {
   Builder b{world, "pusher grid"};
   constexpr float kPitch = 1.0f, kFloorHalf = 20.0f;

@@ -49,6 +49,9 @@ namespace {
 bool finite(const Vec3& v) {
   return std::isfinite(v.x) && std::isfinite(v.y) && std::isfinite(v.z);
 }
+bool finite(const Quat& q) {
+  return std::isfinite(q.a) && std::isfinite(q.b) && std::isfinite(q.c) && std::isfinite(q.d);
+}
 
 std::string incoherence(const MeshReport& r) {
   std::string out;
@@ -395,6 +398,42 @@ Result<void> World::set_velocity(ModelId id, const Vec3& linear, const Vec3& ang
   impl_->states[*slot].w = angular;
   impl_->slots[*slot].target_driven = false;
   impl_->wake(*slot);
+  return {};
+}
+
+Result<void> World::set_body_state(ModelId id, const Pose& pose, const Vec3& linear,
+                                   const Vec3& angular, bool sleeping) {
+  auto slot = movable(*impl_, id, "set_body_state");
+  if (!slot) return std::unexpected(slot.error());
+  Impl& w = *impl_;
+  Slot& s = w.slots[*slot];
+  if (!finite(pose.q) || !finite(pose.p)) return fail("set_body_state: pose is not finite");
+  if (std::fabs(pose.q.norm() - 1.0f) > 1e-4f) {
+    return fail("set_body_state: rotation is not a unit quaternion");
+  }
+  if (!finite(linear) || !finite(angular)) return fail("set_body_state: velocity is not finite");
+  if (sleeping && s.kind != ModelKind::Dynamic) {
+    return fail("set_body_state: model '" + s.name +
+                "' is kinematic; kinematic models do not sleep");
+  }
+  BodyState& st = w.states[*slot];
+  st.pose = pose;
+  s.has_target = false;
+  s.target_driven = false;
+  s.moved_since_commit = true;
+  if (sleeping) {
+    st.v = Vec3(0.0f);
+    st.w = Vec3(0.0f);
+    s.sleep_timer = w.def.sleep_time;
+    if (!s.sleeping) {
+      s.sleeping = true;
+      w.slept.push_back(id);
+    }
+  } else {
+    st.v = linear;
+    st.w = angular;
+    w.wake(*slot);
+  }
   return {};
 }
 

@@ -558,8 +558,17 @@ void World::visibility(const Vec3& eye, std::span<const Vec3> targets, std::span
         rays[i] = make_ray(eye, Vec3(0, 0, 1), kInf, -kInf);  // inactive: tnear > tfar
       }
     }
-    rtcOccluded1M(w.top, &qc.rtc, reinterpret_cast<RTCRay*>(rays.data()), static_cast<unsigned>(m),
-                  sizeof(RTCRay));
+    if (filter.stationary_only) {
+      if (w.static_scene != nullptr) {
+        RTCIntersectContext plain;
+        rtcInitIntersectContext(&plain);
+        rtcOccluded1M(w.static_scene, &plain, reinterpret_cast<RTCRay*>(rays.data()),
+                      static_cast<unsigned>(m), sizeof(RTCRay));
+      }
+    } else {
+      rtcOccluded1M(w.top, &qc.rtc, reinterpret_cast<RTCRay*>(rays.data()),
+                    static_cast<unsigned>(m), sizeof(RTCRay));
+    }
     for (std::size_t i = 0; i < m; ++i) {
       const Vec3& t = targets[base + i];
       if (traced[i]) {

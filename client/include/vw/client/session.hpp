@@ -87,6 +87,7 @@ struct Model {
   std::uint64_t mesh_hash = 0;
   Rgba8 colour{};
   Pose catalogue_pose{};               // the pose at the catalogue's tick
+  bool streamed_only = false;          // not shown before a snapshot carries it
   std::shared_ptr<const Mesh> mesh{};  // null until the mesh arrived
 };
 
@@ -101,6 +102,8 @@ enum class EventKind : std::uint8_t {
   Corrected,     // the server overrode our own head or hands (reason)
   ServerError,   // a non-fatal Error (code, reason), e.g. a refused command
   Disconnected,  // the session ended (code, reason)
+  ModelHidden,   // the server stopped streaming it (out of sight): not drawn until shown
+  ModelShown,    // streamed again after ModelHidden
 };
 struct Event {
   EventKind kind = EventKind::ModelAdded;
@@ -193,6 +196,9 @@ class ClientSession {
   std::vector<ModelPose> poses_at(std::int64_t now_us);
   std::optional<Pose> pose_at(std::uint64_t model_id, std::int64_t now_us);
   std::optional<Pose> latest_pose(std::uint64_t model_id) const;  // newest received
+  // The newest pose a snapshot carried for the entity; none before that, or once the server
+  // removed it (interest management culled it).
+  std::optional<Pose> received_pose(std::uint32_t entity) const;
   // Models with meshes, at their poses for `now_us`, coloured: what render() draws.
   std::vector<Drawable> drawables(std::int64_t now_us);
   std::size_t models_in_view(std::int64_t now_us);
@@ -226,7 +232,6 @@ class ClientSession {
   void send_ping(std::int64_t now_us);
   void finish(proto::ErrorCode code, const std::string& reason);
   void emit(Event e);
-  std::optional<Pose> received_pose(std::uint32_t entity) const;
 
   ClientOptions opt_;
   std::shared_ptr<MeshCache> cache_;
@@ -259,6 +264,10 @@ class ClientSession {
   InterpolationBuffer buffer_;
   std::vector<net::QuantisedPose> pushed_;  // per entity: the value last pushed
   std::vector<std::uint8_t> pushed_present_;
+  std::vector<std::uint8_t> hidden_;  // per entity: removed by the server, not streamed since
+  std::size_t hidden_count_ = 0;
+  bool entity_hidden(std::uint32_t e) const { return e < hidden_.size() && hidden_[e] != 0; }
+  void model_event(EventKind kind, std::uint32_t entity);
   std::vector<EntityPose> changed_;
 
   std::shared_ptr<PoseSource> source_;

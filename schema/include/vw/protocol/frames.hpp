@@ -195,6 +195,7 @@ struct CatalogueEntryInfo {
   std::uint64_t mesh_hash = 0;
   std::uint32_t color = 0xffffffffu;  // RGBA
   Pose pose{};
+  bool streamed_only = false;  // show only once a snapshot carries it (culled avatars)
 };
 
 struct MeshDataInfo {
@@ -210,7 +211,8 @@ struct SnapshotInfo {
   std::uint16_t part = 0;
   std::uint16_t part_count = 1;
   std::uint32_t body_count = 0;
-  std::span<const std::uint8_t> data{};  // the bit-packed records (snapshot.hpp)
+  std::span<const std::uint8_t> data{};      // the bit-packed records (snapshot.hpp)
+  std::span<const std::uint32_t> removed{};  // entities to forget (part 0 only), ascending
 };
 
 struct InputInfo {
@@ -266,8 +268,8 @@ std::vector<std::uint8_t> build_ping(const PingInfo& m);
 std::vector<std::uint8_t> build_pong(const PongInfo& m);
 std::vector<std::uint8_t> build_bye(std::string_view reason);
 
-// The envelope size of a Snapshot with `data_bytes` bytes of data, an upper bound (the
-// snapshot sender sizes its parts with it).
-std::size_t snapshot_envelope_bytes(std::size_t data_bytes);
+// The envelope size of a Snapshot with `data_bytes` bytes of data and `removed` entities
+// removed, an upper bound (the snapshot sender sizes its parts with it).
+std::size_t snapshot_envelope_bytes(std::size_t data_bytes, std::size_t removed = 0);
 
 }  // namespace vw::net

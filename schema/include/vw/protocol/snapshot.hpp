@@ -55,11 +55,13 @@ struct TickState {
   std::uint64_t server_time_us = 0;
   std::vector<QuantisedPose> poses{};  // indexed by entity; meaningful where present[e]
   std::vector<std::uint8_t> present{};
-  std::size_t count = 0;  // entities present
+  std::size_t count = 0;                 // entities present
+  std::vector<std::uint32_t> removed{};  // entities this tick removed (Snapshot.removed)
 
   bool has(std::uint32_t e) const { return e < present.size() && present[e] != 0; }
   void set(std::uint32_t e, const QuantisedPose& q);
-  bool operator==(const TickState& o) const;  // same entities with the same poses
+  void erase(std::uint32_t e);
+  bool operator==(const TickState& o) const;  // same entities with the same poses (not removed)
 };
 
 // The budget knob: at most this much per tick for this client. Entities are considered in the
@@ -82,6 +84,7 @@ struct EncodeStats {
   std::size_t changed = 0;          // entities differing from the baseline
   std::size_t sent = 0;             // of those, within the budget
   std::size_t deferred = 0;         // changed - sent
+  std::size_t removed = 0;          // entities in Snapshot.removed
   std::size_t parts = 0;
   std::size_t bytes = 0;      // envelope bytes of all parts
   std::size_t data_bits = 0;  // pose records only
@@ -102,11 +105,12 @@ class SnapshotSender {
                                                         const SnapshotLimits& limits = {});
   // The same from poses quantised with this sender's codec (quantise_all): the server's hot
   // path, since quantising is most of the cost and is the same for every client.
-  Result<std::vector<std::vector<std::uint8_t>>> encode(std::uint32_t tick,
-                                                        std::uint64_t server_time_us,
-                                                        std::span<const EntityCode> current,
-                                                        std::size_t max_part_bytes,
-                                                        const SnapshotLimits& limits = {});
+  // `removed` (ascending, not in `current`, at most kMaxRemovedPerTick): entities the client
+  // must forget (interest management culled them); they leave the client's state.
+  Result<std::vector<std::vector<std::uint8_t>>> encode(
+      std::uint32_t tick, std::uint64_t server_time_us, std::span<const EntityCode> current,
+      std::size_t max_part_bytes, const SnapshotLimits& limits = {},
+      std::span<const std::uint32_t> removed = {});
   // The client has every part of `tick` (Ack.tick or Input.ack_tick). Unknown, stale or older
   // than the newest acknowledged: ignored (returns false).
   bool acknowledge(std::uint32_t tick);
@@ -115,6 +119,19 @@ class SnapshotSender {
 
   std::uint32_t acknowledged_tick() const { return acked_; }  // 0: none
   const EncodeStats& last_stats() const { return stats_; }
+  // The entities the last encode() sent, ascending.
+  std::span<const std::uint32_t> last_sent() const { return last_sent_; }
+  // True when the acknowledged tick and every tick encoded since hold `q` for `e`: whichever of
+  // them the client acknowledges next, it will have `q`, so `e` need not be listed again until
+  // it changes. False without an acknowledged baseline (or when the next encode will be full).
+  bool settled(std::uint32_t e, const QuantisedPose& q) const;
+  // The states settled() looks at (the acknowledged tick's, then newer), for callers checking
+  // many entities at once; empty without an acknowledged baseline.
+  void unsettled_states(std::vector<const TickState*>& out) const;
+  // The next encode() at `tick` has no baseline (none acknowledged, or too old): a full snapshot.
+  bool full_at(std::uint32_t tick) const {
+    return acked_ == 0 || tick - acked_ > cfg_.history_ticks || !history_.contains(acked_);
+  }
   // What the client will hold for `tick` once it has every part (tests, debugging).
   const TickState* state(std::uint32_t tick) const;
   const SenderConfig& config() const { return cfg_; }
@@ -126,7 +143,11 @@ class SnapshotSender {
   std::uint32_t last_tick_ = 0;
   std::uint32_t acked_ = 0;
   EncodeStats stats_;
+  std::vector<std::uint32_t> last_sent_;
 };
+
+// Snapshot.removed holds at most this many entities per tick; more wait for the next tick.
+inline constexpr std::size_t kMaxRemovedPerTick = 256;
 
 enum class PartStatus : std::uint8_t {
   Applied,     // decoded; the tick still misses parts
@@ -193,8 +214,11 @@ class SnapshotReceiver {
   std::map<std::uint32_t, Pending> pending_;
   std::optional<std::uint32_t> latest_complete_;
   std::uint32_t newest_seen_ = 0;
+  void remove_current(std::uint32_t tick, std::uint32_t e);
+
   std::vector<QuantisedPose> current_{};
-  std::vector<std::uint32_t> current_tick_{};  // 0: unknown
+  std::vector<std::uint32_t> current_tick_{};    // 0: unknown
+  std::vector<std::uint8_t> current_present_{};  // 0: unknown or removed as of current_tick_
   ReceiverStats stats_;
   std::string last_error_{};
 };

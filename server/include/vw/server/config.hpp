@@ -9,7 +9,8 @@
 namespace vw::server {
 
 struct ServerConfig {
-  std::string world_file;         // empty: the embedded default world
+  std::string world_file;         // empty: the built-in scene below
+  std::string scene = "default";  // built-in scene without --world: default or large
   std::uint16_t tcp_port = 7777;  // 0: ephemeral (the bound port is logged)
   std::uint16_t udp_port = 7777;  // 0: ephemeral
   bool bind_all = false;          // false: 127.0.0.1 only
@@ -21,6 +22,19 @@ struct ServerConfig {
   double timeout = 10.0;        // s without traffic before a client is dropped
   double hello_timeout = 5.0;   // s from accept to Hello
   int max_catch_up = 4;         // steps run at most per pump when late; the rest are dropped
+  // Persistence (docs/OPERATIONS.md): on when db_path is set (--db PATH).
+  std::string db_path;               // SQLite database (WAL) of the world's dynamic state
+  double checkpoint_interval = 1.0;  // s between checkpoints, > 0 (--checkpoint-interval)
+  bool fresh = false;                // ignore (and overwrite) what the database holds (--fresh)
+  // GET /metrics and /healthz on this port, same address (--http-port; 0 there means off).
+  // nullopt: no HTTP listener; 0: an ephemeral port (tests; Server::http_port() tells which).
+  std::optional<std::uint16_t> http_port;
+  // Interest management (docs/PROTOCOL.md, "Interest management").
+  bool interest = true;             // false: every movable model to every client
+  double bandwidth_kbps = 256;      // per-client snapshot budget
+  double floor_hz = 1.0;            // every relevant changed entity at least this often
+  bool cull_bodies = false;         // bodies out of sight are culled like avatars
+  float visibility_margin = 0.75f;  // m
   std::string bind_address() const { return bind_all ? "0.0.0.0" : "127.0.0.1"; }
 };
 

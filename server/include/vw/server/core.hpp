@@ -19,6 +19,7 @@
 #include "vw/server/authority.hpp"
 #include "vw/server/config.hpp"
 #include "vw/server/events.hpp"
+#include "vw/server/interest.hpp"
 #include "vw/world/scenes.hpp"
 #include "vw/world/world.hpp"
 
@@ -40,15 +41,21 @@ struct CoreCounters {
   std::uint64_t joined = 0;
   std::uint64_t left = 0;     // Bye or the peer closed
   std::uint64_t dropped = 0;  // by the server, with an Error
+  std::array<std::uint64_t, std::size_t(proto::ErrorCode::MAX) + 1>
+      dropped_by_code{};  // by proto::ErrorCode
   std::uint64_t snapshot_parts = 0;
   std::uint64_t snapshot_bytes = 0;
   std::uint64_t snapshots_failed = 0;
-  std::uint64_t unknown_messages = 0;  // newer message types, ignored
+  std::uint64_t unknown_messages = 0;        // newer message types, ignored
+  std::uint64_t bodies_sent = 0;             // pose records in snapshots, all clients
+  std::uint64_t last_tick_bodies_sent = 0;   // the same, in the last tick that sent
+  std::uint64_t last_tick_clients_sent = 0;  // clients sent to in that tick
 };
 
 // Milliseconds spent in each phase of the last tick() (handle() time is the pump's "events").
 struct TickPhases {
   double inputs = 0, commands = 0, step = 0, snapshots = 0, housekeeping = 0, total = 0;
+  double interest = 0;  // interest management, a part of `snapshots`
 };
 using CoreClock = double (*)();  // seconds, monotonic; only for TickPhases (may be null)
 
@@ -59,6 +66,8 @@ struct CoreOptions {
   std::size_t snapshot_bytes_per_tick = 16 * 1024;  // per client, all parts together
   std::size_t max_commands_per_tick = 8;            // per client; a flood is caught before
   std::size_t mesh_backlog = 4u << 20;  // meshes wait while more than this is queued to a client
+  // Interest management; built from `config` by default (interest_from()).
+  std::optional<InterestConfig> interest;
   CoreClock clock = nullptr;
 };
 
@@ -117,6 +126,10 @@ class ServerCore {
   void apply_inputs();
   void apply_commands();
   void send_snapshots(double now);
+  void send_snapshots_interest(double now);
+  void send_parts(Session& s, std::uint32_t tick,
+                  Result<std::vector<std::vector<std::uint8_t>>>& parts);
+  float model_radius(MeshId mesh);
   void check_timeouts(double now);
 
   World& world_;
@@ -146,7 +159,20 @@ class ServerCore {
 
   CoreCounters counters_;
   TickPhases phases_;
+
+  InterestConfig interest_;
+  std::unordered_map<std::uint32_t, float> mesh_radius_;  // by MeshId index
+  // Interest management's per-tick scratch.
+  std::vector<net::QuantisedPose> prev_codes_;  // by entity: the previous tick's code
+  std::vector<std::uint8_t> prev_present_;
+  std::vector<InterestEntity> im_entities_;
+  std::vector<InterestUnit> im_units_;
+  std::vector<std::uint32_t> unit_of_entity_;
+  InterestSelection im_selection_;
 };
+
+// The interest-management settings of a server configuration.
+InterestConfig interest_from(const ServerConfig& config);
 
 // FNV-1a (64-bit) over the vertex floats' and indices' little-endian bytes: Catalogue.mesh_hash.
 std::uint64_t mesh_hash(const Mesh& mesh);

@@ -3,7 +3,8 @@
 // socket and the signal set, on one io thread. It frames TCP streams (FrameReader), enforces the
 // transport budgets (bytes and frames per second, frame size, send queue size, write stalls) and
 // moves bytes: inbound as NetEvents into the Inbox, outbound from the Transport the tick writes
-// to, handed over once per tick by flush().
+// to, handed over once per tick by flush(). Optionally a small HTTP/1.1 listener on the same io
+// thread for GET /metrics and GET /healthz (http.hpp parses and answers; it only moves bytes).
 
 #include <atomic>
 #include <cstdint>
@@ -13,6 +14,7 @@
 #include "vw/geometry/types.hpp"
 #include "vw/server/config.hpp"
 #include "vw/server/events.hpp"
+#include "vw/server/http.hpp"
 
 namespace vw::server {
 
@@ -22,7 +24,11 @@ struct NetworkCounters {
   std::atomic<std::uint64_t> datagrams_dropped_inbox{0};  // the inbox was full
   std::atomic<std::uint64_t> datagrams_oversize{0};
   std::atomic<std::uint64_t> datagrams_send_failed{0};
-  std::atomic<std::uint64_t> slow_clients{0};  // send queue overflowed or a write stalled
+  std::atomic<std::uint64_t> slow_clients{0};   // send queue overflowed or a write stalled
+  std::atomic<std::uint64_t> datagrams_out{0};  // sent
+  // The HTTP listener (/metrics, /healthz): never counted in bytes_in/out.
+  std::atomic<std::uint64_t> http_requests{0};  // responses written, any status
+  std::atomic<std::uint64_t> http_refused{0};   // over http::kMaxConnections at once
 };
 
 class Network {
@@ -36,7 +42,11 @@ class Network {
 
   virtual std::uint16_t tcp_port() const = 0;
   virtual std::uint16_t udp_port() const = 0;  // 0 when TCP-only
-  virtual void start() = 0;                    // the io thread
+  // The HTTP listener (config.http_port): 0 when off. Its handlers run on the io thread and must
+  // not wait on the tick; set them before start().
+  virtual std::uint16_t http_port() const = 0;
+  virtual void set_http_handlers(http::Handlers handlers) = 0;
+  virtual void start() = 0;  // the io thread
   // The tick thread's side: collects until flush() hands everything to the io thread.
   virtual Transport& transport() = 0;
   virtual void flush() = 0;

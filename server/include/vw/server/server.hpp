@@ -19,6 +19,7 @@
 #include "vw/geometry/types.hpp"
 #include "vw/server/config.hpp"
 #include "vw/server/core.hpp"
+#include "vw/server/metrics.hpp"
 #include "vw/world/scenes.hpp"
 #include "vw/world/world.hpp"
 
@@ -37,6 +38,15 @@ struct ServerStats {
   CoreCounters core;
   TickPhases last_phases;
   double events_ms = 0;  // handling the last pump's events
+  // Persistence (zero when the server runs without a database).
+  std::uint64_t checkpoints = 0, checkpoint_failures = 0;
+  double last_checkpoint_ms = 0;  // writing the last checkpoint (off the tick thread)
+  // Metrics (GET /metrics, metrics.hpp).
+  TickHistogram tick_seconds;         // the time of every pump
+  double interest_seconds_total = 0;  // TickPhases::interest, summed over pumps
+  std::uint64_t datagrams_out = 0, datagrams_send_failed = 0;
+  std::uint64_t datagrams_oversize = 0, datagrams_inbox_full = 0;
+  std::uint64_t slow_clients = 0, http_requests = 0, http_refused = 0;
 };
 
 struct ServerOptions {
@@ -55,7 +65,8 @@ class Server {
   Server& operator=(const Server&) = delete;
 
   std::uint16_t tcp_port() const;
-  std::uint16_t udp_port() const;  // 0 when TCP-only
+  std::uint16_t udp_port() const;   // 0 when TCP-only
+  std::uint16_t http_port() const;  // 0 when there is no HTTP listener (no --http-port)
 
   // Runs the tick loop on this thread until a signal or stop(); then Bye to everyone.
   void run();

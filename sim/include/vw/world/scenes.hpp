@@ -50,6 +50,31 @@ Result<SceneInfo> build_pusher_grid(World& world);
 // each other at x = z = 0, named "box_00", "box_01", ... from the bottom.
 Result<SceneInfo> build_stack(World& world, int boxes);
 
+// The large world: a grid of rooms_x x rooms_z rooms of 12 m x 12 m (inner), 3 m walls of
+// 0.2 m between them, each inner wall with one door (1.2 m wide, 2.2 m high) at its middle, so
+// that the rooms see each other only through the doors. One floor slab under all of them. In
+// every room: a cross-shaped aisle (2.6 m wide) from door to door; in the four quadrants beside
+// it, a 7 x 7 grid of cells at 0.6 m pitch, each a stack of 1..4 boxes of 0.3 m (or a ball of
+// 0.15 m radius), all at rest; at the centre a kinematic turntable (2 m square, 0.1 m high)
+// spinning about y with six small boxes riding on it, which therefore never sleep. `bodies`
+// dynamic bodies in all (the six riders of each room included), spread evenly over the rooms.
+// Four spawn points per room, in the aisles 3.4 m from the centre, looking at it. Names: the
+// room "r<ix>_<iz>" (ix along +x, iz along +z) prefixes everything in it ("r1_2_box_0042",
+// "r1_2_turntable", "spawn_r1_2_east"); walls are "wall_x<line>_<row>_a" etc.
+struct LargeWorldDef {
+  int rooms_x = 3, rooms_z = 3;  // 1..8 each
+  int bodies = 5000;             // 0 .. 790 per room
+  std::uint32_t seed = 1;
+  float spin = 0.6f;  // rad/s of the turntables
+};
+inline constexpr float kLargeRoomPitch = 2 * kRoomHalf + 0.2f;  // room centre to room centre, m
+inline constexpr float kDoorHalfWidth = 0.6f;                   // m
+inline constexpr float kDoorHeight = 2.2f;                      // m
+inline constexpr float kAisleHalf = 1.3f;                       // m, the cross-shaped aisle
+// The centre of room (ix, iz), on the floor (y = 0).
+Vec3 large_room_centre(const LargeWorldDef& def, int ix, int iz);
+Result<SceneInfo> build_large_world(World& world, const LargeWorldDef& def = {});
+
 // The default world's sculpture: a five-pointed star prism (not convex), coherent and closed,
 // lying flat, centred at the origin: outer radius 0.22 m, 0.12 m thick.
 Result<Mesh> sculpture_mesh();

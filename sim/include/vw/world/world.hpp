@@ -85,6 +85,9 @@ struct StepProfile {  // milliseconds per phase of the last step; the caller own
 
 struct QueryFilter {
   std::span<const ModelId> ignore;  // e.g. the asker's own avatar
+  // Only stationary models block or are hit (interest management's occlusion); `ignore` is not
+  // consulted then.
+  bool stationary_only = false;
 };
 struct RayHit {
   ModelId model;
@@ -148,6 +151,13 @@ class World {
   Result<void> set_kinematic_target(ModelId id, const Pose& target);  // reached at step end
   Result<void> set_pose(ModelId id, const Pose& pose);                // teleport; wakes
   Result<void> set_velocity(ModelId id, const Vec3& linear, const Vec3& angular);
+  // The whole dynamic state of one movable model at once (persistence): pose, velocities and
+  // sleep. The pose is stored bit for bit, so its rotation must already be unit (|q| within
+  // 1e-4 of 1); everything must be finite. sleeping = true puts a dynamic body to sleep with
+  // zero velocities (kinematic models never sleep: an error); false wakes it with the given
+  // velocities. Clears a kinematic target.
+  Result<void> set_body_state(ModelId id, const Pose& pose, const Vec3& linear, const Vec3& angular,
+                              bool sleeping);
   Result<void> apply_impulse(ModelId id, const Vec3& impulse, const Vec3& world_point);
   // The hand (kinematic) holds the body at the body's current offset from the hand.
   Result<void> grab(ModelId hand, ModelId body);

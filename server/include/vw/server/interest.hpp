@@ -1,0 +1,152 @@
+#pragma once
+// Interest management: what each client is sent, tick by tick. Pure (no sockets, clocks or
+// threads): the server core hands in the tick's entities, the client's eye and its snapshot
+// sender, and gets back the entities to send, in priority order, and those to remove.
+//
+// Per client and entity:
+//   - relevance: an avatar (and, with cull_bodies, a body) is relevant while some ray from the
+//     client's eye to a few points of its bounds, grown by `visibility_margin`, reaches it past
+//     the stationary geometry. Rays are amortised: at most `rays` per tick per client, round
+//     robin over the candidates, so a candidate is re-checked every few ticks. A candidate
+//     seen becomes relevant at once; one not seen for `hide_after` seconds is culled
+//     (hysteresis: nothing flickers) and the client is told to forget it (Snapshot.removed).
+//   - dirty: its current pose differs from what the client holds (the acknowledged baseline,
+//     and every snapshot sent since). Only dirty, relevant entities are listed.
+//   - priority accumulator: every tick a dirty entity gains
+//        weight = (1 / (1 + distance / reference_distance)) * (1 + motion / 0.1 m)
+//                 * (fov_boost inside the client's view cone) * (avatar_weight for avatars)
+//     and entities go out highest first while the client's byte budget (a token bucket of
+//     budget_kbps) lasts; a sent entity starts again from zero. An entity not sent for
+//     1 / floor_hz seconds goes first, oldest first, so nothing starves.
+
+#include <cstddef>
+#include <cstdint>
+#include <span>
+#include <vector>
+
+#include "vw/geometry/pose.hpp"
+#include "vw/geometry/types.hpp"
+#include "vw/protocol/snapshot.hpp"
+
+namespace vw {
+class World;
+}
+
+namespace vw::server {
+
+struct InterestConfig {
+  bool enabled = true;               // false: every movable model to everyone, nearest first
+  double budget_kbps = 256;          // per client, snapshots (kbit/s, 1000 bits)
+  double burst_seconds = 0.1;        // the budget's bucket holds this much
+  double floor_hz = 1.0;             // every relevant, changed entity at least this often
+  bool cull_avatars = true;          // avatars out of sight are not sent
+  bool cull_bodies = false;          // bodies out of sight are not sent either
+  float visibility_margin = 0.75f;   // m: bounds grown by this, so things show before they peek
+  double hide_after = 0.5;           // s without a ray reaching it before a candidate is culled
+  std::size_t rays_per_tick = 4096;  // all clients together; 5 rays per candidate checked
+  std::size_t min_rays_per_client = 10, max_rays_per_client = 60;
+  float reference_distance = 4.0f;  // m: weight halves at this distance
+  float fov_degrees = 110;          // the client's view cone (full angle)
+  float fov_boost = 2.0f;
+  float avatar_weight = 2.0f;
+  // A snapshot's header costs ~90 bytes: with nothing to send, one goes out only this often
+  // (acknowledgements and the clock still flow); on a budget too small for a header and a few
+  // records every tick, ticks are skipped until it is, but never for longer than max_silence.
+  double idle_hz = 10;
+  double max_silence = 0.25;     // s
+  std::size_t min_payload = 48;  // bytes of records worth a header
+};
+
+// One movable model this tick, shared by every client.
+struct InterestEntity {
+  std::uint32_t entity = 0;  // the snapshot entity (model slot)
+  Vec3 position{0.0f};
+  std::uint32_t unit = 0;  // visibility unit: index into InterestTick::units
+  bool changed = false;    // its quantised pose differs from the previous tick's
+};
+
+// What rays test: a sphere. An avatar's three parts share one unit (head-centred).
+struct InterestUnit {
+  Vec3 center{0.0f};
+  float radius = 0.5f;
+  std::uint64_t owner = 0;  // the client whose avatar it is; 0 for a body
+  bool cullable = false;    // avatars, and bodies when cull_bodies
+  std::uint32_t key = 0;    // stable across ticks (the head's or body's entity)
+};
+
+struct InterestTick {
+  std::uint32_t tick = 0;
+  double now = 0, dt = 1.0 / 60.0;
+  std::span<const InterestEntity> entities;
+  std::span<const net::EntityCode> codes;  // parallel to entities
+  std::span<const InterestUnit> units;
+  std::uint32_t max_entity = 0;  // one past the largest entity
+  std::size_t clients = 1;       // sharing rays_per_tick
+};
+
+struct InterestSelection {
+  std::vector<net::EntityCode> send;   // priority order
+  std::vector<std::uint32_t> removed;  // ascending
+  std::size_t max_bytes = 0;           // this tick's byte budget for the snapshot
+  std::size_t rays = 0;                // rays traced
+  std::size_t relevant = 0;            // entities not culled
+  std::size_t culled = 0;              // entities culled
+  std::size_t dirty = 0;               // relevant entities the client does not hold yet
+  bool skip = false;                   // send no snapshot this tick (idle, or saving up budget)
+};
+
+class ClientInterest {
+ public:
+  ClientInterest(const InterestConfig& config, std::uint64_t client_id);
+
+  // This tick's choice for one client whose eye is `head`.
+  void select(const InterestTick& t, const Pose& head, const net::SnapshotSender& sender,
+              const World& world, std::size_t max_bytes_cap, InterestSelection& out);
+  // After the sender encoded the selection: bookkeeping of what went out. `part_overhead`: the
+  // bytes the transport adds to each part (a sealed datagram's header and tag, a frame's length).
+  void sent(const InterestTick& t, const net::SnapshotSender& sender, std::size_t part_overhead);
+
+  // Tests and metrics.
+  bool culled(std::uint32_t unit_key) const;
+  double tokens() const { return tokens_; }
+
+ private:
+  struct EntityState {
+    float acc = 0;
+    double last_sent = -1e9;
+    Vec3 sent_position{0.0f};
+    std::uint8_t dirty = 0, held = 0, removing = 0;
+    std::uint32_t removed_tick = 0;
+  };
+  struct UnitState {
+    std::uint64_t owner = 0;
+    std::uint8_t known = 0, relevant = 0;
+    double last_seen = -1e9;
+  };
+  void grow(std::uint32_t max_entity, std::uint32_t max_key);
+  void check_visibility(const InterestTick& t, const Pose& head, const World& world,
+                        InterestSelection& out);
+
+  InterestConfig cfg_;
+  std::uint64_t client_ = 0;
+  std::vector<EntityState> entities_;  // by entity
+  std::vector<UnitState> units_;       // by unit key
+  std::vector<std::uint32_t> dirty_list_;
+  std::vector<std::uint32_t> removing_list_;
+  std::size_t cursor_ = 0;  // round robin over units
+  bool seeded_ = false;
+  double tokens_ = 0, last_now_ = -1, last_snapshot_ = -1e9;
+  // Scratch, kept to avoid allocation per tick.
+  std::vector<std::uint32_t> entity_index_;  // entity -> index in t.entities, or ~0
+  std::vector<Vec3> targets_;
+  std::vector<std::uint8_t> visible_;
+  std::vector<std::uint32_t> checked_;
+  struct Ranked {
+    float key;
+    std::uint32_t index;
+  };
+  std::vector<Ranked> ranked_;
+  std::vector<const net::TickState*> states_;
+};
+
+}  // namespace vw::server
