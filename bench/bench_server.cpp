@@ -35,17 +35,36 @@ class CountingTransport : public Transport {
   std::size_t bytes = 0, closed = 0;
 };
 
+void tick_bench(benchmark::State& state, World& world, const scenes::SceneInfo* scene, int clients,
+                bool interest, int warmup_ticks = 60);
+
 void BM_ServerTick(benchmark::State& state) {
   spdlog::set_level(spdlog::level::warn);  // 800 "joined" lines would drown the figures
-  const int clients = static_cast<int>(state.range(0));
-  const int bodies = static_cast<int>(state.range(1));
-  const bool interest = state.range(2) != 0;
   World world;
-  auto scene = scenes::build_pile(world, bodies, 11);
+  auto scene = scenes::build_pile(world, static_cast<int>(state.range(1)), 11);
   if (!scene) {
     state.SkipWithError(scene.error().message.c_str());
     return;
   }
+  tick_bench(state, world, &*scene, static_cast<int>(state.range(0)), state.range(2) != 0);
+}
+
+// The large world (5,000 bodies in nine rooms, mostly at rest; turntables keep a few moving),
+// clients spread over its 36 spawn points.
+void BM_ServerTickLarge(benchmark::State& state) {
+  spdlog::set_level(spdlog::level::warn);
+  World world;
+  auto scene = scenes::build_large_world(world);
+  if (!scene) {
+    state.SkipWithError(scene.error().message.c_str());
+    return;
+  }
+  // Four seconds first: the bodies settle and every client has been sent the whole world.
+  tick_bench(state, world, &*scene, static_cast<int>(state.range(0)), state.range(1) != 0, 240);
+}
+
+void tick_bench(benchmark::State& state, World& world, const scenes::SceneInfo* scene, int clients,
+                bool interest, int warmup_ticks) {
   CountingTransport transport;
   CoreOptions opt;
   opt.config.tcp_only = true;
@@ -76,17 +95,18 @@ void BM_ServerTick(benchmark::State& state) {
     core.handle(std::move(f), now);
   }
   // One second of falling bodies before timing, as in the step benchmark.
-  for (int i = 0; i < 60; ++i) core.tick(now += dt);
+  for (int i = 0; i < warmup_ticks; ++i) core.tick(now += dt);
   std::uint32_t sequence = 0;
   transport.bytes = 0;
-  double interest_ms = 0;
+  double interest_ms = 0, step_ms = 0, snapshots_ms = 0;
   for (auto _ : state) {
     ++sequence;
     for (int c = 1; c <= clients; ++c) {
       net::InputInfo in;
       in.sequence = sequence;
       const float a = 0.01f * static_cast<float>(sequence) + static_cast<float>(c);
-      const Vec3 spawn = scene->spawns[static_cast<std::size_t>(c) % scene->spawns.size()].pose.p;
+      const Vec3 spawn =
+          scene->spawns[static_cast<std::size_t>(c - 1) % scene->spawns.size()].pose.p;
       in.head = Pose::translation(spawn + Vec3(0.1f * std::sin(a), 0, 0.1f * std::cos(a)));
       in.left_hand = Pose::translation(in.head.p + Vec3(-0.2f, -0.4f, -0.2f));
       in.right_hand = Pose::translation(in.head.p + Vec3(0.2f, -0.4f, -0.2f));
@@ -99,6 +119,8 @@ void BM_ServerTick(benchmark::State& state) {
     }
     core.tick(now += dt);
     interest_ms += core.phases().interest;
+    step_ms += core.phases().step;
+    snapshots_ms += core.phases().snapshots;
   }
   const double ticks = static_cast<double>(state.iterations());
   state.counters["clients"] = static_cast<double>(core.client_count());
@@ -106,9 +128,22 @@ void BM_ServerTick(benchmark::State& state) {
       static_cast<double>(transport.bytes) * 8 * 60 / 1000 / ticks / std::max(1, clients);
   state.counters["dropped"] = static_cast<double>(transport.closed);
   state.counters["interest_ms"] = interest_ms / ticks;
+  state.counters["step_ms"] = step_ms / ticks;
+  state.counters["moving"] = static_cast<double>(world.moved().size());
+  state.counters["snapshots_ms"] = snapshots_ms / ticks;  // interest management included
 }
 
 }  // namespace
+
+BENCHMARK(BM_ServerTickLarge)
+    ->ArgNames({"clients", "interest"})
+    ->Args({0, 1})
+    ->Args({1, 1})
+    ->Args({100, 0})
+    ->Args({100, 1})
+    ->Args({200, 1})
+    ->Iterations(120)
+    ->Unit(benchmark::kMillisecond);
 
 BENCHMARK(BM_ServerTick)
     ->ArgNames({"clients", "bodies", "interest"})

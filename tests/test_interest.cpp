@@ -126,6 +126,7 @@ struct Stream {
   net::SnapshotReceiver receiver;
   server::ClientInterest interest;
   server::InterestSelection sel;
+  server::InterestIndex index;
   std::vector<std::uint32_t> updates;  // per entity: ticks in which the client got a new pose
   std::vector<double> last_update, max_gap;
   std::size_t bytes = 0;
@@ -155,6 +156,8 @@ struct Stream {
     t.codes = codes;
     t.units = units;
     t.max_entity = static_cast<std::uint32_t>(positions.size());
+    index.build(t.entities, t.units, t.max_entity);
+    t.index = &index;
     interest.select(t, eye, sender, world, 16 * 1024, sel);
     if (sel.skip) return;
     net::SnapshotLimits limits;

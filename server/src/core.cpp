@@ -831,6 +831,8 @@ void ServerCore::send_snapshots_interest(double now) {
   t.units = im_units_;
   t.max_entity = max_entity;
   t.clients = std::max<std::size_t>(1, client_count());
+  im_index_.build(im_entities_, im_units_, max_entity);
+  t.index = &im_index_;
   double im_seconds = clock_or_zero(opt_.clock) - t_start;
   for (auto& [conn, sp] : sessions_) {
     Session& s = *sp;

@@ -16,6 +16,19 @@ constexpr int kRaysPerUnit = 5;
 
 }  // namespace
 
+void InterestIndex::build(std::span<const InterestEntity> entities,
+                          std::span<const InterestUnit> units, std::uint32_t max_entity) {
+  index_of.assign(max_entity, kNone);
+  changed.clear();
+  cullable.clear();
+  for (std::uint32_t i = 0; i < entities.size(); ++i) {
+    const InterestEntity& e = entities[i];
+    if (e.entity < max_entity) index_of[e.entity] = i;
+    if (e.changed) changed.push_back(i);
+    if (e.unit < units.size() && units[e.unit].cullable) cullable.push_back(i);
+  }
+}
+
 ClientInterest::ClientInterest(const InterestConfig& config, std::uint64_t client_id)
     : cfg_(config), client_(client_id) {}
 
@@ -100,6 +113,9 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
   out.send.clear();
   out.removed.clear();
   out.rays = out.relevant = out.culled = out.dirty = 0;
+  InterestIndex local;
+  if (t.index == nullptr) local.build(t.entities, t.units, t.max_entity);
+  const InterestIndex& ix = t.index != nullptr ? *t.index : local;
   out.skip = false;
   std::uint32_t max_key = 0;
   for (const InterestUnit& u : t.units) max_key = std::max(max_key, u.key + 1);
@@ -130,22 +146,21 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
     }
     seeded_ = true;
   } else {
-    for (const InterestEntity& e : t.entities) {
-      if (e.changed && !entities_[e.entity].dirty) {
+    for (std::uint32_t i : ix.changed) {
+      const InterestEntity& e = t.entities[i];
+      if (!entities_[e.entity].dirty) {
         entities_[e.entity].dirty = 1;
         dirty_list_.push_back(e.entity);
       }
     }
   }
-
-  // entity -> index this tick
-  if (entity_index_.size() < t.max_entity) entity_index_.resize(t.max_entity, kNone);
-  for (std::uint32_t i = 0; i < t.entities.size(); ++i) entity_index_[t.entities[i].entity] = i;
+  const auto& entity_index = ix.index_of;
 
   // Culled units' entities leave (and are removed on the client until it has acknowledged a
   // snapshot that removed them); relevant ones come back dirty.
   const std::uint32_t acked = sender.acknowledged_tick();
-  for (std::uint32_t i = 0; i < t.entities.size(); ++i) {
+  out.relevant = t.entities.size() - ix.cullable.size();
+  for (std::uint32_t i : ix.cullable) {
     const InterestEntity& e = t.entities[i];
     const InterestUnit& u = t.units[e.unit];
     EntityState& es = entities_[e.entity];
@@ -215,7 +230,7 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
   ranked_.clear();
   std::erase_if(dirty_list_, [&](std::uint32_t ent) {
     EntityState& es = entities_[ent];
-    const std::uint32_t i = ent < entity_index_.size() ? entity_index_[ent] : kNone;
+    const std::uint32_t i = ent < entity_index.size() ? entity_index[ent] : kNone;
     if (i == kNone || i >= t.entities.size() || t.entities[i].entity != ent) {
       es.dirty = 0;  // gone from the world
       es.acc = 0;
@@ -287,10 +302,17 @@ void ClientInterest::sent(const InterestTick& t, const net::SnapshotSender& send
   }
   // Positions for the motion term: where the client was last told each entity is.
   for (std::uint32_t ent : sender.last_sent()) {
-    const std::uint32_t i = ent < entity_index_.size() ? entity_index_[ent] : kNone;
-    if (i != kNone && i < t.entities.size()) entities_[ent].sent_position = t.entities[i].position;
+    if (ent >= entities_.size()) continue;
+    std::uint32_t i = kNone;
+    if (t.index != nullptr && ent < t.index->index_of.size()) {
+      i = t.index->index_of[ent];
+    } else {
+      for (std::uint32_t k = 0; k < t.entities.size() && i == kNone; ++k) {
+        if (t.entities[k].entity == ent) i = k;
+      }
+    }
+    if (i != kNone) entities_[ent].sent_position = t.entities[i].position;
   }
-  for (const InterestEntity& e : t.entities) entity_index_[e.entity] = kNone;
 }
 
 }  // namespace vw::server

@@ -74,14 +74,24 @@ struct InterestUnit {
   std::uint32_t key = 0;    // stable across ticks (the head's or body's entity)
 };
 
+// Per-tick lookups shared by every client, so that no client walks every entity each tick.
+struct InterestIndex {
+  std::vector<std::uint32_t> index_of;  // entity -> index into the entities, or ~0
+  std::vector<std::uint32_t> changed;   // indices of the entities that changed this tick
+  std::vector<std::uint32_t> cullable;  // indices of the entities of cullable units
+  void build(std::span<const InterestEntity> entities, std::span<const InterestUnit> units,
+             std::uint32_t max_entity);
+};
+
 struct InterestTick {
   std::uint32_t tick = 0;
   double now = 0, dt = 1.0 / 60.0;
   std::span<const InterestEntity> entities;
   std::span<const net::EntityCode> codes;  // parallel to entities
   std::span<const InterestUnit> units;
-  std::uint32_t max_entity = 0;  // one past the largest entity
-  std::size_t clients = 1;       // sharing rays_per_tick
+  std::uint32_t max_entity = 0;          // one past the largest entity
+  std::size_t clients = 1;               // sharing rays_per_tick
+  const InterestIndex* index = nullptr;  // built from the above (InterestIndex::build)
 };
 
 struct InterestSelection {
@@ -137,7 +147,6 @@ class ClientInterest {
   bool seeded_ = false;
   double tokens_ = 0, last_now_ = -1, last_snapshot_ = -1e9;
   // Scratch, kept to avoid allocation per tick.
-  std::vector<std::uint32_t> entity_index_;  // entity -> index in t.entities, or ~0
   std::vector<Vec3> targets_;
   std::vector<std::uint8_t> visible_;
   std::vector<std::uint32_t> checked_;
