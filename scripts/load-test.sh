@@ -52,17 +52,26 @@ for _ in $(seq 200); do
 done
 grep -q "TCP 127.0.0.1:$TCP_PORT" "$SERVER_LOG" || { echo "load-test: vwserver not listening after 20 s" >&2; cat "$SERVER_LOG" >&2; exit 1; }
 
+# The server's CPU time (user + system, clock ticks) over the bots' run: its share of the machine.
+cpu_ticks() { awk '{print $14 + $15}' "/proc/$SERVER_PID/stat" 2>/dev/null || echo 0; }
+CPU0=$(cpu_ticks)
+T0=$(date +%s.%N)
 set +e
 timeout $((DURATION + 60)) "$BOTS_BIN" --server "127.0.0.1:$TCP_PORT" --bots "$BOTS" \
   --duration "$DURATION" --rate "$RATE" --max-drops 0 --max-p99-ms "$MAX_P99_MS" \
   --report "$REPORT" ${BOTS_EXTRA[@]+"${BOTS_EXTRA[@]}"}
 BOTS_STATUS=$?
 set -e
+CPU1=$(cpu_ticks)
+T1=$(date +%s.%N)
+SERVER_CPU=$(awk -v c0="$CPU0" -v c1="$CPU1" -v t0="$T0" -v t1="$T1" -v hz="$(getconf CLK_TCK)" \
+  'BEGIN { printf "%.0f", 100 * (c1 - c0) / hz / (t1 - t0) }')
 
 echo "--- report (without per_bot): $REPORT"
 python3 -c 'import json,sys; r=json.load(open(sys.argv[1])); r.pop("per_bot",None); print(json.dumps(r,indent=2))' "$REPORT" 2>/dev/null || cat "$REPORT"
 echo "--- server stats lines"
 grep "stats:" "$SERVER_LOG" || true
+echo "--- server CPU over the bots' run: ${SERVER_CPU}% of one core ($(nproc) cores)"
 
 kill -TERM "$SERVER_PID"
 SERVER_STATUS=-1

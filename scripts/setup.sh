@@ -30,11 +30,11 @@ bash scripts/check-format.sh
 
 # A short run under AddressSanitizer + UndefinedBehaviorSanitizer: the geometry core, the
 # protocol core (every decoder, fed random bytes too), the server's sessions and authority, the
-# simulation and the world's queries.
+# simulation, the world's queries, interest management, the metrics text and persistence.
 cmake --preset asan
 cmake --build --preset asan -j "$jobs" --target vw_tests
 ctest --preset asan -j "$jobs" --timeout 900 \
-  -R '^(Rotation|Quaternion|Pose|Transform|EyeTransform|LookAt|Projection|Viewport|Stereo|Chain|Mesh|HalfEdge|Protocol|ServerCore|ServerAuthority|Dynamics|WorldQueries|ClientInterp)'
+  -R '^(Rotation|Quaternion|Pose|Transform|EyeTransform|LookAt|Projection|Viewport|Stereo|Chain|Mesh|HalfEdge|Protocol|ServerCore|ServerAuthority|Dynamics|WorldQueries|ClientInterp|Interest|Metrics\.|Persistence\.)'
 
 # The load test: vwserver on the default world and 100 bots for 20 s at 60 Hz on loopback;
 # every bot must join and none may be dropped.
