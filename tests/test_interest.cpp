@@ -12,6 +12,7 @@
 #include <gtest/gtest.h>
 #include <spdlog/spdlog.h>
 
+#include "test_server_world.hpp"
 #include "vw/client/connection.hpp"
 #include "vw/geometry/primitives.hpp"
 #include "vw/protocol/frames.hpp"
@@ -414,6 +415,36 @@ TEST(InterestServer, ClientsEitherSideOfAWallDoNotSeeEachOtherUntilRoundTheCorne
   }
   EXPECT_TRUE(hidden_event);
   (*server)->stop();
+}
+
+}  // namespace
+
+namespace {
+
+// Exact poses (a debug codec) go through interest management too: a falling body is streamed.
+TEST(InterestServer, ExactPoseClientsSeeBodiesMove) {
+  auto server = vwtest::start_server();
+  ASSERT_TRUE(server);
+  client::ClientOptions o;
+  o.exact_poses = true;
+  o.interpolate = false;
+  auto c = client::Connection::connect({"127.0.0.1", server->tcp_port()}, o);
+  ASSERT_TRUE(c) << c.error().message;
+  auto& s = (*c)->session();
+  const auto deadline = std::chrono::steady_clock::now() + 5s;
+  std::optional<float> first_y, last_y;
+  while (std::chrono::steady_clock::now() < deadline && !(last_y && *last_y < 5.0f)) {
+    (*c)->poll(10ms);
+    if (auto id = s.find_model("ball")) {
+      if (auto p = s.latest_pose(*id)) {
+        if (!first_y) first_y = p->p.y;
+        last_y = p->p.y;
+      }
+    }
+  }
+  ASSERT_TRUE(last_y);
+  EXPECT_LT(*last_y, 5.0f) << "the ball (6 m up at start) never fell in the stream";
+  server->stop();
 }
 
 }  // namespace

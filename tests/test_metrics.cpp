@@ -30,18 +30,18 @@
 
 #include "cli_runner.hpp"
 #include "server_harness.hpp"
+#include "server_process.hpp"
 #include "vw/server/config.hpp"
 #include "vw/server/http.hpp"
 #include "vw/server/metrics.hpp"
 #include "vw/server/server.hpp"
-
-extern char** environ;
 
 namespace {
 
 using namespace vw;
 using namespace vwtest;
 using Clock = std::chrono::steady_clock;
+using namespace std::chrono_literals;
 
 // ---- a strict parser of the Prometheus text exposition format (0.0.4) ----
 
@@ -757,66 +757,21 @@ TEST(MetricsHttp, VwserverLogsAndServesTheHttpPort) {
   const std::uint16_t port = ntohs(a.sin_port);
   ::close(probe);
 
-  int fds[2];
-  ASSERT_EQ(pipe(fds), 0);
-  posix_spawn_file_actions_t fa;
-  posix_spawn_file_actions_init(&fa);
-  posix_spawn_file_actions_adddup2(&fa, fds[1], 1);
-  posix_spawn_file_actions_addclose(&fa, fds[0]);
-  std::string path = VWSERVER_PATH;
-  std::vector<std::string> args = {path,         "--tcp-port",  "0",
-                                   "--udp-port", "0",           "--stats-interval",
-                                   "0",          "--http-port", std::to_string(port)};
-  std::vector<char*> argv;
-  for (auto& arg : args) argv.push_back(arg.data());
-  argv.push_back(nullptr);
-  pid_t pid = -1;
-  const int rc = posix_spawn(&pid, path.c_str(), &fa, nullptr, argv.data(), environ);
-  posix_spawn_file_actions_destroy(&fa);
-  ::close(fds[1]);
-  const int out = fds[0];
-  ASSERT_EQ(rc, 0);
-  fcntl(out, F_SETFL, O_NONBLOCK);
-  std::string text;
-  const std::regex re(R"(HTTP 127\.0\.0\.1:(\d+))");
-  std::smatch m;
-  const auto deadline = Clock::now() + std::chrono::seconds(15);
-  while (Clock::now() < deadline && !std::regex_search(text, m, re)) {
-    pollfd pf{out, POLLIN, 0};
-    if (::poll(&pf, 1, 50) > 0) {
-      char buf[4096];
-      const ssize_t n = ::read(out, buf, sizeof buf);
-      if (n <= 0) break;
-      text.append(buf, static_cast<std::size_t>(n));
-    }
-  }
-  const bool found = std::regex_search(text, m, re);
-  EXPECT_TRUE(found) << text;
-  if (found) {
-    EXPECT_EQ(std::stoi(m[1].str()), port);
+  vwtest::ServerProcess server;
+  ASSERT_TRUE(server.start({"--tcp-port", "0", "--udp-port", "0", "--stats-interval", "0",
+                            "--http-port", std::to_string(port)}));
+  const auto m = server.wait_line(std::regex(R"(HTTP 127\.0\.0\.1:(\d+))"), 15s);
+  EXPECT_TRUE(m) << server.text;
+  if (m) {
+    EXPECT_EQ(std::stoi((*m)[1].str()), port);
     EXPECT_TRUE(wait_healthy(port));
     const HttpReply r = http_get(port, "/metrics");
     EXPECT_EQ(r.status, 200);
     must_parse(r.body);
   }
-  // SIGTERM, then at most 10 s for it to exit (then SIGKILL).
-  ::kill(pid, SIGTERM);
-  int status = 0;
-  const auto exit_deadline = Clock::now() + std::chrono::seconds(10);
-  bool exited = false;
-  while (Clock::now() < exit_deadline) {
-    if (waitpid(pid, &status, WNOHANG) == pid) {
-      exited = true;
-      break;
-    }
-    std::this_thread::sleep_for(std::chrono::milliseconds(20));
-  }
-  if (!exited) {
-    ::kill(pid, SIGKILL);
-    waitpid(pid, &status, 0);
-  }
-  EXPECT_TRUE(exited && WIFEXITED(status) && WEXITSTATUS(status) == 0);
-  ::close(out);
+  // SIGTERM, then at most 10 s for it to exit (then the destructor kills it).
+  ::kill(server.pid, SIGTERM);
+  EXPECT_EQ(server.wait_exit(10s), 0);
 }
 
 }  // namespace

@@ -27,6 +27,7 @@
 #include <spdlog/spdlog.h>
 
 #include "cli_runner.hpp"
+#include "server_process.hpp"
 #include "vw/client/connection.hpp"
 #include "vw/geometry/primitives.hpp"
 #include "vw/geometry/quaternion.hpp"
@@ -36,8 +37,6 @@
 #include "vw/server/server.hpp"
 #include "vw/world/scenes.hpp"
 #include "vw/world/world.hpp"
-
-extern char** environ;
 
 namespace {
 
@@ -504,74 +503,9 @@ TEST(Persistence, ServerRefusesABadDatabaseAndRestoresAGoodOne) {
 
 // ---- the vwserver binary, killed with SIGKILL ----
 
-struct Child {
-  pid_t pid = -1;
-  int out = -1;  // stdout and stderr
-  std::string text;
-  std::chrono::steady_clock::time_point started;
-
-  bool start(const std::vector<std::string>& args) {
-    int fds[2];
-    if (pipe(fds) != 0) return false;
-    posix_spawn_file_actions_t fa;
-    posix_spawn_file_actions_init(&fa);
-    posix_spawn_file_actions_adddup2(&fa, fds[1], 1);
-    posix_spawn_file_actions_adddup2(&fa, fds[1], 2);
-    posix_spawn_file_actions_addclose(&fa, fds[0]);
-    std::vector<char*> argv;
-    std::string path = VWSERVER_PATH;
-    argv.push_back(path.data());
-    std::vector<std::string> copy = args;
-    for (auto& a : copy) argv.push_back(a.data());
-    argv.push_back(nullptr);
-    started = std::chrono::steady_clock::now();
-    const int rc = posix_spawn(&pid, path.c_str(), &fa, nullptr, argv.data(), environ);
-    posix_spawn_file_actions_destroy(&fa);
-    close(fds[1]);
-    out = fds[0];
-    fcntl(out, F_SETFL, O_NONBLOCK);
-    return rc == 0;
-  }
-  std::optional<std::smatch> wait_line(const std::regex& re, Ms timeout) {
-    const auto deadline = std::chrono::steady_clock::now() + timeout;
-    while (std::chrono::steady_clock::now() < deadline) {
-      read_some(20);
-      std::smatch m;
-      if (std::regex_search(text, m, re)) return m;
-    }
-    return std::nullopt;
-  }
-  void read_some(int ms) {
-    pollfd p{out, POLLIN, 0};
-    if (::poll(&p, 1, ms) > 0) {
-      char buf[4096];
-      const ssize_t n = read(out, buf, sizeof buf);
-      if (n > 0) text.append(buf, static_cast<std::size_t>(n));
-    }
-  }
-  void kill9() {
-    if (pid > 0) {
-      kill(pid, SIGKILL);
-      waitpid(pid, nullptr, 0);
-      pid = -1;
-    }
-  }
-  int wait_exit(Ms timeout) {
-    const auto deadline = std::chrono::steady_clock::now() + timeout;
-    while (std::chrono::steady_clock::now() < deadline) {
-      int status = 0;
-      if (waitpid(pid, &status, WNOHANG) == pid) {
-        pid = -1;
-        return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
-      }
-      read_some(20);
-    }
-    return -1;
-  }
-  ~Child() {
-    kill9();
-    if (out >= 0) close(out);
-  }
+// Output and errors both: the tests read the persistence log lines.
+struct Child : vwtest::ServerProcess {
+  bool start(const std::vector<std::string>& args) { return ServerProcess::start(args, true); }
 };
 
 std::uint16_t start_on(Child& c, const std::string& db, const std::string& interval) {
@@ -703,7 +637,9 @@ TEST(PersistenceProcess, KillNineRestoresAStateAtMostOneIntervalOld) {
   ASSERT_FALSE(pushed_seen.empty());
   const float pushed_moved = distance(pushed_seen.front().pose, pushed_seen.back().pose);
   ASSERT_GT(pushed_moved, 0.05f) << "the pushed body did not move; the push of '" << target_name
-                                 << "' failed?\n"
+                                 << "' failed? " << pushed_seen.size() << " snapshots seen, ticks "
+                                 << pushed_seen.front().tick << ".." << pushed_seen.back().tick
+                                 << "\n"
                                  << events;
 
   // The database after kill -9: readable, and at most one interval (+ a few ticks) behind the

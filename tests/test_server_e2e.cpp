@@ -21,12 +21,11 @@
 
 #include "cli_runner.hpp"
 #include "server_harness.hpp"
+#include "server_process.hpp"
 #include "vw/geometry/primitives.hpp"
 #include "vw/server/server.hpp"
 
 #include <spdlog/spdlog.h>
-
-extern char** environ;
 
 namespace {
 
@@ -319,70 +318,7 @@ TEST(ServerE2E, SilentClientTimesOut) {
 
 // ---- the vwserver binary ----
 
-struct Child {
-  pid_t pid = -1;
-  int out = -1;  // its stdout
-  std::string text;
-
-  bool start(const std::vector<std::string>& args) {
-    int fds[2];
-    if (pipe(fds) != 0) return false;
-    posix_spawn_file_actions_t fa;
-    posix_spawn_file_actions_init(&fa);
-    posix_spawn_file_actions_adddup2(&fa, fds[1], 1);
-    posix_spawn_file_actions_addclose(&fa, fds[0]);
-    std::vector<char*> argv;
-    std::string path = VWSERVER_PATH;
-    argv.push_back(path.data());
-    std::vector<std::string> copy = args;
-    for (auto& a : copy) argv.push_back(a.data());
-    argv.push_back(nullptr);
-    const int rc = posix_spawn(&pid, path.c_str(), &fa, nullptr, argv.data(), environ);
-    posix_spawn_file_actions_destroy(&fa);
-    close(fds[1]);
-    out = fds[0];
-    fcntl(out, F_SETFL, O_NONBLOCK);
-    return rc == 0;
-  }
-  // Reads stdout until `re` matches (or the time is up).
-  std::optional<std::smatch> wait_line(const std::regex& re, Ms timeout) {
-    const auto deadline = std::chrono::steady_clock::now() + timeout;
-    while (std::chrono::steady_clock::now() < deadline) {
-      read_some(50);
-      std::smatch m;
-      if (std::regex_search(text, m, re)) return m;
-    }
-    return std::nullopt;
-  }
-  void read_some(int ms) {
-    pollfd p{out, POLLIN, 0};
-    if (::poll(&p, 1, ms) > 0) {
-      char buf[4096];
-      const ssize_t n = read(out, buf, sizeof buf);
-      if (n > 0) text.append(buf, static_cast<std::size_t>(n));
-    }
-  }
-  // The exit status, or -1 if it did not exit in time (then it is killed).
-  int wait_exit(Ms timeout) {
-    const auto deadline = std::chrono::steady_clock::now() + timeout;
-    while (std::chrono::steady_clock::now() < deadline) {
-      int status = 0;
-      if (waitpid(pid, &status, WNOHANG) == pid) {
-        pid = -1;
-        return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
-      }
-      read_some(20);
-    }
-    return -1;
-  }
-  ~Child() {
-    if (pid > 0) {
-      kill(pid, SIGKILL);
-      waitpid(pid, nullptr, 0);
-    }
-    if (out >= 0) close(out);
-  }
-};
+using Child = vwtest::ServerProcess;
 
 TEST(ServerE2E, SigtermSaysByeAndExitsZero) {
   Child child;

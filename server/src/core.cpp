@@ -841,13 +841,14 @@ void ServerCore::send_snapshots_interest(double now) {
     if (exact && !have_exact) {
       codes_exact = net::quantise_all(s.sender->config().codec, poses);
       have_exact = true;
+      // Exact poses are a debug mode: every entity counts as changed (the settle check against
+      // what the client holds still skips the still ones).
+      for (InterestEntity& e : im_entities_) e.changed = true;
+      im_index_exact_.build(im_entities_, im_units_, max_entity);
     }
     t.codes = exact ? std::span<const net::EntityCode>(codes_exact)
                     : std::span<const net::EntityCode>(codes);
-    if (exact) {
-      // Exact poses are a debug mode: any change counts.
-      for (InterestEntity& e : im_entities_) e.changed = true;
-    }
+    t.index = exact ? &im_index_exact_ : &im_index_;
     if (!s.interest) s.interest = std::make_unique<ClientInterest>(interest_, s.client_id);
     const double t0 = clock_or_zero(opt_.clock);
     s.interest->select(t, s.accepted.head, *s.sender, world_, opt_.snapshot_bytes_per_tick,

@@ -169,7 +169,7 @@ class ServerCore {
   std::vector<InterestUnit> im_units_;
   std::vector<std::uint32_t> unit_of_entity_;
   InterestSelection im_selection_;
-  InterestIndex im_index_;
+  InterestIndex im_index_, im_index_exact_;
 };
 
 // The interest-management settings of a server configuration.
