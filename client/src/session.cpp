@@ -433,18 +433,10 @@ void ClientSession::on_catalogue(const proto::Catalogue& m) {
       md.colour = colour_of(e->color());
       md.catalogue_pose = net::from_proto(*e->pose());
       md.streamed_only = e->streamed_only();
-      if (auto b = by_entity_.find(md.entity);
-          b != by_entity_.end() && b->second != md.model_id && entity_hidden(md.entity)) {
-        hidden_[md.entity] = 0;  // the entity's previous model was hidden; this is another
-        --hidden_count_;
+      if (auto b = by_entity_.find(md.entity); b != by_entity_.end() && b->second != md.model_id) {
+        unhide(md.entity);  // the entity's previous model was hidden; this is another
       }
-      if (md.streamed_only && !received_pose(md.entity)) {
-        if (md.entity >= hidden_.size()) hidden_.resize(std::size_t{md.entity} + 1, 0);
-        if (!hidden_[md.entity]) {
-          hidden_[md.entity] = 1;
-          ++hidden_count_;
-        }
-      }
+      if (md.streamed_only && !received_pose(md.entity)) hide(md.entity);
       if (md.mesh_hash != 0) {
         md.mesh = cache_->find(md.mesh_hash);
         if (md.mesh) {
@@ -540,22 +532,20 @@ void ClientSession::on_snapshot(const proto::Snapshot& m, std::int64_t now_us) {
   if (!st) return;
   // Interest management: what the server culled is hidden until it is streamed again.
   for (std::uint32_t e : st->removed) {
-    if (e >= hidden_.size()) hidden_.resize(std::size_t{e} + 1, 0);
     if (e < pushed_present_.size()) pushed_present_[e] = 0;
     buffer_.erase(e);
-    if (!hidden_[e]) {
-      hidden_[e] = 1;
-      ++hidden_count_;
+    if (!entity_hidden(e)) {
+      hide(e);
       model_event(EventKind::ModelHidden, e);
     }
   }
-  if (hidden_count_ > 0) {
-    for (std::uint32_t e = 0; e < st->present.size() && e < hidden_.size(); ++e) {
-      if (st->present[e] && hidden_[e]) {
-        hidden_[e] = 0;
-        --hidden_count_;
-        model_event(EventKind::ModelShown, e);
-      }
+  for (std::size_t k = 0; k < hidden_list_.size();) {
+    const std::uint32_t e = hidden_list_[k];
+    if (st->has(e)) {
+      unhide(e);  // swaps the last one into k
+      model_event(EventKind::ModelShown, e);
+    } else {
+      ++k;
     }
   }
   if (!opt_.interpolate) return;
@@ -695,6 +685,23 @@ bool ClientSession::push(proto::Hand hand, std::uint64_t target, const Vec3& imp
   send_tcp(net::build_command(c));
   ++stats_.commands_sent;
   return true;
+}
+
+void ClientSession::hide(std::uint32_t entity) {
+  if (entity >= hidden_.size()) hidden_.resize(std::size_t{entity} + 1, 0);
+  if (hidden_[entity]) return;
+  hidden_[entity] = 1;
+  hidden_list_.push_back(entity);
+}
+
+void ClientSession::unhide(std::uint32_t entity) {
+  if (!entity_hidden(entity)) return;
+  hidden_[entity] = 0;
+  const auto it = std::find(hidden_list_.begin(), hidden_list_.end(), entity);
+  if (it != hidden_list_.end()) {
+    *it = hidden_list_.back();
+    hidden_list_.pop_back();
+  }
 }
 
 void ClientSession::model_event(EventKind kind, std::uint32_t entity) {

@@ -264,10 +264,12 @@ class ClientSession {
   InterpolationBuffer buffer_;
   std::vector<net::QuantisedPose> pushed_;  // per entity: the value last pushed
   std::vector<std::uint8_t> pushed_present_;
-  std::vector<std::uint8_t> hidden_;  // per entity: removed by the server, not streamed since
-  std::size_t hidden_count_ = 0;
+  std::vector<std::uint8_t> hidden_;        // per entity: removed by the server, not streamed since
+  std::vector<std::uint32_t> hidden_list_;  // the entities with hidden_ set
   bool entity_hidden(std::uint32_t e) const { return e < hidden_.size() && hidden_[e] != 0; }
   void model_event(EventKind kind, std::uint32_t entity);
+  void hide(std::uint32_t entity);
+  void unhide(std::uint32_t entity);
   std::vector<EntityPose> changed_;
 
   std::shared_ptr<PoseSource> source_;
