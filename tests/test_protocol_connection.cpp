@@ -25,6 +25,22 @@ TEST(ProtocolConnection, ClockSampleMath) {
   EXPECT_DOUBLE_EQ(b->rtt_us, 4.0);
 }
 
+TEST(ProtocolConnection, ClockSampleTakesTheServersHoldOut) {
+  // Server clock 1'000'000 us ahead; 40 us each way; the Ping waited 12'000 us in the server
+  // (a tick's pump) before the Pong was stamped: arrival at 1'005'040, Pong at 1'017'040.
+  const std::uint64_t t0 = 5000, ts = 1'017'040, t1 = 17'080, hold = 12'000;
+  const auto s = clock_sample(t0, ts, t1, hold);
+  ASSERT_TRUE(s);
+  EXPECT_DOUBLE_EQ(s->rtt_us, 80.0);
+  EXPECT_DOUBLE_EQ(s->offset_us, 1'000'000.0);  // exact: the hold no longer biases it
+  // Without the hold the same exchange is 12 ms of rtt and 6 ms of clock error.
+  const auto naive = clock_sample(t0, ts, t1);
+  EXPECT_DOUBLE_EQ(naive->rtt_us, 12'080.0);
+  EXPECT_DOUBLE_EQ(naive->offset_us - 1'000'000.0, 6000.0);
+  // A hold longer than the round trip is clamped to it.
+  EXPECT_DOUBLE_EQ(clock_sample(t0, ts, t1, 1'000'000)->rtt_us, 0.0);
+}
+
 TEST(ProtocolConnection, RttEstimatorConvergesAndIgnoresOutliers) {
   RttEstimator est;
   EXPECT_FALSE(est.has_sample());

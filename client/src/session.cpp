@@ -354,7 +354,8 @@ void ClientSession::on_envelope(std::span<const std::uint8_t> bytes, bool udp,
       return on_error(*(*env)->message_as_Error(), now_us);
     case proto::Message::Pong: {
       const auto* p = (*env)->message_as_Pong();
-      if (rtt_.add(p->client_time_us(), p->server_time_us(), static_cast<std::uint64_t>(now_us))) {
+      if (rtt_.add(p->client_time_us(), p->server_time_us(), static_cast<std::uint64_t>(now_us),
+                   p->server_hold_us())) {
         ++stats_.pongs;
       }
       return;

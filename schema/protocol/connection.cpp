@@ -6,16 +6,19 @@
 
 namespace vw::net {
 
-std::optional<ClockSample> clock_sample(std::uint64_t t0, std::uint64_t ts, std::uint64_t t1) {
+std::optional<ClockSample> clock_sample(std::uint64_t t0, std::uint64_t ts, std::uint64_t t1,
+                                        std::uint64_t hold) {
   if (t1 < t0) return std::nullopt;
-  const double rtt = double(t1 - t0);
-  // ts - (t0 + t1) / 2, without overflowing (t0 + t1).
-  const double mid = double(t0) + 0.5 * rtt;
-  return ClockSample{rtt, double(ts) - mid};
+  const double total = double(t1 - t0);
+  const double h = std::min(double(hold), total);  // a hold longer than the round trip: a lie
+  // NTP: offset = ((T2 - T1) + (T3 - T4)) / 2 with T2 = ts - h, T3 = ts; i.e. ts - h/2 - mid,
+  // mid = (t0 + t1) / 2 computed without overflowing (t0 + t1).
+  const double mid = double(t0) + 0.5 * total;
+  return ClockSample{total - h, double(ts) - 0.5 * h - mid};
 }
 
-bool RttEstimator::add(std::uint64_t t0, std::uint64_t ts, std::uint64_t t1) {
-  const auto s = clock_sample(t0, ts, t1);
+bool RttEstimator::add(std::uint64_t t0, std::uint64_t ts, std::uint64_t t1, std::uint64_t hold) {
+  const auto s = clock_sample(t0, ts, t1, hold);
   if (!s) return false;
   if (samples_ == 0) {
     srtt_ = s->rtt_us;

@@ -186,8 +186,9 @@ std::vector<std::uint8_t> build_ping(const PingInfo& m) {
 
 std::vector<std::uint8_t> build_pong(const PongInfo& m) {
   fb::FlatBufferBuilder fbb(64);
-  return finish(fbb, proto::Message::Pong,
-                proto::CreatePong(fbb, m.client_time_us, m.server_time_us, m.server_tick));
+  return finish(
+      fbb, proto::Message::Pong,
+      proto::CreatePong(fbb, m.client_time_us, m.server_time_us, m.server_tick, m.server_hold_us));
 }
 
 std::vector<std::uint8_t> build_bye(std::string_view reason) {

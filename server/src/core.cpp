@@ -216,6 +216,7 @@ std::size_t ServerCore::session_count() const {
 
 void ServerCore::handle(NetEvent&& e, double now) {
   now_ = now;
+  event_received_ = e.received_at >= 0 ? std::min(e.received_at, now) : now;
   if (e.kind == NetEvent::Kind::Datagram) {
     on_datagram(e, now);
     remove_closed();
@@ -514,6 +515,10 @@ void ServerCore::on_ping(Session& s, const proto::Ping& m, bool udp, double now)
   p.client_time_us = m.client_time_us();
   p.server_time_us = micros(now);
   p.server_tick = static_cast<std::uint32_t>(world_.tick());
+  // The Ping waited in the inbox for this pump: say how long, so that the client can take it
+  // out of its round trip and clock offset (docs/PROTOCOL.md, "Clock and RTT").
+  p.server_hold_us =
+      static_cast<std::uint32_t>(std::clamp((now - event_received_) * 1e6, 0.0, 1e6));
   auto pong = net::build_pong(p);
   if (udp) {
     send_udp(s, pong);

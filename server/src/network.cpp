@@ -25,6 +25,11 @@
 namespace vw::server {
 namespace {
 
+// When a frame or datagram arrived: steady-clock seconds (the pump subtracts its start).
+double arrival_seconds() {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
+}
+
 using asio::ip::tcp;
 using asio::ip::udp;
 using Clock = std::chrono::steady_clock;
@@ -403,6 +408,7 @@ class AsioNetwork final : public Network, public Transport {
         NetEvent e;
         e.kind = NetEvent::Kind::Frame;
         e.conn = c->id;
+        e.received_at = arrival_seconds();
         e.bytes.assign(payload->begin(), payload->end());
         inbox_.push(std::move(e));
       }
@@ -471,6 +477,7 @@ class AsioNetwork final : public Network, public Transport {
       NetEvent e;
       e.kind = NetEvent::Kind::Datagram;
       e.from = to_endpoint(from);
+      e.received_at = arrival_seconds();
       e.bytes.assign(buf.begin(), buf.begin() + static_cast<std::ptrdiff_t>(n));
       if (!inbox_.push(std::move(e))) ++counters_.datagrams_dropped_inbox;
     }

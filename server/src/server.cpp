@@ -222,7 +222,14 @@ void Server::Impl::run() {
     }
     const double now = std::chrono::duration<double>(wake - t0).count();
     inbox.drain(events);
-    for (NetEvent& e : events) core->handle(std::move(e), now);
+    const double t0_seconds = std::chrono::duration<double>(t0.time_since_epoch()).count();
+    for (NetEvent& e : events) {
+      if (e.received_at >= 0) e.received_at -= t0_seconds;  // onto the pump's clock
+      core->handle(std::move(e), now);
+    }
+    // Replies to what arrived (Pongs above all: their hold is measured to here) go out now,
+    // not after the step.
+    net->flush();
     const auto handled = Clock::now();
     for (std::uint64_t i = 0; i < steps; ++i) core->tick(now, i + 1 == steps);
     net->flush();

@@ -22,9 +22,11 @@ struct ClockSample {
   double rtt_us = 0;
   double offset_us = 0;
 };
-// nullopt when t1 < t0 (a reordered or forged Pong).
+// nullopt when t1 < t0 (a reordered or forged Pong). `hold_us`: how long the Ping waited in the
+// server before ts (Pong.server_hold_us), taken out of the rtt and, NTP style, out of the offset:
+// the server received the Ping at ts - hold.
 std::optional<ClockSample> clock_sample(std::uint64_t t0_client, std::uint64_t ts_server,
-                                        std::uint64_t t1_client);
+                                        std::uint64_t t1_client, std::uint64_t hold_us = 0);
 
 // EWMA of rtt (gain 1/8) and its mean deviation (gain 1/4), as TCP does (RFC 6298); the offset is
 // an EWMA (gain 1/8) too, but samples whose rtt exceeds srtt + 4 rttvar only nudge it (gain
@@ -32,7 +34,8 @@ std::optional<ClockSample> clock_sample(std::uint64_t t0_client, std::uint64_t t
 class RttEstimator {
  public:
   // Returns false (and ignores the sample) when t1 < t0.
-  bool add(std::uint64_t t0_client, std::uint64_t ts_server, std::uint64_t t1_client);
+  bool add(std::uint64_t t0_client, std::uint64_t ts_server, std::uint64_t t1_client,
+           std::uint64_t hold_us = 0);
   bool has_sample() const { return samples_ > 0; }
   std::uint64_t samples() const { return samples_; }
   double rtt_us() const { return srtt_; }

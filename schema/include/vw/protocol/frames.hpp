@@ -249,6 +249,7 @@ struct PongInfo {
   std::uint64_t client_time_us = 0;  // echoed from the Ping
   std::uint64_t server_time_us = 0;
   std::uint32_t server_tick = 0;
+  std::uint32_t server_hold_us = 0;  // how long the Ping waited in the server before the Pong
 };
 
 std::vector<std::uint8_t> build_hello(const HelloInfo& m);

@@ -156,6 +156,7 @@ class ServerCore {
   bool world_changed_ = false;  // models added or removed: commit before queries
   std::size_t next_spawn_ = 0;
   double now_ = 0;
+  double event_received_ = 0;  // when the event being handled arrived (pump clock)
 
   CoreCounters counters_;
   TickPhases phases_;

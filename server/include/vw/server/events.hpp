@@ -45,6 +45,9 @@ struct NetEvent {
   std::vector<std::uint8_t> bytes;
   proto::ErrorCode code = proto::ErrorCode::None;
   std::string reason;
+  // Frame, Datagram: when it arrived, in seconds on the clock of the `now` handed to
+  // ServerCore::handle (the pump converts the network thread's stamp); < 0: unknown, use now.
+  double received_at = -1;
   // Connected: the bytes queued for conn and not yet written, kept current by the network
   // thread; the tick paces bulk sends (meshes) by it. May be null (tests): read as 0.
   std::shared_ptr<const std::atomic<std::size_t>> backlog;
