@@ -557,8 +557,7 @@ TEST(PersistenceProcess, KillNineRestoresAStateAtMostOneIntervalOld) {
       if (m.kind != proto::ModelKind::Dynamic || !m.mesh) continue;
       const Pose p = s.latest_pose(id).value_or(m.catalogue_pose);
       const float d = glm::length(Vec3(p.p.x - spawn.p.x, 0, p.p.z - spawn.p.z));
-      float r = 0;
-      for (const Vec3& v : m.mesh->vertices) r = std::max(r, glm::length(v));
+      const float r = origin_radius(*m.mesh);
       if (p.p.y > 0.5f || d >= best || r > largest) continue;
       best = d;
       target = id;

@@ -235,11 +235,7 @@ std::string reason_key(const std::string& reason) {
 float mesh_radius(Bot& b, const vw::client::Model& m) {
   if (!m.mesh) return 0.3f;
   auto [it, fresh] = b.radius.try_emplace(m.mesh.get(), 0.0f);
-  if (fresh) {
-    float r2 = 0;
-    for (const vw::Vec3& v : m.mesh->vertices) r2 = std::max(r2, glm::dot(v, v));
-    it->second = std::sqrt(r2);
-  }
+  if (fresh) it->second = vw::origin_radius(*m.mesh);
   return it->second;
 }
 

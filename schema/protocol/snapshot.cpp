@@ -138,15 +138,6 @@ bool SnapshotSender::acknowledge(std::uint32_t tick) {
   return true;
 }
 
-bool SnapshotSender::settled(std::uint32_t e, const QuantisedPose& q) const {
-  if (acked_ == 0 || !history_.contains(acked_)) return false;
-  for (auto it = history_.find(acked_); it != history_.end(); ++it) {
-    const TickState& st = it->second;
-    if (!st.has(e) || st.poses[e] != q) return false;
-  }
-  return true;
-}
-
 void SnapshotSender::unsettled_states(std::vector<const TickState*>& out) const {
   out.clear();
   if (acked_ == 0) return;

@@ -24,11 +24,7 @@ ModelId hand_id(const AvatarIds& a, Part hand) {
 // Largest distance of the target's mesh from its origin: its bounding sphere about the pose.
 float bounding_radius(const World& world, const ModelInfo& info) {
   const Mesh* mesh = world.mesh(info.mesh);
-  float r2 = 0;
-  if (mesh) {
-    for (const Vec3& v : mesh->vertices) r2 = std::max(r2, glm::dot(v, v));
-  }
-  return std::sqrt(r2);
+  return mesh ? origin_radius(*mesh) : 0.0f;
 }
 
 // Common to grab and push: the hand exists, the target is dynamic, near the hand and visible

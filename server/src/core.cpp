@@ -744,10 +744,8 @@ void ServerCore::send_parts(Session& s, std::uint32_t tick,
 
 float ServerCore::model_radius(MeshId mesh) {
   if (auto it = mesh_radius_.find(mesh.index); it != mesh_radius_.end()) return it->second;
-  float r = 0;
-  if (const Mesh* m = world_.mesh(mesh)) {
-    for (const Vec3& v : m->vertices) r = std::max(r, glm::length(v));
-  }
+  const Mesh* m = world_.mesh(mesh);
+  const float r = m ? origin_radius(*m) : 0.0f;
   mesh_radius_[mesh.index] = r;
   return r;
 }

@@ -113,9 +113,7 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
   out.send.clear();
   out.removed.clear();
   out.rays = out.relevant = out.culled = out.dirty = 0;
-  InterestIndex local;
-  if (t.index == nullptr) local.build(t.entities, t.units, t.max_entity);
-  const InterestIndex& ix = t.index != nullptr ? *t.index : local;
+  const InterestIndex& ix = *t.index;
   out.skip = false;
   std::uint32_t max_key = 0;
   for (const InterestUnit& u : t.units) max_key = std::max(max_key, u.key + 1);
@@ -302,15 +300,8 @@ void ClientInterest::sent(const InterestTick& t, const net::SnapshotSender& send
   }
   // Positions for the motion term: where the client was last told each entity is.
   for (std::uint32_t ent : sender.last_sent()) {
-    if (ent >= entities_.size()) continue;
-    std::uint32_t i = kNone;
-    if (t.index != nullptr && ent < t.index->index_of.size()) {
-      i = t.index->index_of[ent];
-    } else {
-      for (std::uint32_t k = 0; k < t.entities.size() && i == kNone; ++k) {
-        if (t.entities[k].entity == ent) i = k;
-      }
-    }
+    if (ent >= entities_.size() || ent >= t.index->index_of.size()) continue;
+    const std::uint32_t i = t.index->index_of[ent];
     if (i != kNone) entities_[ent].sent_position = t.entities[i].position;
   }
 }

@@ -396,6 +396,12 @@ std::optional<std::int64_t> total_genus(const HalfEdgeMesh& he) {
 
 }  // namespace
 
+float origin_radius(const Mesh& mesh) {
+  float r2 = 0;
+  for (const Vec3& v : mesh.vertices) r2 = std::max(r2, glm::dot(v, v));
+  return std::sqrt(r2);
+}
+
 Result<void> validate_mesh(const Mesh& mesh) {
   if (mesh.triangles.size() > kMaxTriangles) {
     return fail("mesh has " + std::to_string(mesh.triangles.size()) + " triangles; at most " +

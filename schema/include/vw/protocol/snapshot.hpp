@@ -121,12 +121,10 @@ class SnapshotSender {
   const EncodeStats& last_stats() const { return stats_; }
   // The entities the last encode() sent, ascending.
   std::span<const std::uint32_t> last_sent() const { return last_sent_; }
-  // True when the acknowledged tick and every tick encoded since hold `q` for `e`: whichever of
-  // them the client acknowledges next, it will have `q`, so `e` need not be listed again until
-  // it changes. False without an acknowledged baseline (or when the next encode will be full).
-  bool settled(std::uint32_t e, const QuantisedPose& q) const;
-  // The states settled() looks at (the acknowledged tick's, then newer), for callers checking
-  // many entities at once; empty without an acknowledged baseline.
+  // The acknowledged tick's state, then every state encoded since (empty without an
+  // acknowledged baseline). An entity that all of them hold with the same pose is settled:
+  // whichever of them the client acknowledges next, it has that pose, so the entity need not
+  // be listed again until it changes (interest management checks many entities at once).
   void unsettled_states(std::vector<const TickState*>& out) const;
   // The next encode() at `tick` has no baseline (none acknowledged, or too old): a full snapshot.
   bool full_at(std::uint32_t tick) const {

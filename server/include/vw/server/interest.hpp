@@ -91,7 +91,7 @@ struct InterestTick {
   std::span<const InterestUnit> units;
   std::uint32_t max_entity = 0;          // one past the largest entity
   std::size_t clients = 1;               // sharing rays_per_tick
-  const InterestIndex* index = nullptr;  // built from the above (InterestIndex::build)
+  const InterestIndex* index = nullptr;  // required: built from the above (InterestIndex::build)
 };
 
 struct InterestSelection {

@@ -17,6 +17,10 @@ struct Mesh {
   std::vector<Triangle> triangles;
 };
 
+// The largest distance of a vertex from the mesh's own origin: the radius of the bounding sphere
+// about a model's pose (0 for an empty mesh). Defined in mesh_check.cpp.
+float origin_radius(const Mesh& mesh);
+
 // What every mesh algorithm needs first: indices in range, finite coordinates, and counts that
 // fit 32-bit half-edge indices. The error names the first offending triangle or vertex.
 // Defined in mesh_check.cpp.
