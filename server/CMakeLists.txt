@@ -13,3 +13,7 @@ target_compile_definitions(vw_server PRIVATE ASIO_STANDALONE ASIO_NO_DEPRECATED)
 # vwserver: the executable.
 add_executable(vwserver ${CMAKE_CURRENT_SOURCE_DIR}/main.cpp)
 target_link_libraries(vwserver PRIVATE vw_server vw_options)
+
+# vwtoken: a backend's part on the command line (keys and connect tokens); protocol core only.
+add_executable(vwtoken ${CMAKE_CURRENT_SOURCE_DIR}/tools/vwtoken.cpp)
+target_link_libraries(vwtoken PRIVATE vw_protocol CLI11::CLI11 vw_options)

@@ -13,6 +13,8 @@
 
 #include <asio.hpp>
 
+#include "test_channel.hpp"
+
 #include "vw/geometry/pose.hpp"
 #include "vw/protocol/datagram.hpp"
 #include "vw/protocol/frames.hpp"
@@ -70,19 +72,19 @@ class TestClient {
 
   // ---- sending ----
   void send_bytes(std::span<const std::uint8_t> bytes) {
+    record(bytes);
     asio::error_code ec;
     asio::write(tcp_, asio::buffer(bytes.data(), bytes.size()), ec);
   }
-  void send(const std::vector<std::uint8_t>& envelope) {
-    auto framed = vw::net::frame(envelope, vw::net::kMaxMeshesFrameBytes);
-    if (framed) send_bytes(*framed);
-  }
+  // Framed, and sealed once the server's Accept arrived.
+  void send(const std::vector<std::uint8_t>& envelope) { send_bytes(channel_.frame(envelope)); }
   void send_raw_datagram(std::span<const std::uint8_t> bytes) {
+    record(bytes);
     asio::error_code ec;
     udp_.send_to(asio::buffer(bytes.data(), bytes.size()), server_udp(), 0, ec);
   }
   std::vector<std::uint8_t> seal(std::span<const std::uint8_t> envelope) {
-    auto sealed = vw::net::seal(key_, vw::net::Direction::ClientToServer, client_id_,
+    auto sealed = vw::net::seal(channel_.keys().tx, vw::net::Direction::ClientToServer, client_id_,
                                 send_sequence_++, envelope);
     return sealed ? *sealed : std::vector<std::uint8_t>{};
   }
@@ -104,20 +106,23 @@ class TestClient {
   }
 
   // ---- the session ----
-  // Hello -> Welcome -> Catalogue; then a UDP Ping so that the server learns our endpoint.
-  bool join(const std::string& name, bool tcp_only = false, Ms timeout = 5000ms) {
+  // The Hello (a key agreement, or the token's private part).
+  void hello(const std::string& name, bool tcp_only = false,
+             const std::optional<vw::net::ConnectToken>& token = {}) {
     vw::net::HelloInfo h;
     h.client_name = name;
     h.tcp_only = tcp_only;
-    send(vw::net::build_hello(h));
+    send(channel_.hello(h, token));
+  }
+  // Hello -> Accept -> Welcome -> Catalogue; then a UDP Ping, so that the server challenges our
+  // address (answered by poll()) and streams to it.
+  bool join(const std::string& name, bool tcp_only = false, Ms timeout = 5000ms,
+            const std::optional<vw::net::ConnectToken>& token = {}) {
+    hello(name, tcp_only, token);
     auto w = wait_for(vw::proto::Message::Welcome, timeout);
     if (!w) return false;
     const auto* welcome = w->envelope()->message_as_Welcome();
     client_id_ = welcome->client_id();
-    auto key = vw::net::SessionKey::from_bytes(
-        {welcome->session_key()->data(), welcome->session_key()->size()});
-    if (!key) return false;
-    key_ = *key;
     udp_port_ = welcome->udp_port();
     tcp_only_ = udp_port_ == 0;
     avatar_ = {welcome->avatar_head(), welcome->avatar_left_hand(), welcome->avatar_right_hand()};
@@ -194,6 +199,15 @@ class TestClient {
   const std::array<std::uint64_t, 3>& avatar() const { return avatar_; }
   const vw::Pose& spawn() const { return spawn_; }
   std::deque<Received>& received() { return received_; }
+  ClientChannel& channel() { return channel_; }
+  // Address validation: answer the server's Challenges (on by default).
+  void answer_challenges(bool on) { answer_challenges_ = on; }
+  std::uint64_t challenges() const { return challenges_; }
+  std::uint64_t unauthentic_frames() const { return unauthentic_; }
+  // Acknowledge complete snapshot ticks (on by default).
+  void acks(bool on) { acks_ = on; }
+  // Every byte this client sent and received, TCP and UDP: what an on-path observer sees.
+  const std::vector<std::uint8_t>& wire() const { return wire_; }
 
  private:
   asio::ip::udp::endpoint server_udp() const {
@@ -208,12 +222,18 @@ class TestClient {
         tcp_.close(ignored);
         return;
       }
+      record(std::span<const std::uint8_t>(tcp_buf_.data(), n));
       if (!reader_.feed(std::span<const std::uint8_t>(tcp_buf_.data(), n))) {
         closed_ = true;
         return;
       }
       while (auto payload = reader_.pop()) {
-        on_envelope(std::vector<std::uint8_t>(payload->begin(), payload->end()), false);
+        auto envelope = channel_.receive(*payload);
+        if (!envelope) {
+          ++unauthentic_;  // a sealed frame that does not open: the stream is not the server's
+          continue;
+        }
+        on_envelope(std::move(*envelope), false);
       }
       read_tcp();
     });
@@ -224,8 +244,9 @@ class TestClient {
         asio::buffer(udp_buf_), udp_from_, [this](asio::error_code ec, std::size_t n) {
           if (ec == asio::error::operation_aborted) return;
           if (!ec) {
+            record(std::span<const std::uint8_t>(udp_buf_.data(), n));
             auto opened =
-                vw::net::open(key_, vw::net::Direction::ServerToClient,
+                vw::net::open(channel_.keys().rx, vw::net::Direction::ServerToClient,
                               std::span<const std::uint8_t>(udp_buf_.data(), n), &window_);
             if (opened) on_envelope(std::move(opened->payload), true);
           }
@@ -240,13 +261,17 @@ class TestClient {
       return;
     }
     const auto type = (*env)->message_type();
+    if (type == vw::proto::Message::Challenge && udp && answer_challenges_) {
+      ++challenges_;
+      send_udp(vw::net::build_challenge_response((*env)->message_as_Challenge()->cookie()));
+    }
     if (type == vw::proto::Message::Snapshot) {
       if (!receiver_) return;
       if (udp) ++udp_snapshots_;
       const auto before = receiver_->latest_complete_tick();
       receiver_->apply(*(*env)->message_as_Snapshot());
       const auto after = receiver_->latest_complete_tick();
-      if (after && after != before) {
+      if (after && after != before && acks_) {
         const auto ack = vw::net::build_ack(*after);
         if (tcp_only_) {
           send(ack);
@@ -281,7 +306,14 @@ class TestClient {
   bool connected_ = false, closed_ = false, tcp_only_ = false;
 
   std::uint64_t client_id_ = 0;
-  vw::net::SessionKey key_;
+  void record(std::span<const std::uint8_t> b) {
+    if (wire_.size() < (8u << 20)) wire_.insert(wire_.end(), b.begin(), b.end());
+  }
+
+  ClientChannel channel_;
+  std::vector<std::uint8_t> wire_;
+  bool answer_challenges_ = true, acks_ = true;
+  std::uint64_t challenges_ = 0, unauthentic_ = 0;
   vw::net::ReplayWindow window_;
   std::uint64_t send_sequence_ = 0;
   std::uint32_t input_sequence_ = 0;

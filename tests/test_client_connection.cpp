@@ -264,8 +264,8 @@ TEST(ClientSession, HelloFirstThenFatalErrorClosesWithTheServersReason) {
 TEST(ClientSession, WelcomeWithAnotherVersionIsRefused) {
   client::ClientSession s;
   s.on_connected(0);
-  net::WelcomeInfo w;
-  w.protocol_version = 2;
+  net::WelcomeInfo w;  // a version 1 server: its Welcome comes first, in the clear
+  w.protocol_version = 1;
   w.client_id = 5;
   s.on_tcp_bytes(framed(net::build_welcome(w)), 10);
   EXPECT_TRUE(s.closed());

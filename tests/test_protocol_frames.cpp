@@ -19,7 +19,6 @@ std::vector<Bytes> sample_envelopes() {
   out.push_back(build_hello({.client_name = "bot-1", .auth_token = "secret"}));
   WelcomeInfo w;
   w.client_id = 0x1234567890abcdefull;
-  w.session_key[0] = 7;
   out.push_back(build_welcome(w));
   const CatalogueEntryInfo entries[] = {{.model_id = 1, .entity = 0, .name = "floor"},
                                         {.model_id = 2, .entity = 1, .name = "cube"}};
@@ -41,12 +40,16 @@ std::vector<Bytes> sample_envelopes() {
   out.push_back(build_ping({.client_time_us = 123}));
   out.push_back(build_pong({.client_time_us = 123, .server_time_us = 456, .server_tick = 7}));
   out.push_back(build_bye("done"));
+  const std::uint8_t kx[32] = {1, 2, 3};
+  out.push_back(build_accept(kx));
+  out.push_back(build_challenge(0x1122334455667788ull));
+  out.push_back(build_challenge_response(0x1122334455667788ull));
   return out;
 }
 
 TEST(ProtocolFrames, EveryBuilderOpensAndChecks) {
   const auto envs = sample_envelopes();
-  ASSERT_EQ(envs.size(), 14u);
+  ASSERT_EQ(envs.size(), 17u);
   for (const auto& e : envs) {
     auto env = open_message(e);
     ASSERT_TRUE(env.has_value()) << env.error().message;
@@ -56,7 +59,6 @@ TEST(ProtocolFrames, EveryBuilderOpensAndChecks) {
   const auto* welcome = (*w)->message_as_Welcome();
   ASSERT_NE(welcome, nullptr);
   EXPECT_EQ(welcome->client_id(), 0x1234567890abcdefull);
-  EXPECT_EQ(welcome->session_key()->size(), 32u);
   EXPECT_EQ(welcome->position_bits(), 21);
   EXPECT_EQ(welcome->rotation_bits(), 13);
   auto c = open_message(envs[2]);
@@ -177,7 +179,7 @@ TEST(ProtocolFrames, VerifierRejectsTruncatedCorruptAndForeignBuffers) {
 }
 
 TEST(ProtocolFrames, WrongVersionAndSemanticErrorsNameTheField) {
-  auto hello = open_message(build_hello({.protocol_version = 2}));
+  auto hello = open_message(build_hello({.protocol_version = 1}));
   ASSERT_FALSE(hello);
   EXPECT_NE(hello.error().message.find("protocol_version"), std::string::npos);
 
@@ -210,6 +212,11 @@ TEST(ProtocolFrames, WrongVersionAndSemanticErrorsNameTheField) {
   w.codec.rotation_bits = 2;
   EXPECT_FALSE(open_message(build_welcome(w)));
   EXPECT_FALSE(open_message(build_hello({.client_name = std::string(100, 'x')})));
+  const std::uint8_t short_key[31] = {};
+  auto kx = open_message(build_hello({.key_exchange = {short_key, short_key + 31}}));
+  ASSERT_FALSE(kx);
+  EXPECT_NE(kx.error().message.find("Hello.key_exchange"), std::string::npos);
+  EXPECT_FALSE(open_message(build_accept(short_key)));
 }
 
 TEST(ProtocolFrames, RandomBytesNeverCrashTheReaderOrTheVerifier) {

@@ -7,6 +7,7 @@
 
 #include <gtest/gtest.h>
 
+#include "test_channel.hpp"
 #include "test_server_world.hpp"
 
 #include "vw/geometry/primitives.hpp"
@@ -53,15 +54,18 @@ class RecordingTransport : public Transport {
   std::vector<Sent> frames;
   std::vector<std::pair<UdpEndpoint, std::vector<std::uint8_t>>> datagrams;
   std::vector<ConnId> closed;
+  std::map<ConnId, vwtest::ClientChannel> channels;  // the client's side of each connection
 
  private:
   void unframe(ConnId conn, const std::vector<std::uint8_t>& framed, bool slot) {
     net::FrameReader reader(net::kMaxMeshesFrameBytes);
     ASSERT_TRUE(reader.feed(framed));
     while (auto p = reader.pop()) {
-      auto env = net::open_message(*p);
+      auto bytes = channels[conn].receive(*p);
+      ASSERT_TRUE(bytes) << "a sealed frame did not open";
+      auto env = net::open_message(*bytes);
       ASSERT_TRUE(env) << env.error().message;
-      frames.push_back({conn, (*env)->message_type(), {p->begin(), p->end()}, slot});
+      frames.push_back({conn, (*env)->message_type(), std::move(*bytes), slot});
     }
     EXPECT_EQ(reader.buffered(), 0u);
   }
@@ -89,13 +93,15 @@ struct Fixture {
     e.conn = conn;
     core->handle(std::move(e), now);
   }
+  // One envelope from the client on conn (sealed once the server's Accept came).
   void frame(ConnId conn, std::vector<std::uint8_t> bytes) {
     NetEvent e;
     e.kind = NetEvent::Kind::Frame;
     e.conn = conn;
-    e.bytes = std::move(bytes);
+    e.bytes = transport.channels[conn].payload(bytes);
     core->handle(std::move(e), now);
   }
+  const net::SessionKeys& keys(ConnId conn) { return transport.channels[conn].keys(); }
   void datagram(const UdpEndpoint& from, std::vector<std::uint8_t> bytes) {
     NetEvent e;
     e.kind = NetEvent::Kind::Datagram;
@@ -112,7 +118,7 @@ struct Fixture {
     connect(conn);
     net::HelloInfo h;
     h.client_name = name;
-    frame(conn, net::build_hello(h));
+    frame(conn, transport.channels[conn].hello(h));
     auto w = transport.of(conn, M::Welcome);
     if (w.size() != 1) return nullptr;
     welcomes.push_back(w[0]);
@@ -127,10 +133,6 @@ struct Fixture {
   }
 };
 
-net::SessionKey key_of(const proto::Welcome* w) {
-  return *net::SessionKey::from_bytes({w->session_key()->data(), w->session_key()->size()});
-}
-
 TEST(ServerCore, HelloGivesWelcomeCatalogueAndMeshes) {
   Fixture f;
   const proto::Welcome* w = f.join(1);
@@ -138,7 +140,9 @@ TEST(ServerCore, HelloGivesWelcomeCatalogueAndMeshes) {
   EXPECT_EQ(w->protocol_version(), net::kProtocolVersion);
   EXPECT_NE(w->client_id(), 0u);
   EXPECT_EQ(w->udp_port(), 9999);
-  EXPECT_EQ(w->session_key()->size(), 32u);
+  // Accept came first, in the clear; the Welcome after it was sealed (it opened with our keys).
+  ASSERT_EQ(f.transport.of(1, M::Accept).size(), 1u);
+  EXPECT_TRUE(f.transport.channels[1].sealed());
   EXPECT_EQ(w->tick_rate(), 60);
   EXPECT_TRUE(net::check_welcome(*w));
   EXPECT_EQ(f.core->client_count(), 1u);
@@ -264,7 +268,7 @@ TEST(ServerCore, DatagramsAreAuthenticatedBeforeTheyAreRead) {
   Fixture f;
   const proto::Welcome* w = f.join(1);
   ASSERT_NE(w, nullptr);
-  const auto key = key_of(w);
+  const auto keys = f.keys(1);
   UdpEndpoint from;
   from.port = 4242;
   f.tick();
@@ -278,7 +282,7 @@ TEST(ServerCore, DatagramsAreAuthenticatedBeforeTheyAreRead) {
   const auto forged = net::seal(net::SessionKey::random(), net::Direction::ClientToServer,
                                 w->client_id(), 0, net::build_ping({}));
   f.datagram(from, *forged);
-  auto good = *net::seal(key, net::Direction::ClientToServer, w->client_id(), 0,
+  auto good = *net::seal(keys.tx, net::Direction::ClientToServer, w->client_id(), 0,
                          net::build_ping({.client_time_us = 77}));
   f.datagram(from, {good.begin(), good.end() - 5});
   const auto& c = f.core->counters();
@@ -288,26 +292,42 @@ TEST(ServerCore, DatagramsAreAuthenticatedBeforeTheyAreRead) {
   EXPECT_TRUE(f.transport.datagrams.empty());
   EXPECT_FALSE(f.transport.was_closed(1));
 
-  // The real one is answered over UDP, to where it came from; its replay is dropped.
+  // The real one from an address not yet validated gets a Challenge, no bigger than 3x it;
+  // its replay is dropped.
   f.datagram(from, good);
   ASSERT_EQ(f.transport.datagrams.size(), 1u);
   EXPECT_EQ(f.transport.datagrams[0].first, from);
-  auto pong = net::open(key, net::Direction::ServerToClient, f.transport.datagrams[0].second);
-  ASSERT_TRUE(pong);
-  auto env = net::open_message(pong->payload);
+  EXPECT_LE(f.transport.datagrams[0].second.size(), 3 * good.size());
+  auto challenge =
+      net::open(keys.rx, net::Direction::ServerToClient, f.transport.datagrams[0].second);
+  ASSERT_TRUE(challenge);
+  auto env = net::open_message(challenge->payload);
   ASSERT_TRUE(env);
-  ASSERT_EQ((*env)->message_type(), M::Pong);
-  EXPECT_EQ((*env)->message_as_Pong()->client_time_us(), 77u);
+  ASSERT_EQ((*env)->message_type(), M::Challenge);
   f.datagram(from, good);
   EXPECT_EQ(c.datagram_faults[std::size_t(net::DatagramFault::Replayed)], 1u);
   EXPECT_EQ(f.transport.datagrams.size(), 1u);
+  // The answer from that address validates it; then a Ping is answered there.
+  f.datagram(from,
+             *net::seal(keys.tx, net::Direction::ClientToServer, w->client_id(), 1,
+                        net::build_challenge_response((*env)->message_as_Challenge()->cookie())));
+  EXPECT_EQ(c.addresses_validated, 1u);
+  f.datagram(from, *net::seal(keys.tx, net::Direction::ClientToServer, w->client_id(), 2,
+                              net::build_ping({.client_time_us = 77})));
+  ASSERT_EQ(f.transport.datagrams.size(), 2u);
+  auto pong = net::open(keys.rx, net::Direction::ServerToClient, f.transport.datagrams[1].second);
+  ASSERT_TRUE(pong);
+  env = net::open_message(pong->payload);
+  ASSERT_TRUE(env);
+  ASSERT_EQ((*env)->message_type(), M::Pong);
+  EXPECT_EQ((*env)->message_as_Pong()->client_time_us(), 77u);
 
   // Now the endpoint is known: snapshots flow, and decode.
   f.tick();
-  ASSERT_GT(f.transport.datagrams.size(), 1u);
+  ASSERT_GT(f.transport.datagrams.size(), 2u);
   net::SnapshotReceiver receiver({.codec = *net::codec_from_welcome(*w)});
-  for (std::size_t i = 1; i < f.transport.datagrams.size(); ++i) {
-    auto d = net::open(key, net::Direction::ServerToClient, f.transport.datagrams[i].second);
+  for (std::size_t i = 2; i < f.transport.datagrams.size(); ++i) {
+    auto d = net::open(keys.rx, net::Direction::ServerToClient, f.transport.datagrams[i].second);
     ASSERT_TRUE(d);
     EXPECT_NE(receiver.apply_envelope(d->payload), net::PartStatus::Malformed);
   }

@@ -241,7 +241,10 @@ TEST(ServerE2E, HostileFramesCloseOnlyTheOffender) {
     ASSERT_TRUE(x.join("flooder"));
     std::vector<std::uint8_t> burst;
     const auto ping = net::build_ping({.client_time_us = 1});
-    for (int i = 0; i < 3000; ++i) (void)net::append_frame(burst, ping);
+    for (int i = 0; i < 3000; ++i) {
+      const auto f = x.channel().frame(ping);
+      burst.insert(burst.end(), f.begin(), f.end());
+    }
     x.send_bytes(burst);
     EXPECT_TRUE(dropped_with(x, proto::ErrorCode::RateLimited));
   }

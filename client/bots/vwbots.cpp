@@ -26,10 +26,17 @@
 #include "vw/client/connection.hpp"
 #include "vw/client/motion.hpp"
 #include "vw/geometry/quaternion.hpp"
+#include "vw/protocol/token.hpp"
 
 namespace {
 
 using namespace std::chrono_literals;
+
+std::uint64_t wall_seconds() {
+  return static_cast<std::uint64_t>(std::chrono::duration_cast<std::chrono::seconds>(
+                                        std::chrono::system_clock::now().time_since_epoch())
+                                        .count());
+}
 using vw::client::Connection;
 using vw::client::IoContext;
 
@@ -43,7 +50,9 @@ struct Args {
   std::string report;
   bool tcp_only = false;
   std::optional<double> max_p99_ms, max_kbps, min_snapshot_rate;
-  std::optional<int> max_drops, min_grabs;
+  int max_drops = 0;  // a run in which any bot failed to join or was dropped did not pass
+  std::optional<int> min_grabs;
+  std::string auth_key;  // each bot mints its own connect token with it (a closed server)
 };
 
 // ---- the grab-and-throw script ----
@@ -580,7 +589,12 @@ int main(int argc, char** argv) {
   app.add_flag("--tcp-only", a.tcp_only, "Snapshots and inputs over TCP");
   app.add_option("--max-p99-ms", a.max_p99_ms, "Fail when the pose age p99 exceeds this (ms)");
   app.add_option("--max-kbps", a.max_kbps, "Fail when a bot's downstream exceeds this (kbit/s)");
-  app.add_option("--max-drops", a.max_drops, "Fail when more bots than this dropped or failed");
+  app.add_option("--max-drops", a.max_drops,
+                 "Fail when more bots than this dropped or failed to join (default 0)");
+  app.add_option("--auth-key", a.auth_key,
+                 "Key file of a closed server (vwserver --auth-key): each bot mints its own "
+                 "connect token for --server with it")
+      ->check(CLI::ExistingFile);
   app.add_option("--min-grabs", a.min_grabs,
                  "Fail when the bots made fewer accepted grabs than this, in all (a grab is "
                  "accepted when the server did not refuse it by the throw, a second later)");
@@ -603,7 +617,13 @@ int main(int argc, char** argv) {
   if (a.threads < 1 || a.threads > 2) return bad("--threads must be 1 or 2");
   if (a.ramp < 0) a.ramp = std::min(a.duration / 2, a.bots / 100.0);
   if (!(a.ramp >= 0 && a.ramp < a.duration)) return bad("--ramp must be in [0, duration)");
-  if (a.max_drops && *a.max_drops < 0) return bad("--max-drops must be >= 0");
+  if (a.max_drops < 0) return bad("--max-drops must be >= 0");
+  std::optional<vw::net::AuthKey> auth_key;
+  if (!a.auth_key.empty()) {
+    auto k = vw::net::AuthKey::load(a.auth_key);
+    if (!k) return bad(k.error().message);
+    auth_key = *k;
+  }
   if (a.min_grabs && *a.min_grabs < 0) return bad("--min-grabs must be >= 0");
 
   raise_fd_limit(static_cast<std::size_t>(a.bots) * 2 + 64);
@@ -640,6 +660,10 @@ int main(int argc, char** argv) {
           o.interpolate = false;  // bots do not render: no jitter buffer (memory)
           o.history_ticks = 32;
           o.handshake_timeout_us = 10'000'000;
+          if (auth_key) {
+            auto token = vw::net::mint_token(*auth_key, o.name, a.server, wall_seconds(), 600);
+            if (token) o.auth_token = vw::net::encode_token(*token);
+          }
           b.conn = std::make_unique<Connection>(io, *addr, o, cache);
           b.conn->set_on_tick([&b](Connection& c, std::int64_t t) {
             if (!b.motion) {
@@ -773,8 +797,8 @@ int main(int argc, char** argv) {
     violations.push_back("--max-kbps " + std::to_string(*a.max_kbps) +
                          ": the busiest bot received " + std::to_string(sm.down_max) + " kbit/s");
   }
-  if (a.max_drops && sm.dropped + sm.failed > *a.max_drops) {
-    violations.push_back("--max-drops " + std::to_string(*a.max_drops) + ": " +
+  if (sm.dropped + sm.failed > a.max_drops) {
+    violations.push_back("--max-drops " + std::to_string(a.max_drops) + ": " +
                          std::to_string(sm.dropped) + " dropped and " + std::to_string(sm.failed) +
                          " failed to join");
   }

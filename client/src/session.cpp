@@ -1,5 +1,7 @@
 #include "vw/client/session.hpp"
 
+#include "vw/protocol/token.hpp"
+
 #include <algorithm>
 #include <cinttypes>
 #include <cmath>
@@ -216,7 +218,15 @@ void ClientSession::on_connected(std::int64_t now_us) {
   net::HelloInfo h;
   h.client_name = opt_.name.substr(0, net::kMaxNameBytes);
   h.display = display_info(opt_.display);
-  h.auth_token = opt_.auth_token;
+  if (!opt_.auth_token.empty()) {
+    auto token = net::decode_token(opt_.auth_token);
+    if (!token) return finish(proto::ErrorCode::Unauthorised, token.error().message);
+    token_keys_ = token->client_keys();
+    h.auth_token = net::private_text(*token);
+  } else {
+    kx_ = net::KeyExchange::generate();
+    h.key_exchange.assign(kx_->public_key().begin(), kx_->public_key().end());
+  }
   h.tcp_only = opt_.tcp_only;
   h.exact_poses = opt_.exact_poses;
   send_tcp(net::build_hello(h));
@@ -232,7 +242,14 @@ void ClientSession::on_tcp_bytes(std::span<const std::uint8_t> bytes, std::int64
   }
   while (auto payload = reader_.pop()) {
     ++stats_.frames_in;
-    on_envelope(*payload, false, now_us);
+    if (sealed_) {
+      auto plain = frames_in_.open(*payload);
+      if (!plain)
+        return finish(proto::ErrorCode::Malformed, "from the server: " + plain.error().message);
+      on_envelope(*plain, false, now_us);
+    } else {
+      on_envelope(*payload, false, now_us);
+    }
     if (closed()) return;
   }
 }
@@ -240,7 +257,7 @@ void ClientSession::on_tcp_bytes(std::span<const std::uint8_t> bytes, std::int64
 void ClientSession::on_datagram(std::span<const std::uint8_t> bytes, std::int64_t now_us) {
   if (closed() || client_id_ == 0 || tcp_only_) return;
   stats_.bytes_down += bytes.size();
-  auto opened = net::open(key_, net::Direction::ServerToClient, bytes, &window_);
+  auto opened = net::open(keys_.rx, net::Direction::ServerToClient, bytes, &window_);
   if (!opened || opened->header.client_id != client_id_) {
     ++stats_.datagrams_rejected;
     return;
@@ -295,15 +312,20 @@ std::vector<std::vector<std::uint8_t>> ClientSession::take_datagrams() {
 
 void ClientSession::send_tcp(const std::vector<std::uint8_t>& envelope) {
   const std::size_t before = tcp_out_.size();
-  if (net::append_frame(tcp_out_, envelope, net::kMaxClientFrameBytes)) {
-    stats_.bytes_up += tcp_out_.size() - before;
+  if (sealed_) {
+    if (auto f = frames_out_.seal(envelope, net::kMaxClientFrameBytes)) {
+      tcp_out_.insert(tcp_out_.end(), f->begin(), f->end());
+    }
+  } else {
+    (void)net::append_frame(tcp_out_, envelope, net::kMaxClientFrameBytes);
   }
+  stats_.bytes_up += tcp_out_.size() - before;
 }
 
 void ClientSession::send_fast(const std::vector<std::uint8_t>& envelope) {
   if (tcp_only_) return send_tcp(envelope);
   auto sealed =
-      net::seal(key_, net::Direction::ClientToServer, client_id_, send_sequence_++, envelope);
+      net::seal(keys_.tx, net::Direction::ClientToServer, client_id_, send_sequence_++, envelope);
   if (!sealed) return;
   stats_.bytes_up += sealed->size();
   ++stats_.datagrams_out;
@@ -332,12 +354,22 @@ void ClientSession::on_envelope(std::span<const std::uint8_t> bytes, bool udp,
     return;  // a newer server's message type, or damage: dropped, counted
   }
   const auto type = (*env)->message_type();
-  if (state_ == SessionState::AwaitWelcome && type != proto::Message::Welcome &&
-      type != proto::Message::Error && type != proto::Message::Bye) {
+  // The server's first frame is Accept (or a refusal); only then Welcome, sealed.
+  if (state_ == SessionState::AwaitWelcome && type != proto::Message::Error &&
+      type != proto::Message::Bye &&
+      type != (sealed_ ? proto::Message::Welcome : proto::Message::Accept)) {
     ++stats_.malformed;
-    return;
+    return finish(proto::ErrorCode::Malformed,
+                  "the server sent " + net::message_name(type) + " during the handshake");
   }
   switch (type) {
+    case proto::Message::Accept:
+      return on_accept(*(*env)->message_as_Accept());
+    case proto::Message::Challenge:
+      // Address validation: prove that this address is ours, from it.
+      if (udp && !tcp_only_)
+        send_fast(net::build_challenge_response((*env)->message_as_Challenge()->cookie()));
+      return;
     case proto::Message::Welcome:
       return on_welcome(*(*env)->message_as_Welcome(), now_us);
     case proto::Message::Catalogue:
@@ -371,6 +403,25 @@ void ClientSession::on_envelope(std::span<const std::uint8_t> bytes, bool udp,
   }
 }
 
+void ClientSession::on_accept(const proto::Accept& m) {
+  if (token_keys_) {
+    keys_ = *token_keys_;
+  } else {
+    const auto* kx = m.key_exchange();
+    if (!kx_ || kx == nullptr) {
+      return finish(proto::ErrorCode::Malformed,
+                    "Accept without key_exchange: the server is closed (it wants a connect token)");
+    }
+    auto keys = kx_->client_keys({kx->data(), kx->size()});
+    if (!keys) return finish(proto::ErrorCode::Malformed, keys.error().message);
+    keys_ = *keys;
+    kx_.reset();
+  }
+  frames_out_ = net::FrameSealer(keys_.tx, net::Direction::ClientToServer);
+  frames_in_ = net::FrameOpener(keys_.rx, net::Direction::ServerToClient);
+  sealed_ = true;
+}
+
 void ClientSession::on_welcome(const proto::Welcome& m, std::int64_t now_us) {
   if (state_ != SessionState::AwaitWelcome) return;
   if (m.protocol_version() != net::kProtocolVersion) {
@@ -384,12 +435,6 @@ void ClientSession::on_welcome(const proto::Welcome& m, std::int64_t now_us) {
   client_id_ = m.client_id();
   tcp_only_ = opt_.tcp_only || m.udp_port() == 0;
   udp_port_ = tcp_only_ ? 0 : m.udp_port();
-  if (!tcp_only_) {
-    auto key = net::SessionKey::from_bytes({m.session_key()->data(), m.session_key()->size()});
-    if (!key)
-      return finish(proto::ErrorCode::Malformed, "Welcome.session_key: " + key.error().message);
-    key_ = *key;
-  }
   tick_rate_ = std::max<std::uint16_t>(1, m.tick_rate());
   avatar_ = {m.avatar_head(), m.avatar_left_hand(), m.avatar_right_hand()};
   spawn_ = net::from_proto(*m.spawn());

@@ -110,7 +110,7 @@ int run_matrices(const MatricesArgs& a) {
 // ---- connect / render ----
 
 struct NetArgs {
-  std::string server = "127.0.0.1:7777", name = "vwclient", out, eye, target, trace;
+  std::string server = "127.0.0.1:7777", name = "vwclient", out, eye, target, trace, token;
   bool tcp_only = false, dump = false, stereo = false;
   double duration = 0, at = 1.0;
   int width = 640, height = 360;
@@ -143,6 +143,7 @@ int run_connect(const NetArgs& a) {
   }
   vw::client::ClientOptions o;
   o.name = a.name;
+  o.auth_token = a.token;
   o.tcp_only = a.tcp_only;
   auto c = vw::client::Connection::connect(*addr, o);
   if (!c) return net_fail(cmd, c.error().message);
@@ -223,6 +224,7 @@ int run_render(const NetArgs& a) {
   }
   vw::client::ClientOptions o;
   o.name = a.name;
+  o.auth_token = a.token;
   o.tcp_only = a.tcp_only;
   o.display.width = a.width;
   o.display.height = a.height;
@@ -273,6 +275,7 @@ int main(int argc, char** argv) {
   CLI::App* conn = app.add_subcommand("connect", "Join a server and print a live status line");
   conn->add_option("--server", n->server, "Server HOST:PORT (default 127.0.0.1:7777)");
   conn->add_option("--name", n->name, "Client name (default vwclient)");
+  conn->add_option("--token", n->token, "Connect token for a closed server (vwtoken prints one)");
   conn->add_flag("--tcp-only", n->tcp_only, "Snapshots and inputs over TCP, no UDP");
   conn->add_option("--duration", n->duration, "Seconds to stay (default 0: until closed)");
   conn->add_flag("--dump", n->dump, "Print every model's pose as JSON lines (status to stderr)");
@@ -283,6 +286,7 @@ int main(int argc, char** argv) {
   CLI::App* ren = app.add_subcommand("render", "Join a server and write what the eye sees");
   ren->add_option("--server", r->server, "Server HOST:PORT (default 127.0.0.1:7777)");
   ren->add_option("--name", r->name, "Client name (default vwclient)");
+  ren->add_option("--token", r->token, "Connect token for a closed server (vwtoken prints one)");
   ren->add_flag("--tcp-only", r->tcp_only, "Snapshots over TCP, no UDP");
   ren->add_option("--out", r->out, "PNG file to write")->required();
   ren->add_flag("--stereo", r->stereo, "Left and right eye side by side");

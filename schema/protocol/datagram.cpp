@@ -7,13 +7,13 @@
 #include <cstdlib>
 #include <cstring>
 
+#include "sodium_init.hpp"
+
 namespace vw::net {
 
 static_assert(crypto_aead_chacha20poly1305_ietf_KEYBYTES == 32);
 static_assert(crypto_aead_chacha20poly1305_ietf_NPUBBYTES == 12);
 static_assert(crypto_aead_chacha20poly1305_ietf_ABYTES == kDatagramTagBytes);
-
-namespace {
 
 // sodium_init is itself idempotent, but a function-local static makes the once-only call
 // thread-safe without relying on that; failure is an unusable environment, not a runtime error.
@@ -27,6 +27,8 @@ void ensure_sodium() {
   }();
   (void)ready;
 }
+
+namespace {
 
 void put_u64_le(std::uint8_t* out, std::uint64_t v) {
   for (int i = 0; i < 8; ++i) out[i] = static_cast<std::uint8_t>(v >> (8 * i));
@@ -70,6 +72,8 @@ const char* fault_name(DatagramFault f) {
       return "replayed";
     case DatagramFault::TooOld:
       return "too old";
+    case DatagramFault::TooFarAhead:
+      return "too far ahead";
   }
   return "unknown";
 }
@@ -93,6 +97,8 @@ Result<SessionKey> SessionKey::from_bytes(std::span<const std::uint8_t> bytes) {
 // ---- Replay window ----------------------------------------------------------------------------
 
 ReplayWindow::Verdict ReplayWindow::check(std::uint64_t s) const {
+  // Each side counts from 0 and loses few datagrams in a row: a long jump is not the peer's.
+  if (s > (any_ ? newest_ : 0) && s - (any_ ? newest_ : 0) > kMaxJump) return Verdict::TooFarAhead;
   if (!any_ || s > newest_) return Verdict::Fresh;
   if (newest_ - s >= kSize) return Verdict::TooOld;
   const std::uint64_t bit = s % kSize;
@@ -202,6 +208,10 @@ DatagramResult<OpenedDatagram> open(const SessionKey& key, Direction expected,
       case ReplayWindow::Verdict::TooOld:
         return fault(DatagramFault::TooOld, "datagram: sequence " + std::to_string(h->sequence) +
                                                 " is older than the replay window");
+      case ReplayWindow::Verdict::TooFarAhead:
+        return fault(DatagramFault::TooFarAhead,
+                     "datagram: sequence " + std::to_string(h->sequence) + " is more than " +
+                         std::to_string(ReplayWindow::kMaxJump) + " ahead of the newest");
     }
   }
   ensure_sodium();

@@ -48,14 +48,34 @@ std::vector<std::uint8_t> build_hello(const HelloInfo& m) {
   const auto& d = m.display;
   const auto display = proto::CreateDisplay(fbb, d.width, d.height, d.fov_left, d.fov_right,
                                             d.fov_up, d.fov_down, d.ipd);
-  return finish(
-      fbb, proto::Message::Hello,
-      proto::CreateHello(fbb, m.protocol_version, name, display, token, m.tcp_only, m.exact_poses));
+  const auto kx = m.key_exchange.empty()
+                      ? fb::Offset<fb::Vector<std::uint8_t>>()
+                      : fbb.CreateVector(m.key_exchange.data(), m.key_exchange.size());
+  return finish(fbb, proto::Message::Hello,
+                proto::CreateHello(fbb, m.protocol_version, name, display, token, m.tcp_only,
+                                   m.exact_poses, kx));
+}
+
+std::vector<std::uint8_t> build_accept(std::span<const std::uint8_t> key_exchange) {
+  fb::FlatBufferBuilder fbb(64);
+  const auto kx = key_exchange.empty() ? fb::Offset<fb::Vector<std::uint8_t>>()
+                                       : fbb.CreateVector(key_exchange.data(), key_exchange.size());
+  return finish(fbb, proto::Message::Accept, proto::CreateAccept(fbb, kx));
+}
+
+std::vector<std::uint8_t> build_challenge(std::uint64_t cookie) {
+  fb::FlatBufferBuilder fbb(32);
+  return finish(fbb, proto::Message::Challenge, proto::CreateChallenge(fbb, cookie));
+}
+
+std::vector<std::uint8_t> build_challenge_response(std::uint64_t cookie) {
+  fb::FlatBufferBuilder fbb(32);
+  return finish(fbb, proto::Message::ChallengeResponse,
+                proto::CreateChallengeResponse(fbb, cookie));
 }
 
 std::vector<std::uint8_t> build_welcome(const WelcomeInfo& m) {
   fb::FlatBufferBuilder fbb(256);
-  const auto key = fbb.CreateVector(m.session_key.data(), m.session_key.size());
   const proto::Pose spawn = to_proto(m.spawn);
   const proto::Vec3 world_min = to_proto(m.codec.world_min);
   proto::WelcomeBuilder b(fbb);
@@ -65,7 +85,6 @@ std::vector<std::uint8_t> build_welcome(const WelcomeInfo& m) {
   b.add_server_tick(m.server_tick);
   b.add_server_time_us(m.server_time_us);
   b.add_udp_port(m.udp_port);
-  b.add_session_key(key);
   b.add_avatar_head(m.avatar_head);
   b.add_avatar_left_hand(m.avatar_left_hand);
   b.add_avatar_right_hand(m.avatar_right_hand);
@@ -263,6 +282,10 @@ Result<void> check_hello(const proto::Hello& m) {
   }
   if (auto r = check_string(m.client_name(), "Hello.client_name", kMaxNameBytes); !r) return r;
   if (auto r = check_string(m.auth_token(), "Hello.auth_token", kMaxTokenBytes); !r) return r;
+  if (m.key_exchange() != nullptr && m.key_exchange()->size() != kKeyExchangeBytes) {
+    return fail("Hello.key_exchange has " + std::to_string(m.key_exchange()->size()) +
+                " bytes; an X25519 public key has 32");
+  }
   if (const auto* d = m.display()) {
     const float f[] = {d->fov_left(), d->fov_right(), d->fov_up(), d->fov_down(), d->ipd()};
     for (float v : f) {
@@ -285,9 +308,6 @@ Result<void> check_welcome(const proto::Welcome& m) {
   if (m.protocol_version() != kProtocolVersion) {
     return fail("Welcome.protocol_version is " + std::to_string(m.protocol_version()) +
                 "; this client speaks major version " + std::to_string(kProtocolVersion));
-  }
-  if (m.session_key() == nullptr || m.session_key()->size() != kSessionKeyBytes) {
-    return fail("Welcome.session_key must have exactly 32 bytes");
   }
   if (m.tick_rate() == 0) return fail("Welcome.tick_rate is 0");
   if (const auto* s = m.spawn()) {
@@ -438,6 +458,13 @@ Result<void> check_pong(const proto::Pong&) {
 Result<void> check_bye(const proto::Bye& m) {
   return check_string(m.reason(), "Bye.reason", kMaxReasonBytes);
 }
+Result<void> check_accept(const proto::Accept& m) {
+  if (m.key_exchange() != nullptr && m.key_exchange()->size() != kKeyExchangeBytes) {
+    return fail("Accept.key_exchange has " + std::to_string(m.key_exchange()->size()) +
+                " bytes; an X25519 public key has 32");
+  }
+  return {};
+}
 
 Result<void> check_envelope(const proto::Envelope& env) {
   using M = proto::Message;
@@ -470,6 +497,11 @@ Result<void> check_envelope(const proto::Envelope& env) {
       return check_pong(*env.message_as_Pong());
     case M::Bye:
       return check_bye(*env.message_as_Bye());
+    case M::Accept:
+      return check_accept(*env.message_as_Accept());
+    case M::Challenge:
+    case M::ChallengeResponse:
+      return {};
     case M::NONE:
       return fail("envelope: carries no message");
   }

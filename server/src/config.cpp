@@ -38,6 +38,26 @@ std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const c
   app.add_option("--timeout", c.timeout, "Seconds without traffic before a client is dropped")
       ->check(CLI::Range(0.5, 3600.0))
       ->capture_default_str();
+  // Who gets in.
+  app.add_option("--auth-key", c.auth_key_file,
+                 "Key file shared with the application's backend (vwtoken --new-key FILE): only "
+                 "clients with a valid, unexpired connect token for this server get in, each "
+                 "token once; default: an open server")
+      ->check(CLI::ExistingFile);
+  app.add_flag("--insecure-open", c.insecure_open,
+               "Allow --bind-all without --auth-key (anyone who reaches the port gets in)");
+  app.add_option("--public-address", c.public_addresses,
+                 "HOST:PORT that connect tokens for this server name (repeatable); default: "
+                 "the bind address and TCP port (and localhost:PORT on loopback)");
+  app.add_option("--max-handshakes", c.max_handshakes,
+                 "Connections waiting for their Hello to be accepted, at once (separate from "
+                 "--max-clients)")
+      ->check(CLI::Range(1, 65536))
+      ->capture_default_str();
+  app.add_option("--max-handshakes-per-address", c.max_handshakes_per_address,
+                 "Of those, from one IP address")
+      ->check(CLI::Range(1, 65536))
+      ->capture_default_str();
   // Interest management.
   app.add_flag("!--no-interest", c.interest,
                "Send every movable model to every client (no budget, no culling)");
@@ -81,6 +101,12 @@ std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const c
                            std::string("vwserver: ") + e.what() + "\nRun with --help for usage."};
   }
   if (http_port != 0) c.http_port = http_port;
+  if (c.bind_all && c.auth_key_file.empty() && !c.insecure_open) {
+    return CommandLineExit{2,
+                           "vwserver: --bind-all without --auth-key would let anyone who reaches "
+                           "the port in: give --auth-key FILE (vwtoken --new-key FILE makes one), "
+                           "or --insecure-open to run open on purpose\nRun with --help for usage."};
+  }
   if (scene->count() > 0 && !c.world_file.empty()) {
     return CommandLineExit{2,
                            "vwserver: --world and --scene: give one of them (a world file or a "

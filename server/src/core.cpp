@@ -11,6 +11,7 @@
 
 #include <spdlog/spdlog.h>
 
+#include "vw/protocol/channel.hpp"
 #include "vw/protocol/pose_codec.hpp"
 
 namespace vw::server {
@@ -22,6 +23,12 @@ constexpr std::size_t kTcpSnapshotPart = 16 * 1024;  // TCP-only clients: bytes 
 constexpr double kDatagramHz = 480, kDatagramBurst = 960;
 constexpr double kMeshRequestHz = 4, kMeshRequestBurst = 16;
 constexpr std::size_t kMaxMeshHashes = 4096;
+// Address validation and amplification (docs/PROTOCOL.md, section 5).
+constexpr double kAmplification = 3.0;            // bytes out per byte in, unvalidated or unacked
+constexpr double kMaxUdpCredit = 3.0 * 65536;     // credit saved up at most
+constexpr double kChallengeInterval = 0.1;        // s between Challenges to one session
+constexpr double kAckGrace = 1.0;                 // s without an Ack before the stream is limited
+constexpr double kUnackedSnapshotInterval = 1.0;  // s: the floor rate of a limited stream
 
 constexpr std::uint32_t kAvatarColors[] = {0xe6194bff, 0x3cb44bff, 0xffe119ff, 0x4363d8ff,
                                            0xf58231ff, 0x911eb4ff, 0x46f0f0ff, 0xf032e6ff};
@@ -62,6 +69,7 @@ bool is_client_message(proto::Message t) {
     case M::Command:
     case M::Ping:
     case M::Bye:
+    case M::ChallengeResponse:
       return true;
     default:
       return false;
@@ -112,10 +120,22 @@ struct ServerCore::Session {
   bool needs_catalogue = false;
   double connected_at = 0, last_heard = 0;
 
-  net::SessionKey key;
+  UdpEndpoint peer;       // the TCP peer's address (port 0 when unknown)
+  net::SessionKeys keys;  // tx: server -> client, rx: client -> server
+  bool sealed = false;    // after Accept every frame both ways is sealed
+  net::FrameSealer frames_out;
+  net::FrameOpener frames_in;
   net::ReplayWindow window;
   std::uint64_t send_sequence = 0;
-  std::optional<UdpEndpoint> udp;
+  std::optional<UdpEndpoint> udp;  // validated: a ChallengeResponse came from it
+  // Address validation: the address being challenged, its cookie, when it was last challenged.
+  std::optional<UdpEndpoint> udp_candidate;
+  std::uint64_t cookie = 0;
+  double challenged_at = -1;
+  double udp_credit = 0;        // bytes that may go out while limited (kAmplification per byte in)
+  double acked_at = 0;          // when the newest Ack arrived (or the address was validated)
+  double limited_sent_at = -1;  // the last snapshot of a limited stream
+  std::uint32_t newest_ack = 0;
 
   AvatarIds avatar;
   AvatarPoses accepted;
@@ -183,9 +203,10 @@ Result<void> ServerCore::index_world() {
     indices.reserve(mesh->triangles.size() * 3);
     for (const Triangle& t : mesh->triangles) indices.insert(indices.end(), t.begin(), t.end());
     const net::MeshDataInfo info{e.hash, vertices, indices};
-    auto framed = net::frame(net::build_meshes({&info, 1}), net::kMaxMeshesFrameBytes);
-    if (framed) {
-      e.frame = share(std::move(*framed));
+    auto envelope = net::build_meshes({&info, 1});
+    if (envelope.size() + net::kFrameTagBytes <= net::kMaxMeshesFrameBytes) {
+      largest_mesh_frame_ = std::max(largest_mesh_frame_, envelope.size() + 32);
+      e.envelope = std::move(envelope);
     } else {
       e.error =
           "mesh '" + std::string(world_.mesh_name(MeshId{slot + 1})) + "' is too large to send";
@@ -208,6 +229,14 @@ std::size_t ServerCore::client_count() const {
   return by_client_id_.size();
 }
 
+std::size_t ServerCore::reliable_queue_bound() const {
+  // The catalogue (at most ~160 bytes an entry), the meshes in flight (paced by mesh_backlog, plus
+  // the one that crossed it), and a megabyte for everything else (corrections, errors, acks).
+  constexpr std::size_t kCatalogueEntryBytes = 160;
+  return world_.model_count() * kCatalogueEntryBytes + opt_.mesh_backlog + largest_mesh_frame_ +
+         (std::size_t{1} << 20);
+}
+
 std::size_t ServerCore::session_count() const {
   return sessions_.size();
 }
@@ -227,6 +256,7 @@ void ServerCore::handle(NetEvent&& e, double now) {
     s->conn = e.conn;
     s->connected_at = s->last_heard = now;
     s->backlog = std::move(e.backlog);
+    s->peer = e.from;
     sessions_[e.conn] = std::move(s);
     return;
   }
@@ -251,6 +281,16 @@ void ServerCore::handle(NetEvent&& e, double now) {
 
 void ServerCore::on_frame(Session& s, std::span<const std::uint8_t> bytes, double now) {
   ++counters_.frames_in;
+  std::vector<std::uint8_t> plain;
+  if (s.sealed) {
+    auto opened = s.frames_in.open(bytes);
+    if (!opened) {
+      ++counters_.frames_unauthentic;  // changed, injected or replayed on the way
+      return drop(s, proto::ErrorCode::Malformed, opened.error().message);
+    }
+    plain = std::move(*opened);
+    bytes = plain;
+  }
   s.last_heard = now;
   auto env = net::open_envelope(bytes, net::kMaxClientFrameBytes);
   if (!env) return drop(s, proto::ErrorCode::Malformed, env.error().message);
@@ -294,6 +334,7 @@ void ServerCore::on_frame(Session& s, std::span<const std::uint8_t> bytes, doubl
       return close(s, reason ? "Bye: " + reason->str() : "Bye", true);
     }
     default:
+      ++counters_.wrong_channel;  // ChallengeResponse travels by UDP only: ignored
       return;
   }
 }
@@ -312,7 +353,7 @@ void ServerCore::on_datagram(const NetEvent& e, double now) {
     return;
   }
   Session& s = *sessions_.at(route->second);
-  auto opened = net::open(s.key, net::Direction::ClientToServer, e.bytes, &s.window);
+  auto opened = net::open(s.keys.rx, net::Direction::ClientToServer, e.bytes, &s.window);
   if (!opened) {
     // Anyone can forge a header: a failed datagram says nothing about the session.
     ++counters_.datagram_faults[std::size_t(opened.error().fault)];
@@ -322,8 +363,14 @@ void ServerCore::on_datagram(const NetEvent& e, double now) {
     return drop(s, proto::ErrorCode::RateLimited,
                 "more than " + std::to_string(int(kDatagramHz)) + " datagrams per second");
   }
-  s.udp = e.from;  // authenticated: follows the client across NAT rebinding
   s.last_heard = now;
+  if (s.udp && *s.udp == e.from) {
+    s.udp_credit = std::min(kMaxUdpCredit, s.udp_credit + kAmplification * double(e.bytes.size()));
+  } else {
+    // A new address (the first, or NAT rebinding, or someone spoofing this client's source):
+    // it is streamed to only once it answers a Challenge, which costs less than 3x this datagram.
+    challenge(s, e.from, e.bytes.size(), now);
+  }
   auto env = net::open_envelope(opened->payload, net::kMaxDatagramPayload);
   if (!env) return drop(s, proto::ErrorCode::Malformed, "datagram: " + env.error().message);
   const proto::Envelope& m = **env;
@@ -346,10 +393,56 @@ void ServerCore::on_datagram(const NetEvent& e, double now) {
       return on_ping(s, *m.message_as_Ping(), true, now);
     case proto::Message::Command:
       return on_command(s, *m.message_as_Command(), now);
+    case proto::Message::ChallengeResponse:
+      return on_challenge_response(s, *m.message_as_ChallengeResponse(), e.from, now);
     default:
-      return drop(s, proto::ErrorCode::Malformed,
-                  net::message_name(type) + " does not travel in datagrams (use TCP)");
+      // A TCP-only message in a datagram: dropped and counted, never fatal (it may be replayed
+      // or reflected; the TCP stream is the session).
+      ++counters_.wrong_channel;
+      return;
   }
+}
+
+void ServerCore::challenge(Session& s, const UdpEndpoint& from, std::size_t bytes_in, double now) {
+  if (s.udp_candidate != from) {
+    s.udp_candidate = from;
+    static thread_local std::mt19937_64 rng{std::random_device{}()};
+    s.cookie = rng() | 1u;
+    s.challenged_at = -1;
+  }
+  if (s.challenged_at >= 0 && now - s.challenged_at < kChallengeInterval) return;
+  auto envelope = net::build_challenge(s.cookie);
+  auto sealed = net::seal(s.keys.tx, net::Direction::ServerToClient, s.client_id, s.send_sequence++,
+                          envelope);
+  // One Challenge per datagram received at most, and never more bytes than 3x that datagram.
+  if (!sealed || double(sealed->size()) > kAmplification * double(bytes_in)) return;
+  s.challenged_at = now;
+  ++counters_.challenges_sent;
+  transport_.send_datagram(from, std::move(*sealed));
+}
+
+void ServerCore::on_challenge_response(Session& s, const proto::ChallengeResponse& m,
+                                       const UdpEndpoint& from, double now) {
+  if (!s.udp_candidate || *s.udp_candidate != from || m.cookie() != s.cookie) {
+    ++counters_.challenges_failed;
+    return;
+  }
+  s.udp = from;
+  s.udp_candidate.reset();
+  s.acked_at = now;  // the stream starts: the client has a second to ack it
+  s.udp_credit = kAmplification * 1200;
+  ++counters_.addresses_validated;
+}
+
+// Whether a UDP stream may carry a snapshot now: a client that stops acking (or whose acks no
+// longer arrive) falls to the floor rate, within 3x the bytes it sends, then times out.
+bool ServerCore::udp_stream_open(Session& s, double now) {
+  if (s.tcp_only) return true;
+  if (!s.udp) return false;
+  if (now - s.acked_at <= kAckGrace) return true;
+  if (s.limited_sent_at >= 0 && now - s.limited_sent_at < kUnackedSnapshotInterval) return false;
+  s.limited_sent_at = now;
+  return true;
 }
 
 void ServerCore::on_hello(Session& s, const proto::Hello& m, double now) {
@@ -366,12 +459,53 @@ void ServerCore::on_hello(Session& s, const proto::Hello& m, double now) {
     return drop(s, proto::ErrorCode::ServerFull,
                 "the server is full (" + std::to_string(opt_.config.max_clients) + " clients)");
   }
-  static thread_local std::mt19937_64 rng{std::random_device{}()};
-  do {
-    s.client_id = rng();
-  } while (s.client_id == 0 || by_client_id_.contains(s.client_id));
   s.name = m.client_name() && m.client_name()->size() > 0 ? m.client_name()->str() : "client";
-  s.key = net::SessionKey::random();
+  if (opt_.auth_key) {
+    // A closed server: the connect token says who this is and holds the session's keys.
+    const std::string_view token =
+        m.auth_token() ? m.auth_token()->string_view() : std::string_view{};
+    const std::uint64_t wall = opt_.wall_clock ? opt_.wall_clock() : 0;
+    auto claims = net::open_token(*opt_.auth_key, token, wall, opt_.server_names);
+    if (!claims) {
+      ++counters_.tokens_refused[std::size_t(claims.error().fault)];
+      return drop(s, proto::ErrorCode::Unauthorised, claims.error().message);
+    }
+    const std::string id(claims->token_id.begin(), claims->token_id.end());
+    if (used_tokens_.contains(id)) {
+      ++counters_.tokens_refused[std::size_t(net::TokenFault::Replayed)];
+      return drop(s, proto::ErrorCode::Unauthorised,
+                  "the connect token was already used; ask the backend for a new one");
+    }
+    if (by_client_id_.contains(claims->client_id)) {
+      ++counters_.tokens_refused[std::size_t(net::TokenFault::Replayed)];
+      return drop(s, proto::ErrorCode::Unauthorised, "this client id is already connected");
+    }
+    used_tokens_.emplace(id, claims->expires_unix);
+    s.client_id = claims->client_id;
+    s.name = claims->user;
+    s.keys = {claims->server_to_client, claims->client_to_server};
+    send(s, net::build_accept({}));
+  } else {
+    // An open server: anyone may join, but the keys come from an X25519 agreement, never the wire.
+    if (!m.key_exchange()) {
+      return drop(s, proto::ErrorCode::Unauthorised,
+                  "this server is open: Hello.key_exchange (a 32-byte X25519 public key) is "
+                  "required; it admits no connect tokens");
+    }
+    const auto kx = net::KeyExchange::generate();
+    auto keys = kx.server_keys({m.key_exchange()->data(), m.key_exchange()->size()});
+    if (!keys) return drop(s, proto::ErrorCode::Malformed, keys.error().message);
+    static thread_local std::mt19937_64 rng{std::random_device{}()};
+    do {
+      s.client_id = rng();
+    } while (s.client_id == 0 || by_client_id_.contains(s.client_id));
+    s.keys = *keys;
+    send(s, net::build_accept(kx.public_key()));
+  }
+  s.frames_out = net::FrameSealer(s.keys.tx, net::Direction::ServerToClient);
+  s.frames_in = net::FrameOpener(s.keys.rx, net::Direction::ClientToServer);
+  s.sealed = true;
+  transport_.admit(s.conn);
   s.tcp_only = opt_.config.tcp_only || opt_.udp_port == 0 || m.tcp_only();
 
   const std::size_t n = counters_.joined;
@@ -403,7 +537,6 @@ void ServerCore::on_hello(Session& s, const proto::Hello& m, double now) {
   w.server_tick = static_cast<std::uint32_t>(world_.tick());
   w.server_time_us = micros(now);
   w.udp_port = s.tcp_only ? 0 : opt_.udp_port;
-  w.session_key = s.key.bytes;
   w.avatar_head = s.avatar.head.pack();
   w.avatar_left_hand = s.avatar.left.pack();
   w.avatar_right_hand = s.avatar.right.pack();
@@ -474,22 +607,31 @@ void ServerCore::on_mesh_request(Session& s, const proto::MeshRequest& m, double
                 "MeshRequest asks for " + std::to_string(m.hashes()->size()) + " meshes; at most " +
                     std::to_string(kMaxMeshHashes) + " at once");
   }
+  std::size_t unknown = 0;
+  std::uint64_t first_unknown = 0;
   for (std::uint64_t hash : *m.hashes()) {
     auto it = mesh_by_hash_.find(hash);
     if (it == mesh_by_hash_.end()) {
-      send(s, net::build_error(proto::ErrorCode::Rejected,
-                               "MeshRequest: no mesh has hash " + std::to_string(hash), false));
+      if (unknown++ == 0) first_unknown = hash;
       continue;
     }
     // Each mesh goes once per session: what a client can make the server queue is bounded by
     // the world's own meshes.
     if (!s.meshes_sent.insert(hash).second) continue;
     const MeshEntry& e = meshes_[it->second];
-    if (!e.frame) {
+    if (e.envelope.empty()) {
       send(s, net::build_error(proto::ErrorCode::TooLarge, clip(e.error), false));
       continue;
     }
     s.meshes_pending.push_back(it->second);
+  }
+  // One Error per request, however many hashes it names: no amplification.
+  if (unknown > 0) {
+    send(s, net::build_error(proto::ErrorCode::Rejected,
+                             "MeshRequest: " + std::to_string(unknown) +
+                                 " hashes name no mesh of this world (first: " +
+                                 std::to_string(first_unknown) + ")",
+                             false));
   }
 }
 
@@ -503,8 +645,8 @@ void ServerCore::send_meshes() {
     while (!s.meshes_pending.empty() && queued < opt_.mesh_backlog) {
       const MeshEntry& e = meshes_[s.meshes_pending.front()];
       s.meshes_pending.pop_front();
-      transport_.send_frame(s.conn, e.frame);
-      queued += e.frame->size();
+      send(s, e.envelope, net::kMaxMeshesFrameBytes);
+      queued += e.envelope.size();
     }
   }
 }
@@ -528,24 +670,43 @@ void ServerCore::on_ping(Session& s, const proto::Ping& m, bool udp, double now)
 }
 
 void ServerCore::on_ack(Session& s, std::uint32_t tick) {
+  if (tick > s.newest_ack) {
+    s.newest_ack = tick;
+    s.acked_at = now_;
+  }
   if (s.sender) s.sender->acknowledge(tick);
 }
 
 // ---- Sending and closing ----------------------------------------------------------------------
 
-void ServerCore::send(Session& s, std::vector<std::uint8_t> envelope) {
-  auto framed = net::frame(envelope, net::kMaxFrameBytes);
-  if (!framed) {
-    spdlog::error("client {}: cannot frame a message: {}", s.client_id, framed.error().message);
+Result<std::vector<std::uint8_t>> ServerCore::framed(Session& s,
+                                                     std::span<const std::uint8_t> envelope,
+                                                     std::size_t max_frame_bytes) {
+  return s.sealed ? s.frames_out.seal(envelope, max_frame_bytes)
+                  : net::frame(envelope, max_frame_bytes);
+}
+
+void ServerCore::send(Session& s, std::span<const std::uint8_t> envelope,
+                      std::size_t max_frame_bytes) {
+  auto f = framed(s, envelope, max_frame_bytes);
+  if (!f) {
+    spdlog::error("client {}: cannot frame a message: {}", s.client_id, f.error().message);
     return;
   }
-  transport_.send_frame(s.conn, share(std::move(*framed)));
+  transport_.send_frame(s.conn, share(std::move(*f)));
 }
 
 void ServerCore::send_udp(Session& s, std::span<const std::uint8_t> envelope) {
   if (!s.udp) return;
-  auto sealed =
-      net::seal(s.key, net::Direction::ServerToClient, s.client_id, s.send_sequence++, envelope);
+  const bool limited = now_ - s.acked_at > kAckGrace;
+  const double size = double(envelope.size() + net::kDatagramHeaderBytes + net::kDatagramTagBytes);
+  if (limited && s.udp_credit < size) {
+    ++counters_.amplification_limited;  // not acking: at most 3x what it sends us
+    return;
+  }
+  if (limited) s.udp_credit -= size;
+  auto sealed = net::seal(s.keys.tx, net::Direction::ServerToClient, s.client_id, s.send_sequence++,
+                          envelope);
   if (!sealed) {
     spdlog::error("client {}: cannot seal a datagram: {}", s.client_id, sealed.error().message);
     return;
@@ -725,14 +886,15 @@ void ServerCore::send_parts(Session& s, std::uint32_t tick,
   counters_.last_tick_bodies_sent += sent;
   ++counters_.last_tick_clients_sent;
   if (s.tcp_only) {
-    std::vector<std::uint8_t> framed;
+    std::vector<std::uint8_t> all;
     for (const auto& p : *parts) {
-      if (net::append_frame(framed, p)) {
+      if (auto f = framed(s, p, net::kMaxFrameBytes)) {
+        all.insert(all.end(), f->begin(), f->end());
         ++counters_.snapshot_parts;
         counters_.snapshot_bytes += p.size();
       }
     }
-    transport_.send_snapshot(s.conn, share(std::move(framed)));
+    transport_.send_snapshot(s.conn, share(std::move(all)));
   } else {
     for (const auto& p : *parts) {
       send_udp(s, p);
@@ -839,7 +1001,7 @@ void ServerCore::send_snapshots_interest(double now) {
   double im_seconds = clock_or_zero(opt_.clock) - t_start;
   for (auto& [conn, sp] : sessions_) {
     Session& s = *sp;
-    if (s.state != Session::State::Active || (!s.tcp_only && !s.udp)) continue;
+    if (s.state != Session::State::Active || !udp_stream_open(s, now)) continue;
     const bool exact = s.sender->config().codec.exact;
     if (exact && !have_exact) {
       codes_exact = net::quantise_all(s.sender->config().codec, poses);
@@ -895,7 +1057,7 @@ void ServerCore::send_snapshots(double now) {
   std::vector<net::EntityCode> ordered;
   for (auto& [conn, sp] : sessions_) {
     Session& s = *sp;
-    if (s.state != Session::State::Active || (!s.tcp_only && !s.udp)) continue;
+    if (s.state != Session::State::Active || !udp_stream_open(s, now)) continue;
     const bool exact = s.sender->config().codec.exact;
     std::vector<net::EntityCode>& codes = exact ? quantised_exact : quantised;
     bool& have = exact ? have_exact : have_quantised;
@@ -932,7 +1094,16 @@ void ServerCore::check_timeouts(double now) {
     } else if (s.state == Session::State::Active && now - s.last_heard > opt_.config.timeout) {
       drop(s, proto::ErrorCode::Timeout,
            fmt::format("nothing received for {:g} s", opt_.config.timeout));
+    } else if (s.state == Session::State::Active && s.udp && !s.tcp_only &&
+               now - s.acked_at > opt_.config.timeout) {
+      drop(s, proto::ErrorCode::Timeout,
+           fmt::format("no snapshot acknowledged for {:g} s", opt_.config.timeout));
     }
+  }
+  if (opt_.wall_clock && !used_tokens_.empty() && now - tokens_purged_at_ >= 1.0) {
+    tokens_purged_at_ = now;
+    const std::uint64_t wall = opt_.wall_clock();
+    std::erase_if(used_tokens_, [wall](const auto& kv) { return kv.second <= wall; });
   }
 }
 

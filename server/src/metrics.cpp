@@ -163,6 +163,25 @@ std::string render_metrics(const ServerStats& s) {
   w.sample("vw_datagrams_rejected_total", s.datagrams_oversize, "reason", "oversize");
   w.sample("vw_datagrams_rejected_total", s.datagrams_inbox_full, "reason", "inbox_full");
 
+  w.family("vw_tokens_refused_total", "counter",
+           "Hellos refused for their connect token, by fault");
+  for (std::size_t i = 0; i < c.tokens_refused.size(); ++i) {
+    w.sample("vw_tokens_refused_total", c.tokens_refused[i], "fault",
+             snake(net::fault_name(static_cast<net::TokenFault>(i))));
+  }
+  w.counter("vw_frames_unauthentic_total", "Sealed TCP frames that failed to open (connection cut)",
+            c.frames_unauthentic);
+  w.counter("vw_wrong_channel_total", "Messages on the wrong channel (TCP-only by UDP), ignored",
+            c.wrong_channel);
+  w.counter("vw_challenges_sent_total", "Address-validation Challenges sent", c.challenges_sent);
+  w.counter("vw_addresses_validated_total", "UDP addresses validated by a ChallengeResponse",
+            c.addresses_validated);
+  w.counter("vw_amplification_limited_total",
+            "Datagrams not sent to a client that stopped acking (over 3x its bytes in)",
+            c.amplification_limited);
+  w.counter("vw_connections_refused_total",
+            "TCP connections refused at accept (handshake pool or per-address limit)",
+            s.connections_refused);
   w.counter("vw_inputs_total", "Inputs received", c.inputs);
   w.family("vw_inputs_rejected_total", "counter",
            "Inputs not applied as sent, by reason (corrected: clamped by the authority)");

@@ -35,7 +35,6 @@ using asio::ip::udp;
 using Clock = std::chrono::steady_clock;
 // Errors as values (Asio 1.22 keeps as_tuple in experimental).
 constexpr auto use_nothrow = asio::experimental::as_tuple(asio::use_awaitable);
-constexpr std::size_t kExtraConnections = 16;      // beyond max_clients, for Hellos in flight
 constexpr auto kLinger = std::chrono::seconds(2);  // after our FIN, wait this long for the peer's
 
 double seconds_now() {
@@ -72,6 +71,8 @@ struct Connection {
   asio::steady_timer wake;    // cancelled to wake the writer
   asio::steady_timer linger;  // closes the socket if the peer never answers our FIN
   ConnId id;
+  std::array<std::uint8_t, 16> address{};  // the peer's IP (IPv6 or IPv4-mapped)
+  bool admitted = false;                   // its Hello was accepted: out of the handshake pool
   net::FrameReader reader{net::kMaxClientFrameBytes};
   TokenBucket frames, bytes;
   std::deque<SharedBytes> queue;
@@ -88,7 +89,7 @@ struct Connection {
 using ConnectionPtr = std::shared_ptr<Connection>;
 
 struct OutItem {
-  enum class Kind : std::uint8_t { Frame, Snapshot, Datagram, Close };
+  enum class Kind : std::uint8_t { Frame, Snapshot, Datagram, Close, Admit };
   Kind kind = Kind::Frame;
   ConnId conn = 0;
   SharedBytes bytes;
@@ -202,6 +203,8 @@ class AsioNetwork final : public Network, public Transport {
     pending_.push_back({OutItem::Kind::Datagram, 0, nullptr, to, std::move(datagram)});
   }
   void close(ConnId conn) override { pending_.push_back({OutItem::Kind::Close, conn, {}, {}, {}}); }
+  void admit(ConnId conn) override { pending_.push_back({OutItem::Kind::Admit, conn, {}, {}, {}}); }
+  void set_reliable_queue_bound(std::size_t bytes) override { budget_.max_reliable_queue = bytes; }
 
   void flush() override {
     if (pending_.empty()) return;
@@ -266,8 +269,8 @@ class AsioNetwork final : public Network, public Transport {
           if (c.close_requested) break;
           if (c.queued_bytes + item.bytes->size() > budget_.max_reliable_queue) {
             ++counters_.slow_clients;
-            kill(c, "send queue over " + std::to_string(budget_.max_reliable_queue >> 20) +
-                        " MiB: the client does not read");
+            kill(c, "send queue over " + std::to_string(budget_.max_reliable_queue >> 10) +
+                        " KiB (what a client can need at once): the client does not read");
             break;
           }
           c.queued_bytes += item.bytes->size();
@@ -279,6 +282,9 @@ class AsioNetwork final : public Network, public Transport {
           if (c.close_requested) break;
           c.snapshot = std::move(item.bytes);  // a stale one is replaced, not queued
           c.wake.cancel();
+          break;
+        case OutItem::Kind::Admit:
+          leave_handshake_pool(c);
           break;
         case OutItem::Kind::Close:
           c.close_requested = true;
@@ -332,12 +338,35 @@ class AsioNetwork final : public Network, public Transport {
 
   void loop_done(const ConnectionPtr& c) {
     if (--c->loops > 0) return;
+    leave_handshake_pool(*c);
     connections_.erase(c->id);
     --connection_count_;
   }
 
+  void leave_handshake_pool(Connection& c) {
+    if (c.admitted) return;
+    c.admitted = true;
+    --handshakes_;
+    auto it = handshakes_by_address_.find(c.address);
+    if (it != handshakes_by_address_.end() && --it->second == 0) handshakes_by_address_.erase(it);
+  }
+
+  // Handshakes (connections before an accepted Hello) have their own pool, so that half-open or
+  // slow connections cannot hold the client slots, and one address cannot hold the whole pool.
+  const char* refuse_reason(const std::array<std::uint8_t, 16>& address) const {
+    if (connections_.size() >=
+        static_cast<std::size_t>(config_.max_clients + config_.max_handshakes))
+      return "too many connections";
+    if (handshakes_ >= static_cast<std::size_t>(config_.max_handshakes))
+      return "too many handshakes in progress; retry shortly";
+    auto it = handshakes_by_address_.find(address);
+    if (it != handshakes_by_address_.end() &&
+        it->second >= static_cast<std::size_t>(config_.max_handshakes_per_address))
+      return "too many handshakes in progress from your address; retry shortly";
+    return nullptr;
+  }
+
   asio::awaitable<void> accept_loop() {
-    const std::size_t cap = static_cast<std::size_t>(config_.max_clients) + kExtraConnections;
     asio::steady_timer backoff(io_);
     for (;;) {
       auto [ec, socket] = co_await acceptor_.async_accept(use_nothrow);
@@ -349,11 +378,12 @@ class AsioNetwork final : public Network, public Transport {
         continue;
       }
       asio::error_code ignored;
-      if (connections_.size() >= cap) {
+      const auto peer = socket.remote_endpoint(ignored);
+      const UdpEndpoint peer_address = to_endpoint(udp::endpoint(peer.address(), peer.port()));
+      if (const char* why = refuse_reason(peer_address.address)) {
         ++counters_.refused;
         // Fits any socket buffer: written at once or not at all, never waited for.
-        auto frame = net::frame(
-            net::build_error(proto::ErrorCode::ServerFull, "too many connections", true));
+        auto frame = net::frame(net::build_error(proto::ErrorCode::ServerFull, why, true));
         socket.non_blocking(true, ignored);
         if (frame) socket.send(asio::buffer(*frame), 0, ignored);
         socket.shutdown(tcp::socket::shutdown_both, ignored);
@@ -363,11 +393,15 @@ class AsioNetwork final : public Network, public Transport {
       socket.set_option(tcp::no_delay(true), ignored);
       ++counters_.accepted;
       auto c = std::make_shared<Connection>(std::move(socket), next_id_++, budget_);
+      c->address = peer_address.address;
+      ++handshakes_;
+      ++handshakes_by_address_[c->address];
       connections_[c->id] = c;
       ++connection_count_;
       NetEvent e;
       e.kind = NetEvent::Kind::Connected;
       e.conn = c->id;
+      e.from = peer_address;
       e.backlog = c->backlog;
       inbox_.push(std::move(e));
       asio::co_spawn(io_, read_loop(c), asio::detached);
@@ -613,6 +647,8 @@ class AsioNetwork final : public Network, public Transport {
 
   // io thread only
   std::map<ConnId, ConnectionPtr> connections_;
+  std::size_t handshakes_ = 0;
+  std::map<std::array<std::uint8_t, 16>, std::size_t> handshakes_by_address_;
   ConnId next_id_ = 1;
   bool stopping_ = false;
   std::atomic<std::size_t> connection_count_{0};

@@ -129,9 +129,39 @@ Result<std::unique_ptr<Server>> Server::create(const ServerConfig& config,
   co.config = config;
   co.udp_port = impl->net->udp_port();
   co.clock = &clock_seconds;
+  co.wall_clock = [] {
+    return static_cast<std::uint64_t>(std::chrono::duration_cast<std::chrono::seconds>(
+                                          std::chrono::system_clock::now().time_since_epoch())
+                                          .count());
+  };
+  if (!config.auth_key_file.empty()) {
+    auto key = net::AuthKey::load(config.auth_key_file);
+    if (!key) return std::unexpected(key.error());
+    co.auth_key = *key;
+  }
+  co.server_names = config.public_addresses;
+  if (co.server_names.empty()) {
+    const std::string port = std::to_string(impl->net->tcp_port());
+    co.server_names.push_back(config.bind_address() + ":" + port);
+    if (!config.bind_all) co.server_names.push_back("localhost:" + port);
+  }
+  if (co.auth_key) {
+    std::string names;
+    for (const std::string& n : co.server_names) names += (names.empty() ? "" : ", ") + n;
+    spdlog::info("closed server: connect tokens for {} sealed with the key in '{}'", names,
+                 config.auth_key_file);
+  } else {
+    spdlog::warn(
+        "open server: anyone who reaches {}:{} gets in (give --auth-key FILE to admit "
+        "only connect tokens)",
+        config.bind_address(), impl->net->tcp_port());
+  }
   auto core = ServerCore::create(*impl->world, std::move(scene), co, impl->net->transport());
   if (!core) return std::unexpected(core.error());
   impl->core = std::move(*core);
+  impl->net->set_reliable_queue_bound(impl->core->reliable_queue_bound());
+  spdlog::info("a connection may queue at most {} KiB (catalogue, meshes in flight and 1 MiB)",
+               impl->core->reliable_queue_bound() >> 10);
   return std::unique_ptr<Server>(new Server(std::move(impl)));
 }
 
@@ -269,6 +299,7 @@ void Server::Impl::run() {
     s.datagrams_oversize = net->counters().datagrams_oversize.load();
     s.datagrams_inbox_full = net->counters().datagrams_dropped_inbox.load();
     s.slow_clients = net->counters().slow_clients.load();
+    s.connections_refused = net->counters().refused.load();
     s.http_requests = net->counters().http_requests.load();
     s.http_refused = net->counters().http_refused.load();
     publish(s);

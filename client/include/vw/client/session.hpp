@@ -11,9 +11,10 @@
 //   write(s.take_tcp_bytes()); for (auto& d : s.take_datagrams()) send(d);
 //   for (auto& mp : s.poses_at(now)) draw(s.models().at(mp.model_id), mp.pose);
 //
-// Handshake: Hello -> Welcome -> Catalogue(s) -> MeshRequest (hashes not in the cache) ->
-// Meshes -> Streaming. Snapshots are applied by a SnapshotReceiver and acked per complete tick;
-// each complete tick pushes the entities whose pose changed into the interpolation buffer.
+// Handshake: Hello -> Accept (then every frame is sealed) -> Welcome -> Catalogue(s) -> MeshRequest
+// (hashes not in the cache) -> Meshes -> Streaming. Snapshots are applied by a SnapshotReceiver and
+// acked per complete tick; each complete tick pushes the entities whose pose changed into the
+// interpolation buffer.
 
 #include <array>
 #include <cstddef>
@@ -34,6 +35,7 @@
 #include "vw/client/view.hpp"
 #include "vw/geometry/mesh.hpp"
 #include "vw/geometry/pose.hpp"
+#include "vw/protocol/channel.hpp"
 #include "vw/protocol/connection.hpp"
 #include "vw/protocol/datagram.hpp"
 #include "vw/protocol/frames.hpp"
@@ -63,6 +65,8 @@ const char* state_name(SessionState s);
 
 struct ClientOptions {
   std::string name = "client";
+  // A connect token ("vwt1...", from the application's backend or vwtoken) for a closed
+  // server; empty: join an open server (keys by X25519 agreement).
   std::string auth_token{};
   DisplayConfig display = default_display();
   bool tcp_only = false;
@@ -219,6 +223,7 @@ class ClientSession {
 
  private:
   void on_envelope(std::span<const std::uint8_t> bytes, bool udp, std::int64_t now_us);
+  void on_accept(const proto::Accept& m);
   void on_welcome(const proto::Welcome& m, std::int64_t now_us);
   void on_catalogue(const proto::Catalogue& m);
   void on_meshes(const proto::Meshes& m);
@@ -247,7 +252,12 @@ class ClientSession {
   std::vector<std::vector<std::uint8_t>> udp_out_;
 
   std::uint64_t client_id_ = 0;
-  net::SessionKey key_{};
+  net::SessionKeys keys_{};                     // tx: client -> server, rx: server -> client
+  std::optional<net::KeyExchange> kx_;          // an open server's key agreement
+  std::optional<net::SessionKeys> token_keys_;  // a closed server's, from the connect token
+  bool sealed_ = false;                         // after Accept: every frame both ways
+  net::FrameSealer frames_out_;
+  net::FrameOpener frames_in_;
   net::ReplayWindow window_;
   std::uint64_t send_sequence_ = 0;
   std::uint16_t udp_port_ = 0, tick_rate_ = 60;

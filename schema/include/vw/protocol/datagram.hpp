@@ -39,7 +39,7 @@ inline constexpr std::uint8_t kDatagramVersion = 1;
 
 enum class Direction : std::uint8_t { ClientToServer = 0, ServerToClient = 1 };
 
-// 32 random bytes per session; sent to the client in Welcome (over TCP).
+// 32 bytes per direction per session, from a connect token or a key agreement (channel.hpp).
 struct SessionKey {
   std::array<std::uint8_t, 32> bytes{};
 
@@ -69,8 +69,9 @@ enum class DatagramFault : std::uint8_t {
   BadTag,          // authentication failed: spoofed, corrupted, or sealed with another key
   Replayed,        // this sequence number was already accepted
   TooOld,          // older than the replay window
+  TooFarAhead,     // more than ReplayWindow::kMaxJump past the newest (or past 0 at first)
 };
-inline constexpr std::size_t kDatagramFaultCount = 8;
+inline constexpr std::size_t kDatagramFaultCount = 9;
 const char* fault_name(DatagramFault f);
 
 struct DatagramError {
@@ -80,12 +81,14 @@ struct DatagramError {
 template <class T>
 using DatagramResult = std::expected<T, DatagramError>;
 
-// Sliding window over the last 256 sequence numbers seen (a bitmap): duplicates and numbers
-// older than newest - 255 are refused. One per receiving direction per session.
+// Sliding window over the last 256 sequence numbers seen (a bitmap): duplicates, numbers older
+// than newest - 255 and forward jumps over kMaxJump (so one datagram cannot move the window
+// past the peer's numbers) are refused. One per receiving direction per session.
 class ReplayWindow {
  public:
   static constexpr std::uint64_t kSize = 256;
-  enum class Verdict : std::uint8_t { Fresh, Replayed, TooOld };
+  static constexpr std::uint64_t kMaxJump = 16384;  // over a minute of losses at 240 Hz
+  enum class Verdict : std::uint8_t { Fresh, Replayed, TooOld, TooFarAhead };
 
   Verdict check(std::uint64_t sequence) const;  // does not mark
   void mark(std::uint64_t sequence);            // call only after authentication

@@ -33,7 +33,7 @@ namespace vw::net {
 
 // The protocol's major version: Hello.protocol_version must equal it (fields are only ever
 // appended within a major version, so a peer ignores fields it does not know).
-inline constexpr std::uint32_t kProtocolVersion = 1;
+inline constexpr std::uint32_t kProtocolVersion = 2;
 
 // Every envelope starts with this FlatBuffers file identifier (bytes 4..7), in every version.
 inline constexpr std::string_view kEnvelopeIdentifier = "VWLD";
@@ -58,7 +58,8 @@ inline constexpr std::uint32_t kMaxPingHz = 10;          // Ping messages per se
 inline constexpr std::size_t kMaxNameBytes = 64;         // Hello.client_name
 inline constexpr std::size_t kMaxTokenBytes = 1024;      // Hello.auth_token
 inline constexpr std::size_t kMaxReasonBytes = 256;      // Error.reason, Bye.reason
-inline constexpr std::size_t kSessionKeyBytes = 32;      // Welcome.session_key
+inline constexpr std::size_t kSessionKeyBytes = 32;      // each direction's key
+inline constexpr std::size_t kKeyExchangeBytes = 32;     // Hello/Accept.key_exchange (X25519)
 inline constexpr std::uint32_t kMaxEntities = 1u << 20;  // CatalogueEntry.entity, snapshots
 
 // ---- Framing ----------------------------------------------------------------------------------
@@ -125,6 +126,7 @@ Result<void> check_error(const proto::Error& m);
 Result<void> check_ping(const proto::Ping& m);
 Result<void> check_pong(const proto::Pong& m);
 Result<void> check_bye(const proto::Bye& m);
+Result<void> check_accept(const proto::Accept& m);
 // A pose on the wire: finite, |q| within 1e-3 of 1. `what` names it in the error.
 Result<void> check_pose(const proto::Pose& pose, std::string_view what);
 
@@ -158,9 +160,10 @@ struct HelloInfo {
   std::uint32_t protocol_version = kProtocolVersion;
   std::string client_name{};
   DisplayInfo display{};
-  std::string auth_token{};
+  std::string auth_token{};  // a connect token's private part (token.hpp), or empty
   bool tcp_only = false;
   bool exact_poses = false;
+  std::vector<std::uint8_t> key_exchange{};  // 32 bytes (X25519) for an open server, or empty
 };
 
 // The pose encoding in force, as Welcome carries it (see pose_codec.hpp, PoseCodecConfig).
@@ -179,7 +182,6 @@ struct WelcomeInfo {
   std::uint32_t server_tick = 0;
   std::uint64_t server_time_us = 0;
   std::uint16_t udp_port = 0;  // 0 in TCP-only mode
-  std::array<std::uint8_t, kSessionKeyBytes> session_key{};
   std::uint64_t avatar_head = 0;
   std::uint64_t avatar_left_hand = 0;
   std::uint64_t avatar_right_hand = 0;
@@ -254,6 +256,10 @@ struct PongInfo {
 
 std::vector<std::uint8_t> build_hello(const HelloInfo& m);
 std::vector<std::uint8_t> build_welcome(const WelcomeInfo& m);
+// The plain answer to an accepted Hello; key_exchange: the server's X25519 key, or empty.
+std::vector<std::uint8_t> build_accept(std::span<const std::uint8_t> key_exchange);
+std::vector<std::uint8_t> build_challenge(std::uint64_t cookie);
+std::vector<std::uint8_t> build_challenge_response(std::uint64_t cookie);
 std::vector<std::uint8_t> build_catalogue(std::uint32_t tick,
                                           std::span<const CatalogueEntryInfo> entries,
                                           std::span<const std::uint64_t> removed = {});

@@ -5,6 +5,7 @@
 #include <optional>
 #include <string>
 #include <variant>
+#include <vector>
 
 namespace vw::server {
 
@@ -21,7 +22,13 @@ struct ServerConfig {
   double stats_interval = 5.0;  // s between stats lines; 0 disables them
   double timeout = 10.0;        // s without traffic before a client is dropped
   double hello_timeout = 5.0;   // s from accept to Hello
-  int max_catch_up = 4;         // steps run at most per pump when late; the rest are dropped
+  // Who gets in (docs/OPERATIONS.md, "A closed server").
+  std::string auth_key_file;   // --auth-key: admit only connect tokens sealed with this key
+  bool insecure_open = false;  // --insecure-open: allow --bind-all without --auth-key
+  std::vector<std::string> public_addresses;  // "HOST:PORT" tokens may name; default: the bind
+  int max_handshakes = 128;                   // connections before an accepted Hello, at once
+  int max_handshakes_per_address = 16;        // of those, from one IP address
+  int max_catch_up = 4;  // steps run at most per pump when late; the rest are dropped
   // Persistence (docs/OPERATIONS.md): on when db_path is set (--db PATH).
   std::string db_path;               // SQLite database (WAL) of the world's dynamic state
   double checkpoint_interval = 1.0;  // s between checkpoints, > 0 (--checkpoint-interval)

@@ -16,6 +16,7 @@
 #include "vw/protocol/datagram.hpp"
 #include "vw/protocol/frames.hpp"
 #include "vw/protocol/snapshot.hpp"
+#include "vw/protocol/token.hpp"
 #include "vw/server/authority.hpp"
 #include "vw/server/config.hpp"
 #include "vw/server/events.hpp"
@@ -46,7 +47,12 @@ struct CoreCounters {
   std::uint64_t snapshot_parts = 0;
   std::uint64_t snapshot_bytes = 0;
   std::uint64_t snapshots_failed = 0;
-  std::uint64_t unknown_messages = 0;        // newer message types, ignored
+  std::uint64_t unknown_messages = 0;    // newer message types, ignored
+  std::uint64_t wrong_channel = 0;       // a TCP-only message by UDP (or the reverse): ignored
+  std::uint64_t frames_unauthentic = 0;  // sealed frames that failed to open: dropped
+  std::array<std::uint64_t, 6> tokens_refused{};  // by net::TokenFault
+  std::uint64_t challenges_sent = 0, challenges_failed = 0, addresses_validated = 0;
+  std::uint64_t amplification_limited = 0;   // datagrams not sent: a limited stream's credit
   std::uint64_t bodies_sent = 0;             // pose records in snapshots, all clients
   std::uint64_t last_tick_bodies_sent = 0;   // the same, in the last tick that sent
   std::uint64_t last_tick_clients_sent = 0;  // clients sent to in that tick
@@ -69,6 +75,11 @@ struct CoreOptions {
   // Interest management; built from `config` by default (interest_from()).
   std::optional<InterestConfig> interest;
   CoreClock clock = nullptr;
+  // Closed server: only connect tokens sealed with this key, for one of `server_names`
+  // ("HOST:PORT"), get in. Without a key the server is open (X25519 key agreement).
+  std::optional<net::AuthKey> auth_key;
+  std::vector<std::string> server_names;
+  std::uint64_t (*wall_clock)() = nullptr;  // Unix seconds, for token expiry
 };
 
 class ServerCore {
@@ -89,7 +100,10 @@ class ServerCore {
   // Bye to everyone, and close.
   void shutdown(std::string_view reason);
 
-  std::size_t client_count() const;   // welcomed sessions
+  std::size_t client_count() const;  // welcomed sessions
+  // The reliable bytes one client can need queued at once (catalogue and meshes): the network
+  // cuts a reader that falls further behind.
+  std::size_t reliable_queue_bound() const;
   std::size_t session_count() const;  // including those still before Hello
   const CoreCounters& counters() const { return counters_; }
   const TickPhases& phases() const { return phases_; }
@@ -113,7 +127,15 @@ class ServerCore {
   void on_ack(Session& s, std::uint32_t tick);
   void send_meshes();
 
-  void send(Session& s, std::vector<std::uint8_t> envelope);
+  // A frame for `s`: sealed once the session has keys.
+  Result<std::vector<std::uint8_t>> framed(Session& s, std::span<const std::uint8_t> envelope,
+                                           std::size_t max_frame_bytes);
+  void send(Session& s, std::span<const std::uint8_t> envelope,
+            std::size_t max_frame_bytes = net::kMaxFrameBytes);
+  void challenge(Session& s, const UdpEndpoint& from, std::size_t bytes_in, double now);
+  void on_challenge_response(Session& s, const proto::ChallengeResponse& m, const UdpEndpoint& from,
+                             double now);
+  bool udp_stream_open(Session& s, double now);
   void send_udp(Session& s, std::span<const std::uint8_t> envelope);
   // Error to the client, then close and forget it; the avatar leaves the world.
   void drop(Session& s, proto::ErrorCode code, std::string reason);
@@ -141,9 +163,10 @@ class ServerCore {
 
   struct MeshEntry {
     std::uint64_t hash = 0;
-    SharedBytes frame;  // the framed Meshes message with this mesh alone
-    std::string error;  // why it cannot be sent (too large), else empty
+    std::vector<std::uint8_t> envelope;  // the Meshes message with this mesh alone
+    std::string error;                   // why it cannot be sent (too large), else empty
   };
+  std::size_t largest_mesh_frame_ = 0;
   std::vector<MeshEntry> meshes_;  // by MeshId slot
   std::unordered_map<std::uint64_t, std::size_t> mesh_by_hash_;
 
@@ -155,6 +178,8 @@ class ServerCore {
   std::vector<std::uint64_t> catalogue_removed_;
   bool world_changed_ = false;  // models added or removed: commit before queries
   std::size_t next_spawn_ = 0;
+  std::unordered_map<std::string, std::uint64_t> used_tokens_;  // token id -> expiry (Unix s)
+  double tokens_purged_at_ = 0;
   double now_ = 0;
   double event_received_ = 0;  // when the event being handled arrived (pump clock)
 

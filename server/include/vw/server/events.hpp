@@ -41,7 +41,7 @@ struct NetEvent {
   };
   Kind kind = Kind::Frame;
   ConnId conn = 0;
-  UdpEndpoint from;
+  UdpEndpoint from;  // Datagram: its source; Connected: the TCP peer
   std::vector<std::uint8_t> bytes;
   proto::ErrorCode code = proto::ErrorCode::None;
   std::string reason;
@@ -64,6 +64,8 @@ class Transport {
   virtual void send_datagram(const UdpEndpoint& to, std::vector<std::uint8_t> datagram) = 0;
   // Closes after writing what was queued before (so an Error or Bye arrives first).
   virtual void close(ConnId conn) = 0;
+  // conn's Hello was accepted: it leaves the handshake pool (and its per-address count).
+  virtual void admit(ConnId) {}
 };
 
 // Events from the network thread to the tick thread: a mutexed vector swapped once per tick.

@@ -46,6 +46,8 @@ class Network {
   // not wait on the tick; set them before start().
   virtual std::uint16_t http_port() const = 0;
   virtual void set_http_handlers(http::Handlers handlers) = 0;
+  // The most a connection may have queued before it counts as a reader that does not read.
+  virtual void set_reliable_queue_bound(std::size_t bytes) = 0;
   virtual void start() = 0;  // the io thread
   // The tick thread's side: collects until flush() hands everything to the io thread.
   virtual Transport& transport() = 0;

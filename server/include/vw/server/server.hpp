@@ -47,6 +47,7 @@ struct ServerStats {
   std::uint64_t datagrams_out = 0, datagrams_send_failed = 0;
   std::uint64_t datagrams_oversize = 0, datagrams_inbox_full = 0;
   std::uint64_t slow_clients = 0, http_requests = 0, http_refused = 0;
+  std::uint64_t connections_refused = 0;  // at accept: over the handshake pool or its address
 };
 
 struct ServerOptions {
