@@ -1,4 +1,10 @@
 // vwsim run and vwsim query, as a user (or a script) calls them.
+#include <unistd.h>
+#include <bit>
+#include <cinttypes>
+#include <cstdint>
+#include <cstdio>
+#include <filesystem>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -6,6 +12,8 @@
 #include <gtest/gtest.h>
 
 #include "cli_runner.hpp"
+#include "vw/world/scenes.hpp"
+#include "vw/world/world.hpp"
 
 using vwtest::run;
 
@@ -104,6 +112,104 @@ TEST(CliRun, BadArguments) {
   expect_bad("run --ticks 1 --world " + kWorlds + "broken/bad_quat_count.json", "crate_2");
   expect_bad("run --ticks 1 --scene moon", "--scene");
   expect_bad("run --ticks 1 --world " + kWorlds + "room.json --scene pile", "--scene");
+}
+
+// Every float of --json reads back to the bits World::info holds (%.9g), and the per-tick hash
+// is World::state_hash: an in-process world stepped alike must match bit for bit.
+TEST(CliRun, JsonNumbersRoundTripBitForBit) {
+  constexpr int kTicks = 20;
+  const auto r = run(kVwsim, "run --ticks " + std::to_string(kTicks) + " --json");
+  ASSERT_EQ(r.status, 0) << r.err;
+  const auto ticks = lines(r.out);
+  ASSERT_EQ(ticks.size(), static_cast<std::size_t>(kTicks));
+
+  vw::World world;
+  ASSERT_TRUE(vw::scenes::build_default_world(world).has_value());
+  auto same = [](const nlohmann::json& printed, float held, const std::string& what) {
+    const auto back = static_cast<float>(printed.get<double>());
+    EXPECT_EQ(std::bit_cast<std::uint32_t>(back), std::bit_cast<std::uint32_t>(held))
+        << what << ": printed " << printed.dump() << ", World::info holds " << held;
+  };
+  std::size_t checked = 0;
+  bool some_moved = false;
+  for (int t = 0; t < kTicks; ++t) {
+    world.step(1.0f / 60.0f);
+    const auto& j = ticks[static_cast<std::size_t>(t)];
+    char hash[24];
+    std::snprintf(hash, sizeof hash, "0x%016" PRIx64, world.state_hash());
+    EXPECT_EQ(j["hash"], hash) << "tick " << t + 1;
+    for (const char* phase :
+         {"integrate", "commit", "broadphase", "narrowphase", "solve", "sleep", "total"}) {
+      ASSERT_TRUE(j["step_ms"].contains(phase)) << phase << " in " << j["step_ms"].dump();
+      EXPECT_GE(j["step_ms"][phase].get<double>(), 0.0) << phase;
+    }
+    for (const auto& b : j["bodies"]) {
+      const auto id = vw::ModelId::unpack(b["id"].get<std::uint64_t>());
+      const auto info = world.info(id);
+      ASSERT_TRUE(info.has_value()) << b.dump();
+      const std::string what = "tick " + std::to_string(t + 1) + " " + std::string(info->name);
+      EXPECT_EQ(b["name"], std::string(info->name));
+      EXPECT_EQ(b["kind"], vw::to_string(info->kind));
+      EXPECT_EQ(b["asleep"].get<bool>(), info->sleeping) << what;
+      const float q[4] = {info->pose.q.a, info->pose.q.b, info->pose.q.c, info->pose.q.d};
+      for (int i = 0; i < 4; ++i) same(b["q"][i], q[i], what + " q");
+      for (int i = 0; i < 3; ++i) {
+        same(b["p"][i], info->pose.p[i], what + " p");
+        same(b["v"][i], info->linear_velocity[i], what + " v");
+        same(b["w"][i], info->angular_velocity[i], what + " w");
+      }
+      some_moved |= info->linear_velocity != vw::Vec3(0.0f);
+      ++checked;
+    }
+  }
+  EXPECT_GE(checked, 50u * kTicks);
+  EXPECT_TRUE(some_moved) << "the check saw only zeros";
+}
+
+// --trace writes the --json records (step times apart) as they are made, one line per tick,
+// while stdout keeps the summary.
+TEST(CliRun, TraceFileHasOneRecordPerTick) {
+  const std::string path = (std::filesystem::temp_directory_path() /
+                            ("vwsim-trace-" + std::to_string(getpid()) + ".jsonl"))
+                               .string();
+  const std::string room = "--world " + kWorlds + "room.json --ticks 37 ";
+  const auto traced = run(kVwsim, "run " + room + "--trace " + path);
+  ASSERT_EQ(traced.status, 0) << traced.err;
+  EXPECT_NE(traced.out.find("state hash: 0x"), std::string::npos) << traced.out;
+  const auto records = lines(vwtest::read_file(path));
+  std::filesystem::remove(path);
+  const auto printed = run(kVwsim, "run " + room + "--json");
+  ASSERT_EQ(printed.status, 0) << printed.err;
+  const auto expected = lines(printed.out);
+  ASSERT_EQ(records.size(), 37u);
+  ASSERT_EQ(expected.size(), 37u);
+  for (std::size_t t = 0; t < records.size(); ++t) {
+    auto a = records[t], b = expected[t];
+    EXPECT_EQ(a["tick"].get<int>(), static_cast<int>(t + 1));
+    EXPECT_TRUE(a["step_ms"].is_object());
+    a.erase("step_ms");
+    b.erase("step_ms");
+    EXPECT_EQ(a, b) << "tick " << t + 1;
+  }
+  EXPECT_EQ(records.back()["hash"].get<std::string>(),
+            traced.out.substr(traced.out.find("state hash: ") + 12, 18));
+}
+
+TEST(CliRun, ThreadsDoNotChangeTheResult) {
+  const auto one = run(kVwsim, "run --ticks 60 --threads 1");
+  const auto two = run(kVwsim, "run --ticks 60 --threads 2");
+  ASSERT_EQ(one.status, 0) << one.err;
+  ASSERT_EQ(two.status, 0) << two.err;
+  const auto hash = [](const std::string& out) { return out.substr(out.find("state hash")); };
+  EXPECT_EQ(hash(one.out), hash(two.out));
+}
+
+TEST(CliRun, BadThreadsAndTrace) {
+  expect_bad("run --ticks 1 --threads 0", "--threads");
+  expect_bad("run --ticks 1 --threads -2", "--threads");
+  expect_bad("run --ticks 1 --threads 100000", "--threads");
+  expect_bad("run --ticks 1 --threads two", "--threads");
+  expect_bad("run --ticks 1 --trace /no/such/dir/trace.jsonl", "/no/such/dir/trace.jsonl");
 }
 
 TEST(CliQuery, RayStraightDownHitsTheFloorTop) {

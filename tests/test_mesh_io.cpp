@@ -9,6 +9,7 @@
 
 #include <gtest/gtest.h>
 #include <unistd.h>
+#include <nlohmann/json.hpp>
 
 #include "vw/geometry/mesh_check.hpp"
 #include "vw/geometry/primitives.hpp"
@@ -295,6 +296,38 @@ TEST_F(MeshIo, GltfNodeTransformsAreApplied) {
   // A mirroring scale keeps the triangles counter-clockwise from outside.
   expect_unit_box(vw::load_gltf(
       write("mirror.gltf", box_json(g, data_uri(g.bin), R"(, "scale": [-1, 1, 1])"))));
+}
+
+// The node-by-node reading world files use: names, transforms, extras, meshes in their own frame.
+TEST_F(MeshIo, GltfSceneNodeByNode) {
+  const GltfBox g = box_buffer();
+  auto s = vw::read_gltf_scene(write(
+      "scene.gltf",
+      box_json(
+          g, data_uri(g.bin),
+          R"(, "name": "crate", "translation": [1, 2, 3], "extras": {"kind": "dynamic", "mass": 2})")));
+  ASSERT_TRUE(s) << s.error().message;
+  ASSERT_EQ(s->nodes.size(), 1u);
+  const vw::GltfNode& n = s->nodes[0];
+  EXPECT_EQ(n.index, 0);
+  EXPECT_EQ(n.name, "crate");
+  EXPECT_EQ(n.mesh, 0);
+  EXPECT_EQ(n.world[3], glm::dvec4(1, 2, 3, 1));
+  EXPECT_EQ(nlohmann::json::parse(n.extras_json),
+            nlohmann::json::parse(R"({"kind": "dynamic", "mass": 2})"));
+  ASSERT_EQ(s->meshes.size(), 1u);
+  EXPECT_EQ(s->meshes[0].index, 0);
+  EXPECT_FALSE(s->meshes[0].base_color) << "no material";
+  expect_unit_box(s->meshes[0].mesh);  // welded, in the mesh's frame (not moved by the node)
+
+  expect_error(
+      vw::load_gltf(write("long.gltf", box_json(g, data_uri(g.bin),
+                                                R"(, "name": "bad", "rotation": [0, 0, 0, 2])"))),
+      {"long.gltf", "node \"bad\"", "field \"rotation\"", "not a unit quaternion"});
+  std::string draco = box_json(g, data_uri(g.bin));
+  draco.insert(1, R"("extensionsRequired": ["KHR_draco_mesh_compression"], )");
+  expect_error(vw::load_gltf(write("draco.gltf", draco)),
+               {"draco.gltf", "requires glTF extensions", "KHR_draco_mesh_compression"});
 }
 
 TEST_F(MeshIo, GltfStripAndFanModes) {

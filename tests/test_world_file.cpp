@@ -218,6 +218,104 @@ TEST(WorldFile, OpenWorldFileTakesTheFilesGravity) {
   EXPECT_NE(r.error().message.find("\"gravity\""), std::string::npos) << r.error().message;
 }
 
+TEST(WorldFile, SolverSettingsSetTheWorldDef) {
+  TempDir dir;
+  const std::string path = dir.write("solver.json", R"({"solver": {
+    "substeps": 4, "solve_iterations": 2, "relax_iterations": 0, "contact_hertz": 60,
+    "contact_damping": 5, "max_push_speed": 2, "restitution_threshold": 0.5,
+    "sleep_time": 0.25, "sleep_linear": 0.1, "sleep_angular": 0.2, "contact_margin": 0.01,
+    "max_linear_speed": 50}})");
+  vw::WorldDef base;
+  base.threads = 2;
+  base.sleep_time = 9;  // set by the file: replaced
+  auto loaded = vw::open_world_file(path, base);
+  ASSERT_TRUE(loaded) << loaded.error().message;
+  const vw::WorldDef& d = loaded->world->def();
+  EXPECT_EQ(d.substeps, 4);
+  EXPECT_EQ(d.solve_iterations, 2);
+  EXPECT_EQ(d.relax_iterations, 0);
+  EXPECT_FLOAT_EQ(d.contact_hertz, 60);
+  EXPECT_FLOAT_EQ(d.contact_damping, 5);
+  EXPECT_FLOAT_EQ(d.max_push_speed, 2);
+  EXPECT_FLOAT_EQ(d.restitution_threshold, 0.5f);
+  EXPECT_FLOAT_EQ(d.sleep_time, 0.25f);
+  EXPECT_FLOAT_EQ(d.sleep_linear, 0.1f);
+  EXPECT_FLOAT_EQ(d.sleep_angular, 0.2f);
+  EXPECT_FLOAT_EQ(d.contact_margin, 0.01f);
+  EXPECT_FLOAT_EQ(d.max_linear_speed, 50);
+  EXPECT_EQ(d.threads, 2) << "not a world file's business: the caller's value stays";
+
+  // Unset keys keep the caller's values.
+  auto partial = vw::open_world_file(dir.write("partial.json", R"({"solver": {"substeps": 3}})"));
+  ASSERT_TRUE(partial) << partial.error().message;
+  EXPECT_EQ(partial->world->def().substeps, 3);
+  EXPECT_FLOAT_EQ(partial->world->def().sleep_time, vw::WorldDef{}.sleep_time);
+
+  // Into a World made with other settings: refused, naming the field.
+  vw::World plain;
+  auto r = vw::load_world_file(plain, path);
+  ASSERT_FALSE(r);
+  EXPECT_NE(r.error().message.find("field \"solver.substeps\""), std::string::npos)
+      << r.error().message;
+  // Into a World made from world_def(file): accepted.
+  auto f = vw::read_world_file(path);
+  ASSERT_TRUE(f) << f.error().message;
+  vw::World matching(vw::world_def(*f));
+  EXPECT_TRUE(vw::add_world_file(matching, *f)) << "world_def(file) matches the file";
+}
+
+// The settings reach the step: a box resting on a floor sleeps after the file's sleep_time.
+TEST(WorldFile, SolverSleepTimeReachesTheStep) {
+  TempDir dir;
+  auto world_with = [&](const std::string& name, const std::string& solver) {
+    return dir.write(name, R"({"solver": )" + solver + R"(,
+      "meshes": {"slab": {"primitive": "box", "half_extents": [2, 0.25, 2]},
+                 "crate": {"primitive": "box", "half_extents": [0.25, 0.25, 0.25]}},
+      "models": [{"name": "floor", "mesh": "slab", "kind": "stationary", "pose": {"p": [0, -0.25, 0]}},
+                 {"name": "crate", "mesh": "crate", "kind": "dynamic", "pose": {"p": [0, 0.25, 0]}}]})");
+  };
+  auto asleep_after = [](const std::string& path, int steps) {
+    auto loaded = vw::open_world_file(path);
+    EXPECT_TRUE(loaded) << loaded.error().message;
+    if (!loaded) return false;
+    for (int i = 0; i < steps; ++i) loaded->world->step(1.0f / 60.0f);
+    return loaded->world->info(*loaded->world->find("crate"))->sleeping;
+  };
+  const std::string quick = world_with("quick.json", R"({"sleep_time": 0.1})");
+  const std::string never = world_with("never.json", R"({"sleep_linear": 0})");
+  EXPECT_TRUE(asleep_after(quick, 20)) << "slow for 0.1 s of 0.33 s";
+  EXPECT_FALSE(asleep_after(world_with("default.json", "{}"), 20)) << "default sleep_time 0.5 s";
+  EXPECT_FALSE(asleep_after(never, 120)) << "sleep_linear 0: never slow enough to sleep";
+}
+
+TEST(WorldFile, SolverErrorsNameTheFieldAndTheRange) {
+  TempDir dir;
+  const struct {
+    std::string solver;
+    std::vector<std::string> words;
+  } cases[] = {
+      {R"({"substep": 4})", {"field \"solver.substep\"", "unknown key", "substeps"}},
+      {R"({"substeps": 0})", {"field \"solver.substeps\"", "must be in 1..64", "got 0"}},
+      {R"({"substeps": 2.5})", {"field \"solver.substeps\"", "whole number"}},
+      {R"({"relax_iterations": 65})", {"field \"solver.relax_iterations\"", "0..64"}},
+      {R"({"sleep_linear": -1})", {"field \"solver.sleep_linear\"", "0..10", "-1"}},
+      {R"({"max_linear_speed": 500})", {"field \"solver.max_linear_speed\"", "1..100"}},
+      {R"({"max_push_speed": 0})", {"field \"solver.max_push_speed\"", "0.01..100"}},
+      {R"({"contact_margin": "small"})", {"field \"solver.contact_margin\"", "expected a number"}},
+      {R"([4])", {"field \"solver\"", "expected an object"}},
+  };
+  int n = 0;
+  for (const auto& c : cases) {
+    const std::string name = "solver" + std::to_string(++n) + ".json";
+    SCOPED_TRACE(name + ": " + c.solver);
+    auto f = vw::read_world_file(dir.write(name, R"({"solver": )" + c.solver + "}"));
+    ASSERT_FALSE(f);
+    const std::string& m = f.error().message;
+    EXPECT_NE(m.find(name), std::string::npos) << m;
+    for (const auto& w : c.words) EXPECT_NE(m.find(w), std::string::npos) << w << " in: " << m;
+  }
+}
+
 TEST(WorldFile, ObjMeshFilesAreRelativeToTheWorldFile) {
   auto f = vw::read_world_file(kWorlds + "obj_world.json");
   ASSERT_TRUE(f) << f.error().message;

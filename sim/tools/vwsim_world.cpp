@@ -1,14 +1,18 @@
 // vwsim run and vwsim query: step a world offline and ask it what a server would ask.
 #include <algorithm>
+#include <cerrno>
 #include <chrono>
 #include <cinttypes>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <iostream>
 #include <limits>
 #include <memory>
 #include <optional>
 #include <string>
+#include <string_view>
+#include <utility>
 #include <vector>
 
 #include "cli_util.hpp"
@@ -26,6 +30,7 @@ using vw::cli::vec;
 
 constexpr float kDefaultRayLength = 1.0e6f;  // m: "unbounded" for any world we build
 constexpr int kMaxTicks = 10'000'000;
+constexpr int kMaxThreads = 256;
 
 // Where the world comes from and how it is stepped before anything else happens.
 struct WorldArgs {
@@ -35,6 +40,7 @@ struct WorldArgs {
   unsigned seed = 1;  // pile
   int ticks = 0;
   double rate = 60;
+  int threads = 1;  // WorldDef::threads
 };
 
 // The world owns no clock; the tool is the caller and hands it one for World::profile().
@@ -56,12 +62,17 @@ vw::Result<OpenWorld> open_world(const WorldArgs& a) {
   if (!(a.rate >= 30 && a.rate <= 240)) {
     return vw::fail("--rate: must be in 30..240 Hz, got " + std::to_string(a.rate));
   }
+  if (a.threads < 1 || a.threads > kMaxThreads) {
+    return vw::fail("--threads: must be in 1.." + std::to_string(kMaxThreads) + ", got " +
+                    std::to_string(a.threads));
+  }
   if (!a.world.empty() && !a.scene.empty()) {
     return vw::fail("--world and --scene: give one of them (a file or a built-in scene)");
   }
   OpenWorld out;
   vw::WorldDef def;
   def.clock = &steady_ms;
+  def.threads = a.threads;
   if (!a.world.empty()) {
     auto loaded = vw::open_world_file(a.world, def);
     if (!loaded) return vw::fail("--world: " + loaded.error().message);
@@ -104,6 +115,9 @@ void add_world_options(CLI::App* cmd, WorldArgs& a) {
                   "Bodies of the pile (1000), the large world (5000) or boxes of the stack (10)");
   cmd->add_option("--seed", a.seed, "Seed of the pile or the large world");
   cmd->add_option("--rate", a.rate, "Tick rate in Hz, 30..240 (60)");
+  cmd->add_option("--threads", a.threads,
+                  "Threads of the step and Embree's builder (WorldDef::threads), 1.." +
+                      std::to_string(kMaxThreads) + " (1)");
 }
 
 bool movable(vw::ModelKind k) {
@@ -125,16 +139,127 @@ int print(const Json& j) {
   return 0;
 }
 
-Json quat_json(const vw::Quat& q) {
-  return Json::array({num(q.a), num(q.b), num(q.c), num(q.d)});
-}
-
 // ---------------------------------------------------------------------------------------------
 // vwsim run
 
 struct RunArgs {
   WorldArgs world;
   bool json = false;
+  std::string trace;  // JSON lines file, one record per tick
+};
+
+// One tick's record as a JSON line, written by hand so that every float prints with %.9g and
+// reads back bit for bit (nlohmann would print the float's double expansion).
+class TickRecord {
+ public:
+  void key(const char* k) {
+    comma();
+    text_ += '"';
+    text_ += k;
+    text_ += "\":";
+    first_ = true;  // the value follows the colon without a comma
+  }
+  void open(char c) {
+    comma();
+    text_ += c;
+    first_ = true;
+  }
+  void close(char c) {
+    text_ += c;
+    first_ = false;
+  }
+  void number(double x, const char* format) {
+    if (!std::isfinite(x)) finite_ = false;
+    char buf[40];
+    std::snprintf(buf, sizeof buf, format, x);
+    literal(buf);
+  }
+  void number(float x) { number(static_cast<double>(x), "%.9g"); }
+  void number(std::uint64_t x) { literal(std::to_string(x)); }
+  void string(std::string_view s) { literal(Json(std::string(s)).dump()); }
+  void boolean(bool b) { literal(b ? "true" : "false"); }
+  void literal(std::string_view s) {
+    comma();
+    text_ += s;
+  }
+  void vec(const vw::Vec3& v) {
+    open('[');
+    for (int i = 0; i < 3; ++i) number(v[i]);
+    close(']');
+  }
+  void quat(const vw::Quat& q) {
+    open('[');
+    for (float x : {q.a, q.b, q.c, q.d}) number(x);
+    close(']');
+  }
+  bool finite() const { return finite_; }
+  const std::string& text() const { return text_; }
+
+ private:
+  void comma() {
+    if (!first_) text_ += ',';
+    first_ = false;
+  }
+  std::string text_;
+  bool first_ = true;
+  bool finite_ = true;
+};
+
+// {tick, hash, step_ms: {phase: ms}, bodies: [{id, name, kind, q, p, v, w, asleep}]}.
+TickRecord tick_record(const vw::World& world, const std::vector<vw::ModelId>& bodies) {
+  TickRecord r;
+  r.open('{');
+  r.key("tick");
+  r.number(world.tick());
+  char hash[24];
+  std::snprintf(hash, sizeof hash, "0x%016" PRIx64, world.state_hash());
+  r.key("hash");
+  r.string(hash);
+  const vw::StepProfile& prof = world.profile();
+  const std::pair<const char*, double> phases[] = {{"integrate", prof.integrate},
+                                                   {"commit", prof.commit},
+                                                   {"broadphase", prof.broadphase},
+                                                   {"narrowphase", prof.narrowphase},
+                                                   {"solve", prof.solve},
+                                                   {"sleep", prof.sleep},
+                                                   {"total", prof.total}};
+  r.key("step_ms");
+  r.open('{');
+  for (const auto& [name, ms] : phases) {
+    r.key(name);
+    r.number(ms, "%.6g");
+  }
+  r.close('}');
+  r.key("bodies");
+  r.open('[');
+  for (vw::ModelId id : bodies) {
+    const auto info = world.info(id);
+    r.open('{');
+    r.key("id");
+    r.number(id.pack());
+    r.key("name");
+    r.string(info->name);
+    r.key("kind");
+    r.string(vw::to_string(info->kind));
+    r.key("q");
+    r.quat(info->pose.q);
+    r.key("p");
+    r.vec(info->pose.p);
+    r.key("v");
+    r.vec(info->linear_velocity);
+    r.key("w");
+    r.vec(info->angular_velocity);
+    r.key("asleep");
+    r.boolean(info->sleeping);
+    r.close('}');
+  }
+  r.close(']');
+  r.close('}');
+  return r;
+}
+
+struct FileCloser {
+  void operator()(std::FILE* f) const { std::fclose(f); }
 };
 
 int run_run(const RunArgs& a) {
@@ -142,6 +267,15 @@ int run_run(const RunArgs& a) {
   if (!opened) return vw::cli::error_exit("vwsim", "run: " + opened.error().message);
   vw::World& world = *opened->world;
   const float dt = static_cast<float>(1.0 / a.world.rate);
+
+  std::unique_ptr<std::FILE, FileCloser> trace;
+  if (!a.trace.empty()) {
+    trace.reset(std::fopen(a.trace.c_str(), "w"));
+    if (!trace) {
+      return vw::cli::error_exit("vwsim", "run: --trace: cannot open '" + a.trace +
+                                              "' for writing: " + std::strerror(errno));
+    }
+  }
 
   std::vector<vw::ModelId> bodies;
   int counts[3] = {0, 0, 0};
@@ -159,18 +293,21 @@ int run_run(const RunArgs& a) {
     total_ms += world.profile().total;
     step_ms.push_back(world.profile().total);
     max_ms = std::max(max_ms, world.profile().total);
-    if (!a.json) continue;
-    Json line;
-    line["tick"] = world.tick();
-    Json& out = line["bodies"] = Json::array();
-    for (vw::ModelId id : bodies) {
-      const auto info = world.info(id);
-      out.push_back({{"id", id.pack()},
-                     {"name", std::string(info->name)},
-                     {"q", quat_json(info->pose.q)},
-                     {"p", vec(info->pose.p)}});
+    if (!a.json && !trace) continue;
+    const TickRecord record = tick_record(world, bodies);
+    if (!record.finite()) {
+      return vw::cli::error_exit("vwsim", "run: tick " + std::to_string(world.tick()) +
+                                              ": a result is not finite: " + record.text());
     }
-    if (int status = print(line); status != 0) return status;
+    if (a.json) std::cout << record.text() << "\n";
+    if (trace && std::fprintf(trace.get(), "%s\n", record.text().c_str()) < 0) {
+      return vw::cli::error_exit(
+          "vwsim", "run: --trace: cannot write '" + a.trace + "': " + std::strerror(errno));
+    }
+  }
+  if (trace && std::fclose(trace.release()) != 0) {
+    return vw::cli::error_exit(
+        "vwsim", "run: --trace: cannot write '" + a.trace + "': " + std::strerror(errno));
   }
   if (a.json) return 0;
 
@@ -352,7 +489,10 @@ void add_world_commands(CLI::App& app, int& status) {
   add_world_options(run_cmd, run->world);
   run_cmd->add_option("--ticks", run->world.ticks, "Ticks to step")->required();
   run_cmd->add_flag("--json", run->json,
-                    "One JSON line per tick: {tick, bodies: [{id, name, q, p}]} for movables");
+                    "One JSON line per tick instead of the summary: {tick, hash, step_ms, bodies: "
+                    "[{id, name, kind, q, p, v, w, asleep}]} for movables, floats as %.9g");
+  run_cmd->add_option("--trace", run->trace,
+                      "Also write the --json records to FILE, one line per tick, as they are made");
   run_cmd->callback([run, &status] { status = run_run(*run); });
 
   auto q = std::make_shared<QueryArgs>();

@@ -9,6 +9,7 @@
 #include <cctype>
 #include <cerrno>
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <exception>
 #include <filesystem>
@@ -52,16 +53,25 @@ struct PositionHash {
     return static_cast<std::size_t>(h ^ (h >> 29));
   }
 };
+constexpr std::size_t kMaxTriangles = std::size_t{1} << 28;
+
 PositionKey key_of(const Vec3& p) {
   auto bits = [](float x) { return std::bit_cast<std::uint32_t>(x == 0.0f ? 0.0f : x); };
   return {{bits(p.x), bits(p.y), bits(p.z)}};
 }
 
+constexpr double kUnitTolerance = 1e-3;  // node rotations this close to unit are normalised
+
 class GltfReader {
  public:
   GltfReader(const std::string& path, const tinygltf::Model& model) : path_(path), model_(model) {}
 
-  Result<Mesh> read() {
+  Result<GltfScene> read() {
+    if (!model_.extensionsRequired.empty()) {
+      std::string names;
+      for (const auto& e : model_.extensionsRequired) names += (names.empty() ? "" : ", ") + e;
+      return fail(path_ + ": requires glTF extensions that are not supported: " + names);
+    }
     std::vector<int> roots;
     const auto& scenes = model_.scenes;
     if (!scenes.empty()) {
@@ -83,21 +93,21 @@ class GltfReader {
     }
     if (model_.nodes.empty()) {
       for (std::size_t m = 0; m < model_.meshes.size(); ++m) {
-        if (auto ok = add_mesh(int(m), glm::dmat4(1.0)); !ok) return std::unexpected(ok.error());
+        if (auto ok = use_mesh(int(m)); !ok) return std::unexpected(ok.error());
       }
     } else if (auto ok = walk(roots); !ok) {
       return std::unexpected(ok.error());
     }
-    if (mesh_.triangles.empty()) {
-      return fail(path_ + ": no triangles (no mesh with TRIANGLES, TRIANGLE_STRIP or " +
-                  "TRIANGLE_FAN primitives in the scene)");
-    }
-    if (auto ok = validate_mesh(mesh_); !ok) return fail(path_ + ": " + ok.error().message);
-    return std::move(mesh_);
+    return std::move(scene_);
   }
 
  private:
   Result<void> error(const std::string& what) { return fail(path_ + ": " + what); }
+
+  std::string node_label(int index) const {
+    const std::string& name = model_.nodes[std::size_t(index)].name;
+    return name.empty() ? "node " + std::to_string(index) : "node \"" + name + "\"";
+  }
 
   Result<void> walk(const std::vector<int>& roots) {
     std::vector<std::uint8_t> seen(model_.nodes.size(), 0);
@@ -112,27 +122,37 @@ class GltfReader {
                      std::to_string(model_.nodes.size()) + " nodes)");
       }
       if (seen[std::size_t(index)]) {
-        return error("node " + std::to_string(index) + " is reached twice: nodes must form a tree");
+        return error(node_label(index) + " is reached twice: nodes must form a tree");
       }
       seen[std::size_t(index)] = 1;
       const tinygltf::Node& node = model_.nodes[std::size_t(index)];
       auto local = local_transform(node, index);
       if (!local) return std::unexpected(local.error());
-      const glm::dmat4 world = parent * *local;
+      GltfNode out;
+      out.index = index;
+      out.name = node.name;
+      out.world = parent * *local;
+      out.extras_json = node.extras_json_string;
       if (node.mesh >= 0) {
-        if (auto ok = add_mesh(node.mesh, world); !ok) return ok;
+        auto slot = use_mesh(node.mesh);
+        if (!slot) return std::unexpected(slot.error());
+        out.mesh = *slot;
       }
       for (auto it = node.children.rbegin(); it != node.children.rend(); ++it) {
-        stack.emplace_back(*it, world);
+        stack.emplace_back(*it, out.world);
       }
+      scene_.nodes.push_back(std::move(out));
     }
     return {};
   }
 
   Result<glm::dmat4> local_transform(const tinygltf::Node& node, int index) {
-    const std::string name = "node " + std::to_string(index);
+    const std::string name = node_label(index);
+    auto bad = [&](const char* field, const std::string& what) {
+      return fail(path_ + ": " + name + ": field \"" + field + "\": " + what);
+    };
     if (!node.matrix.empty()) {
-      if (node.matrix.size() != 16) return fail(path_ + ": " + name + ": matrix needs 16 numbers");
+      if (node.matrix.size() != 16) return bad("matrix", "needs 16 numbers");
       glm::dmat4 m(1.0);
       for (int c = 0; c < 4; ++c) {
         for (int r = 0; r < 4; ++r) m[c][r] = node.matrix[std::size_t(c * 4 + r)];  // column-major
@@ -140,14 +160,12 @@ class GltfReader {
       return m;
     }
     if (!node.translation.empty() && node.translation.size() != 3) {
-      return fail(path_ + ": " + name + ": translation needs 3 numbers");
+      return bad("translation", "needs 3 numbers");
     }
     if (!node.rotation.empty() && node.rotation.size() != 4) {
-      return fail(path_ + ": " + name + ": rotation needs 4 numbers (x, y, z, w)");
+      return bad("rotation", "needs 4 numbers (x, y, z, w)");
     }
-    if (!node.scale.empty() && node.scale.size() != 3) {
-      return fail(path_ + ": " + name + ": scale needs 3 numbers");
-    }
+    if (!node.scale.empty() && node.scale.size() != 3) return bad("scale", "needs 3 numbers");
     glm::dmat4 t(1.0), r(1.0), s(1.0);
     if (!node.translation.empty()) {
       t[3] = glm::dvec4(node.translation[0], node.translation[1], node.translation[2], 1.0);
@@ -156,8 +174,11 @@ class GltfReader {
       // glTF stores the unit quaternion as (x, y, z, w); rotation matrix of (3.43) in the book.
       double x = node.rotation[0], y = node.rotation[1], z = node.rotation[2], w = node.rotation[3];
       const double n = std::sqrt(x * x + y * y + z * z + w * w);
-      if (!(n > 0.0) || !std::isfinite(n)) {
-        return fail(path_ + ": " + name + ": rotation is not a unit quaternion");
+      if (!std::isfinite(n) || !(std::fabs(n - 1) <= kUnitTolerance)) {
+        char norm[32];
+        std::snprintf(norm, sizeof norm, "%.6g", n);
+        return bad("rotation", std::string("not a unit quaternion (norm ") + norm +
+                                   "); give (x, y, z, w) of length 1");
       }
       x /= n;
       y /= n;
@@ -227,14 +248,28 @@ class GltfReader {
     return Span{data.data() + bv.byteOffset + a.byteOffset, stride, a.count};
   }
 
-  Result<void> add_mesh(int mesh_index, const glm::dmat4& world) {
+  // The slot in scene_.meshes of the file's mesh `mesh_index`, read on first use.
+  Result<int> use_mesh(int mesh_index) {
     if (mesh_index < 0 || std::size_t(mesh_index) >= model_.meshes.size()) {
-      return error("mesh " + std::to_string(mesh_index) + " does not exist (" +
-                   std::to_string(model_.meshes.size()) + " meshes)");
+      return fail(path_ + ": mesh " + std::to_string(mesh_index) + " does not exist (" +
+                  std::to_string(model_.meshes.size()) + " meshes)");
     }
+    if (auto it = slot_.find(mesh_index); it != slot_.end()) return it->second;
+    auto mesh = read_mesh(mesh_index);
+    if (!mesh) return std::unexpected(mesh.error());
+    const int slot = static_cast<int>(scene_.meshes.size());
+    slot_.emplace(mesh_index, slot);
+    scene_.meshes.push_back(std::move(*mesh));
+    return slot;
+  }
+
+  Result<GltfMesh> read_mesh(int mesh_index) {
     const tinygltf::Mesh& gm = model_.meshes[std::size_t(mesh_index)];
-    // A mirroring transform turns counter-clockwise into clockwise; glTF says flip back.
-    const bool flip = glm::determinant(glm::dmat3(world)) < 0;
+    GltfMesh out;
+    out.index = mesh_index;
+    out.name = gm.name;
+    Mesh& mesh = out.mesh;
+    std::unordered_map<PositionKey, std::uint32_t, PositionHash> weld;
     for (std::size_t p = 0; p < gm.primitives.size(); ++p) {
       const tinygltf::Primitive& prim = gm.primitives[p];
       const std::string where =
@@ -245,32 +280,32 @@ class GltfReader {
         continue;  // points and lines bound no surface
       }
       const auto pos = prim.attributes.find("POSITION");
-      if (pos == prim.attributes.end()) return error(where + " has no POSITION attribute");
+      if (pos == prim.attributes.end())
+        return fail(path_ + ": " + where + " has no POSITION attribute");
       const std::string pos_role = "POSITION of " + where;
       if (pos->second >= 0 && std::size_t(pos->second) < model_.accessors.size() &&
           model_.accessors[std::size_t(pos->second)].componentType !=
               TINYGLTF_COMPONENT_TYPE_FLOAT) {
-        return error("accessor " + std::to_string(pos->second) + " (" + pos_role +
-                     "): componentType must be FLOAT (5126), got " +
-                     std::to_string(model_.accessors[std::size_t(pos->second)].componentType));
+        return fail(path_ + ": accessor " + std::to_string(pos->second) + " (" + pos_role +
+                    "): componentType must be FLOAT (5126), got " +
+                    std::to_string(model_.accessors[std::size_t(pos->second)].componentType));
       }
       auto positions = view(pos->second, pos_role, TINYGLTF_TYPE_VEC3, 12);
       if (!positions) return std::unexpected(positions.error());
 
-      // World positions, welded by exact equality into the shared vertex array.
+      // Positions welded by exact equality into the mesh's shared vertex array.
       std::vector<std::uint32_t> remap(positions->count);
       for (std::size_t i = 0; i < positions->count; ++i) {
         float xyz[3];
         std::memcpy(xyz, positions->data + i * positions->stride, sizeof xyz);
-        const glm::dvec4 w = world * glm::dvec4(xyz[0], xyz[1], xyz[2], 1.0);
-        const Vec3 v(static_cast<float>(w.x), static_cast<float>(w.y), static_cast<float>(w.z));
+        const Vec3 v(xyz[0], xyz[1], xyz[2]);
         if (!std::isfinite(v.x) || !std::isfinite(v.y) || !std::isfinite(v.z)) {
-          return error("accessor " + std::to_string(pos->second) + " (" + pos_role + "): element " +
-                       std::to_string(i) + " is not a finite position");
+          return fail(path_ + ": accessor " + std::to_string(pos->second) + " (" + pos_role +
+                      "): element " + std::to_string(i) + " is not a finite position");
         }
         auto [it, inserted] =
-            weld_.try_emplace(key_of(v), static_cast<std::uint32_t>(mesh_.vertices.size()));
-        if (inserted) mesh_.vertices.push_back(v);
+            weld.try_emplace(key_of(v), static_cast<std::uint32_t>(mesh.vertices.size()));
+        if (inserted) mesh.vertices.push_back(v);
         remap[i] = it->second;
       }
 
@@ -279,7 +314,7 @@ class GltfReader {
         const std::string role = "indices of " + where;
         const std::string name = "accessor " + std::to_string(prim.indices) + " (" + role + ")";
         if (std::size_t(prim.indices) >= model_.accessors.size()) {
-          return error(name + " does not exist");
+          return fail(path_ + ": " + name + " does not exist");
         }
         const int ct = model_.accessors[std::size_t(prim.indices)].componentType;
         const std::size_t size = ct == TINYGLTF_COMPONENT_TYPE_UNSIGNED_BYTE    ? 1
@@ -287,8 +322,9 @@ class GltfReader {
                                  : ct == TINYGLTF_COMPONENT_TYPE_UNSIGNED_INT   ? 4
                                                                                 : 0;
         if (size == 0) {
-          return error(name + ": componentType must be UNSIGNED_BYTE, UNSIGNED_SHORT or " +
-                       "UNSIGNED_INT (5121, 5123, 5125), got " + std::to_string(ct));
+          return fail(path_ + ": " + name +
+                      ": componentType must be UNSIGNED_BYTE, UNSIGNED_SHORT or " +
+                      "UNSIGNED_INT (5121, 5123, 5125), got " + std::to_string(ct));
         }
         auto span = view(prim.indices, role, TINYGLTF_TYPE_SCALAR, size);
         if (!span) return std::unexpected(span.error());
@@ -306,9 +342,9 @@ class GltfReader {
             std::memcpy(&value, e, 4);
           }
           if (value >= positions->count) {
-            return error(name + ": element " + std::to_string(i) + " is " + std::to_string(value) +
-                         " but POSITION has only " + std::to_string(positions->count) +
-                         " elements");
+            return fail(path_ + ": " + name + ": element " + std::to_string(i) + " is " +
+                        std::to_string(value) + " but POSITION has only " +
+                        std::to_string(positions->count) + " elements");
           }
           indices[i] = value;
         }
@@ -318,14 +354,13 @@ class GltfReader {
       }
 
       auto emit = [&](std::uint32_t a, std::uint32_t b, std::uint32_t c) {
-        if (flip) std::swap(b, c);
-        mesh_.triangles.push_back({remap[a], remap[b], remap[c]});
+        mesh.triangles.push_back({remap[a], remap[b], remap[c]});
       };
       const std::size_t n = indices.size();
       if (mode == TINYGLTF_MODE_TRIANGLES) {
         if (n % 3 != 0) {
-          return error(where + ": TRIANGLES needs a multiple of 3 vertices, got " +
-                       std::to_string(n));
+          return fail(path_ + ": " + where + ": TRIANGLES needs a multiple of 3 vertices, got " +
+                      std::to_string(n));
         }
         for (std::size_t i = 0; i + 2 < n; i += 3) emit(indices[i], indices[i + 1], indices[i + 2]);
       } else if (mode == TINYGLTF_MODE_TRIANGLE_STRIP) {
@@ -340,18 +375,72 @@ class GltfReader {
       } else {
         for (std::size_t i = 1; i + 1 < n; ++i) emit(indices[0], indices[i], indices[i + 1]);
       }
-      if (mesh_.triangles.size() > (std::size_t{1} << 28)) {
-        return error("more than 2^28 triangles");
+      if (mesh.triangles.size() > kMaxTriangles) {
+        return fail(path_ + ": mesh " + std::to_string(mesh_index) + ": more than 2^28 triangles");
+      }
+      if (!out.base_color && prim.material >= 0 &&
+          std::size_t(prim.material) < model_.materials.size()) {
+        const auto& f =
+            model_.materials[std::size_t(prim.material)].pbrMetallicRoughness.baseColorFactor;
+        if (f.size() == 4) {
+          out.base_color = std::array<float, 4>{float(f[0]), float(f[1]), float(f[2]), float(f[3])};
+        }
       }
     }
-    return {};
+    return out;
   }
 
   const std::string& path_;
   const tinygltf::Model& model_;
-  Mesh mesh_;
-  std::unordered_map<PositionKey, std::uint32_t, PositionHash> weld_;
+  GltfScene scene_;
+  std::unordered_map<int, int> slot_;  // file mesh index -> scene_.meshes
 };
+
+// Every node's mesh in scene coordinates, merged into one, welded again across nodes.
+Result<Mesh> merge(const std::string& path, const GltfScene& scene) {
+  Mesh out;
+  std::unordered_map<PositionKey, std::uint32_t, PositionHash> weld;
+  auto add = [&](const Mesh& mesh, const glm::dmat4& world) -> Result<void> {
+    // A mirroring transform turns counter-clockwise into clockwise; glTF says flip back.
+    const bool flip = glm::determinant(glm::dmat3(world)) < 0;
+    std::vector<std::uint32_t> remap(mesh.vertices.size());
+    for (std::size_t i = 0; i < mesh.vertices.size(); ++i) {
+      const Vec3& p = mesh.vertices[i];
+      const glm::dvec4 w = world * glm::dvec4(p.x, p.y, p.z, 1.0);
+      const Vec3 v(static_cast<float>(w.x), static_cast<float>(w.y), static_cast<float>(w.z));
+      if (!std::isfinite(v.x) || !std::isfinite(v.y) || !std::isfinite(v.z)) {
+        return fail(path + ": a node transform takes a position out of the finite range");
+      }
+      auto [it, inserted] =
+          weld.try_emplace(key_of(v), static_cast<std::uint32_t>(out.vertices.size()));
+      if (inserted) out.vertices.push_back(v);
+      remap[i] = it->second;
+    }
+    for (const Triangle& t : mesh.triangles) {
+      out.triangles.push_back(flip ? Triangle{remap[t[0]], remap[t[2]], remap[t[1]]}
+                                   : Triangle{remap[t[0]], remap[t[1]], remap[t[2]]});
+    }
+    if (out.triangles.size() > kMaxTriangles) return fail(path + ": more than 2^28 triangles");
+    return {};
+  };
+  if (scene.nodes.empty()) {
+    for (const GltfMesh& m : scene.meshes) {
+      if (auto ok = add(m.mesh, glm::dmat4(1.0)); !ok) return std::unexpected(ok.error());
+    }
+  }
+  for (const GltfNode& n : scene.nodes) {
+    if (n.mesh < 0) continue;
+    if (auto ok = add(scene.meshes[std::size_t(n.mesh)].mesh, n.world); !ok) {
+      return std::unexpected(ok.error());
+    }
+  }
+  if (out.triangles.empty()) {
+    return fail(path + ": no triangles (no mesh with TRIANGLES, TRIANGLE_STRIP or " +
+                "TRIANGLE_FAN primitives in the scene)");
+  }
+  if (auto ok = validate_mesh(out); !ok) return fail(path + ": " + ok.error().message);
+  return out;
+}
 
 std::string lower_extension(const std::string& path) {
   std::string ext = std::filesystem::path(path).extension().string();
@@ -362,7 +451,7 @@ std::string lower_extension(const std::string& path) {
 
 }  // namespace
 
-Result<Mesh> load_gltf(const std::string& path) {
+Result<GltfScene> read_gltf_scene(const std::string& path) {
   std::ifstream in(path, std::ios::binary);
   if (!in) return fail("cannot open '" + path + "': " + std::strerror(errno));
   std::vector<unsigned char> bytes((std::istreambuf_iterator<char>(in)),
@@ -375,6 +464,7 @@ Result<Mesh> load_gltf(const std::string& path) {
 
   tinygltf::TinyGLTF loader;
   loader.SetImageLoader(&skip_image, nullptr);
+  loader.SetStoreOriginalJSONForExtrasAndExtensions(true);  // node extras for world files
   tinygltf::Model model;
   std::string err, warn;
   const std::string base_dir = std::filesystem::path(path).parent_path().string();
@@ -394,6 +484,12 @@ Result<Mesh> load_gltf(const std::string& path) {
     return fail(path + ": not a valid glTF file" + (err.empty() ? "" : ": " + err));
   }
   return GltfReader(path, model).read();
+}
+
+Result<Mesh> load_gltf(const std::string& path) {
+  auto scene = read_gltf_scene(path);
+  if (!scene) return std::unexpected(scene.error());
+  return merge(path, *scene);
 }
 
 Result<Mesh> load_mesh(const std::string& path) {

@@ -1,8 +1,6 @@
 #include "vw/world/world_file.hpp"
 
 #include <algorithm>
-#include <array>
-#include <bit>
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
@@ -15,7 +13,7 @@
 #include <map>
 #include <optional>
 #include <set>
-#include <unordered_map>
+#include <type_traits>
 #include <utility>
 
 #include <glm/mat3x3.hpp>
@@ -222,19 +220,25 @@ Result<float> in_range(const Where& w, const Json& j, const std::string& field, 
   return v;
 }
 
+Result<std::int64_t> whole_in(const Where& w, const Json& j, const std::string& field,
+                              std::int64_t lo, std::int64_t hi) {
+  if (!j.is_number_integer() && !j.is_number_unsigned()) {
+    return w.error(field, "expected a whole number, got " + describe(j));
+  }
+  const auto v = j.get<std::int64_t>();
+  if (v < lo || v > hi || (j.is_number_unsigned() && j.get<std::uint64_t>() > std::uint64_t(hi))) {
+    return w.error(field, "must be in " + std::to_string(lo) + ".." + std::to_string(hi) +
+                              ", got " + j.dump());
+  }
+  return v;
+}
+
 Result<std::uint32_t> whole(const Where& w, const Json& obj, const char* key,
                             std::uint32_t fallback, std::uint32_t lo, std::uint32_t hi) {
   if (!obj.contains(key)) return fallback;
-  const Json& j = obj[key];
-  if (!j.is_number_integer() && !j.is_number_unsigned()) {
-    return w.error(key, "expected a whole number, got " + describe(j));
-  }
-  const auto v = j.get<std::int64_t>();
-  if (v < lo || v > hi) {
-    return w.error(key, "must be in " + std::to_string(lo) + ".." + std::to_string(hi) + ", got " +
-                            std::to_string(v));
-  }
-  return static_cast<std::uint32_t>(v);
+  auto v = whole_in(w, obj[key], key, lo, hi);
+  if (!v) return std::unexpected(v.error());
+  return static_cast<std::uint32_t>(*v);
 }
 
 Result<std::string> text(const Where& w, const Json& j, const std::string& field) {
@@ -543,307 +547,8 @@ Result<WorldFile::MeshEntry> read_mesh(const Where& w, const std::string& name, 
 }
 
 // ---------------------------------------------------------------------------------------------
-// glTF scenes: every node with a mesh becomes a model. Reads .gltf (embedded data: URIs or
-// external buffers) and .glb; positions FLOAT VEC3; indices u8/u16/u32 or none; TRIANGLES,
-// TRIANGLE_STRIP, TRIANGLE_FAN. vw::load_gltf merges a whole scene into one mesh, so the
-// per-node reading is here.
-
-struct PositionKey {
-  std::array<std::uint32_t, 3> bits;
-  bool operator==(const PositionKey&) const = default;
-};
-struct PositionHash {
-  std::size_t operator()(const PositionKey& k) const {
-    std::uint64_t h = 1469598103934665603ull;
-    for (std::uint32_t b : k.bits) h = (h ^ b) * 1099511628211ull;
-    return static_cast<std::size_t>(h ^ (h >> 29));
-  }
-};
-
-Result<std::vector<std::uint8_t>> decode_base64(const std::string& s) {
-  static constexpr std::string_view kAlphabet =
-      "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-  std::vector<std::uint8_t> out;
-  std::uint32_t acc = 0;
-  int bits = 0;
-  for (char c : s) {
-    if (c == '=') break;
-    if (c == '\n' || c == '\r' || c == ' ') continue;
-    const auto pos = kAlphabet.find(c);
-    if (pos == std::string_view::npos) return fail("invalid base64 character");
-    acc = (acc << 6) | static_cast<std::uint32_t>(pos);
-    bits += 6;
-    if (bits >= 8) {
-      bits -= 8;
-      out.push_back(static_cast<std::uint8_t>((acc >> bits) & 0xffu));
-    }
-  }
-  return out;
-}
-
-std::uint32_t read_u32(const std::string& bytes, std::size_t at) {
-  std::uint32_t v = 0;
-  std::memcpy(&v, bytes.data() + at, 4);
-  return v;  // glb is little-endian, as is every host we build for
-}
-static_assert(std::endian::native == std::endian::little);
-
-struct GltfScene {
-  std::string file_name;
-  Json doc;
-  std::vector<std::vector<std::uint8_t>> buffers;
-};
-
-Result<GltfScene> open_gltf(const Where& w, const fs::path& path) {
-  GltfScene g{path.filename().string(), {}, {}};
-  std::error_code ec;
-  if (!fs::is_regular_file(path, ec)) return w.error("file not found: " + path.string());
-  auto bytes = read_bytes(path.string());
-  if (!bytes) return w.error(bytes.error().message);
-  std::string json_text;
-  std::vector<std::uint8_t> bin;
-  bool has_bin = false;
-  if (bytes->size() >= 4 && bytes->compare(0, 4, "glTF") == 0) {
-    if (bytes->size() < 20) return w.error("truncated .glb header");
-    if (read_u32(*bytes, 4) != 2) return w.error("only glTF 2.0 .glb files are supported");
-    std::size_t at = 12;
-    const std::size_t end = std::min<std::size_t>(read_u32(*bytes, 8), bytes->size());
-    while (at + 8 <= end) {
-      const std::uint32_t length = read_u32(*bytes, at), type = read_u32(*bytes, at + 4);
-      if (at + 8 + length > end) return w.error("truncated .glb chunk");
-      if (type == 0x4E4F534Au && json_text.empty()) {
-        json_text = bytes->substr(at + 8, length);
-      } else if (type == 0x004E4942u && !has_bin) {
-        bin.assign(bytes->begin() + static_cast<std::ptrdiff_t>(at + 8),
-                   bytes->begin() + static_cast<std::ptrdiff_t>(at + 8 + length));
-        has_bin = true;
-      }
-      at += 8 + ((length + 3u) & ~3u);
-    }
-    if (json_text.empty()) return w.error("the .glb has no JSON chunk");
-  } else {
-    json_text = std::move(*bytes);
-  }
-  try {
-    g.doc = Json::parse(json_text);
-  } catch (const Json::exception& e) {
-    return w.error("not valid glTF JSON: " + strip_json_exception(e.what()));
-  }
-  if (!g.doc.is_object()) return w.error("not a glTF document");
-  if (g.doc.contains("extensionsRequired") && !g.doc["extensionsRequired"].empty()) {
-    return w.error("requires glTF extensions that are not supported: " +
-                   g.doc["extensionsRequired"].dump());
-  }
-  const Json& buffers = g.doc.contains("buffers") ? g.doc["buffers"] : Json::array();
-  for (std::size_t i = 0; i < buffers.size(); ++i) {
-    const Json& b = buffers[i];
-    const std::string label = "buffer " + std::to_string(i);
-    std::vector<std::uint8_t> data;
-    if (!b.contains("uri")) {
-      if (i != 0 || !has_bin) return w.error(label + " has no uri and there is no .glb BIN chunk");
-      data = bin;
-    } else {
-      const std::string uri = b.value("uri", "");
-      if (uri.rfind("data:", 0) == 0) {
-        const auto comma = uri.find(";base64,");
-        if (comma == std::string::npos) return w.error(label + ": only base64 data URIs");
-        auto decoded = decode_base64(uri.substr(comma + 8));
-        if (!decoded) return w.error(label + ": " + decoded.error().message);
-        data = std::move(*decoded);
-      } else {
-        const fs::path file = path.parent_path() / uri;
-        auto raw = read_bytes(file.string());
-        if (!raw) return w.error(label + ": " + raw.error().message);
-        data.assign(raw->begin(), raw->end());
-      }
-    }
-    const auto declared = b.value("byteLength", std::uint64_t{0});
-    if (data.size() < declared) {
-      return w.error(label + " holds " + std::to_string(data.size()) + " bytes, byteLength says " +
-                     std::to_string(declared));
-    }
-    g.buffers.push_back(std::move(data));
-  }
-  return g;
-}
-
-struct AccessorView {
-  const std::uint8_t* data = nullptr;
-  std::size_t count = 0, stride = 0;
-};
-
-// An accessor's bytes, bounds-checked; `type` "VEC3" or "SCALAR".
-Result<AccessorView> accessor_view(const GltfScene& g, const Where& w, const Json& index,
-                                   const char* type, std::size_t element_size,
-                                   const std::string& role) {
-  const Json& accessors = g.doc.contains("accessors") ? g.doc["accessors"] : Json::array();
-  if (!index.is_number_unsigned() || index.get<std::size_t>() >= accessors.size()) {
-    return w.error(role + ": accessor " + index.dump() + " does not exist");
-  }
-  const Json& a = accessors[index.get<std::size_t>()];
-  const std::string label = role + " (accessor " + index.dump() + ")";
-  if (a.value("type", "") != type) return w.error(label + ": expected type " + type);
-  if (a.contains("sparse")) return w.error(label + ": sparse accessors are not supported");
-  if (!a.contains("bufferView")) return w.error(label + ": has no bufferView");
-  const Json& views = g.doc.contains("bufferViews") ? g.doc["bufferViews"] : Json::array();
-  const auto vi = a.value("bufferView", std::size_t{0});
-  if (vi >= views.size()) return w.error(label + ": bufferView does not exist");
-  const Json& v = views[vi];
-  const auto bi = v.value("buffer", std::size_t{0});
-  if (bi >= g.buffers.size()) return w.error(label + ": buffer does not exist");
-  AccessorView out;
-  out.count = a.value("count", std::size_t{0});
-  out.stride = v.value("byteStride", element_size);
-  if (out.stride < element_size) return w.error(label + ": byteStride too small");
-  const std::size_t offset =
-      v.value("byteOffset", std::size_t{0}) + a.value("byteOffset", std::size_t{0});
-  const std::size_t view_length = v.value("byteLength", std::size_t{0});
-  const std::size_t needed = out.count == 0 ? 0 : (out.count - 1) * out.stride + element_size;
-  if (a.value("byteOffset", std::size_t{0}) + needed > view_length ||
-      v.value("byteOffset", std::size_t{0}) + view_length > g.buffers[bi].size()) {
-    return w.error(label + ": reads past the end of its buffer");
-  }
-  out.data = g.buffers[bi].data() + offset;
-  return out;
-}
-
-struct GltfMesh {
-  Mesh mesh;
-  std::optional<std::uint32_t> color;  // the first material's baseColorFactor
-};
-
-Result<GltfMesh> read_gltf_mesh(const GltfScene& g, const Where& w, std::size_t mesh_index) {
-  const Json& meshes = g.doc.contains("meshes") ? g.doc["meshes"] : Json::array();
-  if (mesh_index >= meshes.size()) {
-    return w.error("mesh " + std::to_string(mesh_index) + " does not exist");
-  }
-  const std::string label = "mesh " + std::to_string(mesh_index);
-  GltfMesh out;
-  std::unordered_map<PositionKey, std::uint32_t, PositionHash> welded;
-  const Json& prims =
-      meshes[mesh_index].contains("primitives") ? meshes[mesh_index]["primitives"] : Json::array();
-  for (std::size_t p = 0; p < prims.size(); ++p) {
-    const Json& prim = prims[p];
-    const int mode = prim.value("mode", 4);
-    if (mode != 4 && mode != 5 && mode != 6) continue;  // points and lines have no surface
-    const std::string role = label + " primitive " + std::to_string(p);
-    if (!prim.contains("attributes") || !prim["attributes"].contains("POSITION")) {
-      return w.error(role + ": has no POSITION");
-    }
-    const Json& pos_index = prim["attributes"]["POSITION"];
-    const Json& accessors = g.doc.contains("accessors") ? g.doc["accessors"] : Json::array();
-    if (pos_index.is_number_unsigned() && pos_index.get<std::size_t>() < accessors.size() &&
-        accessors[pos_index.get<std::size_t>()].value("componentType", 0) != 5126) {
-      return w.error(role + ": POSITION must be FLOAT");
-    }
-    auto positions = accessor_view(g, w, pos_index, "VEC3", 12, role + " POSITION");
-    if (!positions) return std::unexpected(positions.error());
-    std::vector<std::uint32_t> local(positions->count);
-    for (std::size_t i = 0; i < positions->count; ++i) {
-      float xyz[3];
-      std::memcpy(xyz, positions->data + i * positions->stride, sizeof xyz);
-      Vec3 v(xyz[0], xyz[1], xyz[2]);
-      if (!std::isfinite(v.x) || !std::isfinite(v.y) || !std::isfinite(v.z)) {
-        return w.error(role + ": POSITION " + std::to_string(i) + " is not finite");
-      }
-      auto bits = [](float x) { return std::bit_cast<std::uint32_t>(x == 0.0f ? 0.0f : x); };
-      const PositionKey key{{bits(v.x), bits(v.y), bits(v.z)}};
-      auto [it, fresh] = welded.emplace(key, static_cast<std::uint32_t>(out.mesh.vertices.size()));
-      if (fresh) out.mesh.vertices.push_back(v);
-      local[i] = it->second;
-    }
-    std::vector<std::uint32_t> idx;
-    if (prim.contains("indices")) {
-      const Json& ii = prim["indices"];
-      const int ct = ii.is_number_unsigned() && ii.get<std::size_t>() < accessors.size()
-                         ? accessors[ii.get<std::size_t>()].value("componentType", 0)
-                         : 0;
-      const std::size_t size = ct == 5121 ? 1 : ct == 5123 ? 2 : ct == 5125 ? 4 : 0;
-      if (size == 0) return w.error(role + ": indices must be u8, u16 or u32");
-      auto view = accessor_view(g, w, ii, "SCALAR", size, role + " indices");
-      if (!view) return std::unexpected(view.error());
-      for (std::size_t i = 0; i < view->count; ++i) {
-        std::uint32_t v = 0;
-        std::memcpy(&v, view->data + i * view->stride, size);
-        if (v >= local.size()) {
-          return w.error(role + ": index " + std::to_string(v) + " is out of range (" +
-                         std::to_string(local.size()) + " positions)");
-        }
-        idx.push_back(v);
-      }
-    } else {
-      for (std::size_t i = 0; i < local.size(); ++i) idx.push_back(static_cast<std::uint32_t>(i));
-    }
-    auto emit = [&](std::uint32_t a, std::uint32_t b, std::uint32_t c) {
-      const Triangle t{local[a], local[b], local[c]};
-      if (t[0] != t[1] && t[1] != t[2] && t[0] != t[2]) out.mesh.triangles.push_back(t);
-    };
-    if (mode == 4) {
-      if (idx.size() % 3 != 0) return w.error(role + ": index count is not a multiple of 3");
-      for (std::size_t i = 0; i + 2 < idx.size(); i += 3) emit(idx[i], idx[i + 1], idx[i + 2]);
-    } else if (mode == 5) {
-      for (std::size_t i = 0; i + 2 < idx.size(); ++i) {
-        if (i % 2 == 0)
-          emit(idx[i], idx[i + 1], idx[i + 2]);
-        else
-          emit(idx[i + 1], idx[i], idx[i + 2]);
-      }
-    } else {
-      for (std::size_t i = 1; i + 1 < idx.size(); ++i) emit(idx[0], idx[i], idx[i + 1]);
-    }
-    if (!out.color && prim.contains("material") && prim["material"].is_number_unsigned()) {
-      const Json& materials = g.doc.contains("materials") ? g.doc["materials"] : Json::array();
-      const auto mi = prim["material"].get<std::size_t>();
-      if (mi < materials.size() && materials[mi].contains("pbrMetallicRoughness") &&
-          materials[mi]["pbrMetallicRoughness"].contains("baseColorFactor")) {
-        const Json& c = materials[mi]["pbrMetallicRoughness"]["baseColorFactor"];
-        if (c.is_array() && c.size() == 4 &&
-            std::all_of(c.begin(), c.end(), [](const Json& x) { return x.is_number(); })) {
-          out.color =
-              pack_rgba(c[0].get<float>(), c[1].get<float>(), c[2].get<float>(), c[3].get<float>());
-        }
-      }
-    }
-  }
-  if (out.mesh.triangles.empty()) return w.error(label + ": has no triangles");
-  return out;
-}
-
-Result<glm::dmat4> node_local(const Where& w, const Json& node) {
-  if (node.contains("matrix")) {
-    auto m = numbers(w, node["matrix"], "matrix", 16, 16);
-    if (!m) return std::unexpected(m.error());
-    glm::dmat4 out(1.0);
-    for (int c = 0; c < 4; ++c) {
-      for (int r = 0; r < 4; ++r) out[c][r] = (*m)[static_cast<std::size_t>(c * 4 + r)];
-    }
-    return out;
-  }
-  glm::dvec3 t(0.0), s(1.0);
-  glm::dquat q(1.0, 0.0, 0.0, 0.0);
-  if (node.contains("translation")) {
-    auto v = vec3(w, node["translation"], "translation");
-    if (!v) return std::unexpected(v.error());
-    t = glm::dvec3(*v);
-  }
-  if (node.contains("rotation")) {
-    auto v = numbers(w, node["rotation"], "rotation", 4, 4);  // glTF order: x, y, z, w
-    if (!v) return std::unexpected(v.error());
-    auto unit = unit_quat(w, {(*v)[3], (*v)[0], (*v)[1], (*v)[2]}, "rotation");
-    if (!unit) return std::unexpected(unit.error());
-    q = glm::dquat(unit->a, unit->b, unit->c, unit->d);
-  }
-  if (node.contains("scale")) {
-    auto v = vec3(w, node["scale"], "scale");
-    if (!v) return std::unexpected(v.error());
-    s = glm::dvec3(*v);
-  }
-  const glm::dmat3 r = glm::mat3_cast(q);
-  glm::dmat4 out(1.0);
-  for (int c = 0; c < 3; ++c) out[c] = glm::dvec4(r[c] * s[c], 0.0);
-  out[3] = glm::dvec4(t, 1.0);
-  return out;
-}
+// glTF scenes: every node with a mesh becomes a model. meshio reads the file node by node
+// (vw::read_gltf_scene, the reader of vw::load_gltf); the models and their physics are made here.
 
 // Splits a node's world matrix into a pose (rotation + translation) and the linear part left
 // over (scale, shear, mirror), which is baked into the node's mesh.
@@ -877,61 +582,35 @@ bool is_identity(const glm::dmat3& m) {
   return true;
 }
 
-Result<void> read_gltf_scene(const Where& file_where, const fs::path& path, WorldFile& out) {
-  const Where scene_where{file_where.prefix + ": gltf_scene \"" + path.filename().string() + "\""};
-  auto g = open_gltf(scene_where, path);
-  if (!g) return std::unexpected(g.error());
-  const Json empty = Json::array();
-  const Json& nodes = g->doc.contains("nodes") ? g->doc["nodes"] : empty;
-  std::vector<std::size_t> roots;
-  const Json& scenes = g->doc.contains("scenes") ? g->doc["scenes"] : empty;
-  if (!scenes.empty()) {
-    const auto s = g->doc.value("scene", std::size_t{0});
-    if (s >= scenes.size())
-      return scene_where.error("scene " + std::to_string(s) + " does not exist");
-    for (const Json& n : scenes[s].value("nodes", Json::array()))
-      roots.push_back(n.get<std::size_t>());
-  } else {
-    std::vector<bool> child(nodes.size(), false);
-    for (const Json& n : nodes) {
-      for (const Json& c : n.value("children", Json::array())) {
-        if (c.is_number_unsigned() && c.get<std::size_t>() < child.size())
-          child[c.get<std::size_t>()] = true;
-      }
-    }
-    for (std::size_t i = 0; i < nodes.size(); ++i) {
-      if (!child[i]) roots.push_back(i);
-    }
+Result<void> add_gltf_scene(const Where& file_where, const fs::path& path, WorldFile& out) {
+  const std::string file_name = path.filename().string();
+  const Where scene_where{file_where.prefix + ": gltf_scene \"" + file_name + "\""};
+  std::error_code ec;
+  if (!fs::is_regular_file(path, ec)) return scene_where.error("file not found: " + path.string());
+  auto scene = read_gltf_scene(path.string());
+  if (!scene) {
+    std::string message = scene.error().message;  // "<path>: ...": the prefix names the file
+    if (message.rfind(path.string() + ": ", 0) == 0) message.erase(0, path.string().size() + 2);
+    return scene_where.error(message);
+  }
+  for (GltfMesh& m : scene->meshes) {  // a triangle with a repeated corner bounds nothing
+    std::erase_if(m.mesh.triangles,
+                  [](const Triangle& t) { return t[0] == t[1] || t[1] == t[2] || t[0] == t[2]; });
   }
 
-  std::map<std::size_t, GltfMesh> raw;        // glTF mesh index -> mesh
-  std::map<std::size_t, std::size_t> shared;  // glTF mesh index -> out.meshes index
+  std::map<int, std::size_t> shared;  // scene mesh -> out.meshes index
   std::set<std::string> node_names;
-  std::vector<bool> seen(nodes.size(), false);
-  std::vector<std::pair<std::size_t, glm::dmat4>> stack;
-  for (auto it = roots.rbegin(); it != roots.rend(); ++it) stack.emplace_back(*it, glm::dmat4(1.0));
-  while (!stack.empty()) {
-    const auto [index, parent] = stack.back();
-    stack.pop_back();
-    if (index >= nodes.size() || seen[index]) {
-      return scene_where.error("node " + std::to_string(index) +
-                               (index >= nodes.size() ? " does not exist" : " is reached twice"));
-    }
-    seen[index] = true;
-    const Json& node = nodes[index];
-    const std::string name = node.value("name", std::string{}).empty()
-                                 ? "node_" + std::to_string(index)
-                                 : node.value("name", std::string{});
+  for (const GltfNode& node : scene->nodes) {
+    const std::string name = node.name.empty() ? "node_" + std::to_string(node.index) : node.name;
     const Where w{scene_where.prefix + ": node \"" + name + "\""};
-    auto local = node_local(w, node);
-    if (!local) return std::unexpected(local.error());
-    const glm::dmat4 world = parent * *local;
-    const Json& children = node.contains("children") ? node["children"] : empty;
-    for (auto c = children.rbegin(); c != children.rend(); ++c) {
-      if (!c->is_number_unsigned()) return w.error("children", "expected node indices");
-      stack.emplace_back(c->get<std::size_t>(), world);
+    Json extras = Json::object();
+    if (!node.extras_json.empty()) {
+      try {
+        extras = Json::parse(node.extras_json);
+      } catch (const Json::exception& e) {
+        return w.error("extras", "not valid JSON: " + strip_json_exception(e.what()));
+      }
     }
-    const Json extras = node.contains("extras") ? node["extras"] : Json::object();
     if (auto ok = object_with(w, extras, "extras",
                               {"kind", "restitution", "friction", "density", "mass", "color",
                                "velocity", "angular_velocity", "spawn"});
@@ -943,34 +622,30 @@ Result<void> read_gltf_scene(const Where& file_where, const fs::path& path, Worl
     if (extras.contains("spawn") && !extras["spawn"].is_boolean()) {
       return w.error("extras.spawn", "expected true or false, got " + describe(extras["spawn"]));
     }
-    if (!node.contains("mesh") && !spawn) continue;
+    if (node.mesh < 0 && !spawn) continue;
     if (!node_names.insert(name).second) {
       return w.error("the node name is used twice (node names name the models; make them unique)");
     }
-    auto parts = split(w, world);
+    auto parts = split(w, node.world);
     if (!parts) return std::unexpected(parts.error());
     if (spawn) {
-      if (node.contains("mesh")) {
-        return w.error("extras.spawn", "a spawn point is a node without a mesh");
-      }
+      if (node.mesh >= 0) return w.error("extras.spawn", "a spawn point is a node without a mesh");
       out.spawns.push_back({name, parts->pose});
       continue;
     }
-    if (!node["mesh"].is_number_unsigned()) return w.error("mesh", "expected a mesh index");
-    const auto mesh_index = node["mesh"].get<std::size_t>();
-    if (!raw.contains(mesh_index)) {
-      auto m = read_gltf_mesh(*g, w, mesh_index);
-      if (!m) return std::unexpected(m.error());
-      raw.emplace(mesh_index, std::move(*m));
+    const GltfMesh& source = scene->meshes[std::size_t(node.mesh)];
+    if (source.mesh.triangles.empty()) {
+      return w.error("mesh " + std::to_string(source.index) + ": has no triangles");
     }
-    const GltfMesh& source = raw.at(mesh_index);
 
     WorldFile::ModelEntry model;
     model.origin = w.prefix;
     model.def.name = name;
     model.def.kind = ModelKind::Stationary;
     model.def.pose = parts->pose;
-    if (source.color) model.def.material.color = *source.color;
+    if (const auto& c = source.base_color) {
+      model.def.material.color = pack_rgba((*c)[0], (*c)[1], (*c)[2], (*c)[3]);
+    }
     if (extras.contains("kind")) {
       auto k = read_kind(w, extras["kind"], "extras.kind");
       if (!k) return std::unexpected(k.error());
@@ -985,15 +660,13 @@ Result<void> read_gltf_scene(const Where& file_where, const fs::path& path, Worl
 
     // Nodes without scale share their glTF mesh; a scaled node gets its own, scale baked in.
     if (is_identity(parts->baked)) {
-      if (!shared.contains(mesh_index)) {
+      if (!shared.contains(node.mesh)) {
         const std::string mesh_name =
-            g->doc["meshes"][mesh_index].value("name", std::string{}).empty()
-                ? "mesh_" + std::to_string(mesh_index)
-                : g->doc["meshes"][mesh_index].value("name", std::string{});
-        shared.emplace(mesh_index, out.meshes.size());
-        out.meshes.push_back({g->file_name + ":" + mesh_name, source.mesh, ShapeKind::Auto});
+            source.name.empty() ? "mesh_" + std::to_string(source.index) : source.name;
+        shared.emplace(node.mesh, out.meshes.size());
+        out.meshes.push_back({file_name + ":" + mesh_name, source.mesh, ShapeKind::Auto});
       }
-      model.mesh = shared.at(mesh_index);
+      model.mesh = shared.at(node.mesh);
     } else {
       Mesh baked = source.mesh;
       for (Vec3& v : baked.vertices) v = Vec3(parts->baked * glm::dvec3(v));
@@ -1001,11 +674,77 @@ Result<void> read_gltf_scene(const Where& file_where, const fs::path& path, Worl
         for (Triangle& t : baked.triangles) std::swap(t[1], t[2]);
       }
       model.mesh = out.meshes.size();
-      out.meshes.push_back({g->file_name + ":node:" + name, std::move(baked), ShapeKind::Auto});
+      out.meshes.push_back({file_name + ":node:" + name, std::move(baked), ShapeKind::Auto});
     }
     out.models.push_back(std::move(model));
   }
   return {};
+}
+
+// ---------------------------------------------------------------------------------------------
+// "solver": WorldDef fields a world file may set, each with the range it must lie in.
+
+template <typename T>
+struct SolverKey {
+  const char* key;
+  std::optional<T> WorldFile::Solver::*file;
+  T WorldDef::*def;
+  T lo, hi;
+};
+using S = WorldFile::Solver;
+constexpr SolverKey<int> kSolverInts[] = {
+    {"substeps", &S::substeps, &WorldDef::substeps, 1, 64},
+    {"solve_iterations", &S::solve_iterations, &WorldDef::solve_iterations, 1, 64},
+    {"relax_iterations", &S::relax_iterations, &WorldDef::relax_iterations, 0, 64},
+};
+constexpr SolverKey<float> kSolverFloats[] = {
+    {"contact_hertz", &S::contact_hertz, &WorldDef::contact_hertz, 1, 1000},
+    {"contact_damping", &S::contact_damping, &WorldDef::contact_damping, 0, 1000},
+    {"max_push_speed", &S::max_push_speed, &WorldDef::max_push_speed, 0.01f, 100},
+    {"restitution_threshold", &S::restitution_threshold, &WorldDef::restitution_threshold, 0, 100},
+    {"sleep_time", &S::sleep_time, &WorldDef::sleep_time, 0, 3600},
+    {"sleep_linear", &S::sleep_linear, &WorldDef::sleep_linear, 0, 10},
+    {"sleep_angular", &S::sleep_angular, &WorldDef::sleep_angular, 0, 10},
+    {"contact_margin", &S::contact_margin, &WorldDef::contact_margin, 0, 1},
+    {"max_linear_speed", &S::max_linear_speed, &WorldDef::max_linear_speed, 1, 100},
+};
+
+void for_each_solver_key(auto&& f) {
+  for (const auto& k : kSolverInts) f(k);
+  for (const auto& k : kSolverFloats) f(k);
+}
+
+Result<WorldFile::Solver> read_solver(const Where& file, const Json& j) {
+  if (!j.is_object()) return file.error("solver", "expected an object, got " + describe(j));
+  std::string allowed;
+  for_each_solver_key(
+      [&](const auto& k) { allowed += (allowed.empty() ? "" : ", ") + std::string(k.key); });
+  WorldFile::Solver out;
+  for (const auto& [key, value] : j.items()) {
+    const std::string field = "solver." + key;
+    bool known = false;
+    Result<void> ok;
+    for_each_solver_key([&](const auto& k) {
+      if (known || key != k.key) return;
+      known = true;
+      if constexpr (std::is_same_v<std::decay_t<decltype(k.lo)>, int>) {
+        auto v = whole_in(file, value, field, k.lo, k.hi);
+        if (v)
+          out.*k.file = static_cast<int>(*v);
+        else
+          ok = std::unexpected(v.error());
+      } else {
+        auto v = in_range(file, value, field, k.lo, k.hi);
+        if (v)
+          out.*k.file = *v;
+        else
+          ok = std::unexpected(v.error());
+      }
+    });
+    if (!known) return file.error(field, "unknown key (allowed: " + allowed + ")");
+    if (!ok) return std::unexpected(ok.error());
+  }
+  return out;
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1099,9 +838,9 @@ Result<WorldFile> read_world_file(const std::string& path) {
   if (!parsed) return std::unexpected(parsed.error());
   const Json& j = *parsed;
   const Where file{path};
-  if (auto ok = object_with(
-          file, j, "",
-          {"$schema", "version", "name", "gravity", "meshes", "models", "spawns", "gltf_scene"});
+  if (auto ok = object_with(file, j, "",
+                            {"$schema", "version", "name", "gravity", "solver", "meshes", "models",
+                             "spawns", "gltf_scene"});
       !ok) {
     if (!j.is_object()) return file.error("expected a JSON object at the top level");
     return std::unexpected(ok.error());
@@ -1125,6 +864,11 @@ Result<WorldFile> read_world_file(const std::string& path) {
     auto g = vec3(file, j["gravity"], "gravity");
     if (!g) return std::unexpected(g.error());
     out.gravity = *g;
+  }
+  if (j.contains("solver")) {
+    auto solver = read_solver(file, j["solver"]);
+    if (!solver) return std::unexpected(solver.error());
+    out.solver = *solver;
   }
 
   std::vector<WorldFile::MeshEntry> declared;
@@ -1163,12 +907,8 @@ Result<WorldFile> read_world_file(const std::string& path) {
   if (j.contains("gltf_scene")) {
     auto file_name = text(file, j["gltf_scene"], "gltf_scene");
     if (!file_name) return std::unexpected(file_name.error());
-    const fs::path scene_path = resolve(base_dir, *file_name);
-    try {
-      if (auto ok = read_gltf_scene(file, scene_path, out); !ok) return std::unexpected(ok.error());
-    } catch (const Json::exception& e) {
-      return file.error("gltf_scene", "malformed glTF " + scene_path.string() + ": " +
-                                          strip_json_exception(e.what()));
+    if (auto ok = add_gltf_scene(file, resolve(base_dir, *file_name), out); !ok) {
+      return std::unexpected(ok.error());
     }
   }
   if (j.contains("spawns")) {
@@ -1209,6 +949,16 @@ Result<scenes::SceneInfo> add_world_file(World& world, const WorldFile& file) {
                   "create it from world_def(file) or use open_world_file");
     }
   }
+  std::string differs;
+  for_each_solver_key([&](const auto& k) {
+    const auto& set = file.solver.*k.file;
+    if (differs.empty() && set && *set != world.def().*k.def) {
+      differs = file.path + ": field \"solver." + k.key + "\": the world was created with " +
+                show(world.def().*k.def) + ", the file sets " + show(*set) +
+                "; create it from world_def(file) or use open_world_file";
+    }
+  });
+  if (!differs.empty()) return fail(differs);
   std::vector<MeshId> ids;
   for (const auto& m : file.meshes) {
     auto id = world.add_mesh(m.name, m.mesh, m.shape);
@@ -1237,6 +987,9 @@ Result<scenes::SceneInfo> load_world_file(World& world, const std::string& path)
 
 WorldDef world_def(const WorldFile& file, WorldDef base) {
   if (file.gravity) base.gravity = *file.gravity;
+  for_each_solver_key([&](const auto& k) {
+    if (const auto& set = file.solver.*k.file) base.*k.def = *set;
+  });
   return base;
 }
 

@@ -29,9 +29,16 @@ struct WorldFile {
     std::size_t mesh;    // index into meshes
     std::string origin;  // for errors: `world.json: model "crate"`
   };
+  // "solver": the WorldDef fields the file sets (unset ones keep the caller's values).
+  struct Solver {
+    std::optional<int> substeps, solve_iterations, relax_iterations;
+    std::optional<float> contact_hertz, contact_damping, max_push_speed, restitution_threshold,
+        sleep_time, sleep_linear, sleep_angular, contact_margin, max_linear_speed;
+  };
   std::string path;
   std::string name;  // "name" in the file, else the file's stem
   std::optional<Vec3> gravity;
+  Solver solver;
   std::vector<MeshEntry> meshes;  // only those used by a model
   std::vector<ModelEntry> models;
   std::vector<scenes::SpawnPoint> spawns;
@@ -41,18 +48,18 @@ struct WorldFile {
 // the world file). Does not check coherence: World::add_model does, for dynamic models.
 Result<WorldFile> read_world_file(const std::string& path);
 
-// Adds the meshes and models to `world`. The file's gravity, if any, must equal the world's
-// (create the World from world_def(file) or use open_world_file). On error the world may
-// hold part of the file: discard it.
+// Adds the meshes and models to `world`. The file's gravity and solver settings, if any, must
+// equal the world's (create the World from world_def(file) or use open_world_file). On error the
+// world may hold part of the file: discard it.
 Result<scenes::SceneInfo> add_world_file(World& world, const WorldFile& file);
 
 // read_world_file + add_world_file.
 Result<scenes::SceneInfo> load_world_file(World& world, const std::string& path);
 
-// `base` with the file's gravity, when the file gives one.
+// `base` with the file's gravity and solver settings, where the file gives them.
 WorldDef world_def(const WorldFile& file, WorldDef base = {});
 
-// A new World with the file's gravity, holding the file's models.
+// A new World with the file's gravity and solver settings, holding the file's models.
 struct LoadedWorld {
   std::unique_ptr<World> world;
   scenes::SceneInfo info;
