@@ -691,22 +691,23 @@ struct SolverKey {
   T WorldDef::*def;
   T lo, hi;
 };
-using S = WorldFile::Solver;
+using SolverFields = WorldFile::Solver;
 constexpr SolverKey<int> kSolverInts[] = {
-    {"substeps", &S::substeps, &WorldDef::substeps, 1, 64},
-    {"solve_iterations", &S::solve_iterations, &WorldDef::solve_iterations, 1, 64},
-    {"relax_iterations", &S::relax_iterations, &WorldDef::relax_iterations, 0, 64},
+    {"substeps", &SolverFields::substeps, &WorldDef::substeps, 1, 64},
+    {"solve_iterations", &SolverFields::solve_iterations, &WorldDef::solve_iterations, 1, 64},
+    {"relax_iterations", &SolverFields::relax_iterations, &WorldDef::relax_iterations, 0, 64},
 };
 constexpr SolverKey<float> kSolverFloats[] = {
-    {"contact_hertz", &S::contact_hertz, &WorldDef::contact_hertz, 1, 1000},
-    {"contact_damping", &S::contact_damping, &WorldDef::contact_damping, 0, 1000},
-    {"max_push_speed", &S::max_push_speed, &WorldDef::max_push_speed, 0.01f, 100},
-    {"restitution_threshold", &S::restitution_threshold, &WorldDef::restitution_threshold, 0, 100},
-    {"sleep_time", &S::sleep_time, &WorldDef::sleep_time, 0, 3600},
-    {"sleep_linear", &S::sleep_linear, &WorldDef::sleep_linear, 0, 10},
-    {"sleep_angular", &S::sleep_angular, &WorldDef::sleep_angular, 0, 10},
-    {"contact_margin", &S::contact_margin, &WorldDef::contact_margin, 0, 1},
-    {"max_linear_speed", &S::max_linear_speed, &WorldDef::max_linear_speed, 1, 100},
+    {"contact_hertz", &SolverFields::contact_hertz, &WorldDef::contact_hertz, 1, 1000},
+    {"contact_damping", &SolverFields::contact_damping, &WorldDef::contact_damping, 0, 1000},
+    {"max_push_speed", &SolverFields::max_push_speed, &WorldDef::max_push_speed, 0.01f, 100},
+    {"restitution_threshold", &SolverFields::restitution_threshold,
+     &WorldDef::restitution_threshold, 0, 100},
+    {"sleep_time", &SolverFields::sleep_time, &WorldDef::sleep_time, 0, 3600},
+    {"sleep_linear", &SolverFields::sleep_linear, &WorldDef::sleep_linear, 0, 10},
+    {"sleep_angular", &SolverFields::sleep_angular, &WorldDef::sleep_angular, 0, 10},
+    {"contact_margin", &SolverFields::contact_margin, &WorldDef::contact_margin, 0, 1},
+    {"max_linear_speed", &SolverFields::max_linear_speed, &WorldDef::max_linear_speed, 1, 100},
 };
 
 void for_each_solver_key(auto&& f) {
@@ -727,19 +728,17 @@ Result<WorldFile::Solver> read_solver(const Where& file, const Json& j) {
     for_each_solver_key([&](const auto& k) {
       if (known || key != k.key) return;
       known = true;
-      if constexpr (std::is_same_v<std::decay_t<decltype(k.lo)>, int>) {
-        auto v = whole_in(file, value, field, k.lo, k.hi);
-        if (v)
-          out.*k.file = static_cast<int>(*v);
+      using T = std::decay_t<decltype(k.lo)>;
+      auto v = [&]() {
+        if constexpr (std::is_integral_v<T>)
+          return whole_in(file, value, field, k.lo, k.hi);
         else
-          ok = std::unexpected(v.error());
-      } else {
-        auto v = in_range(file, value, field, k.lo, k.hi);
-        if (v)
-          out.*k.file = *v;
-        else
-          ok = std::unexpected(v.error());
-      }
+          return in_range(file, value, field, k.lo, k.hi);
+      }();
+      if (!v)
+        ok = std::unexpected(v.error());
+      else
+        out.*k.file = static_cast<T>(*v);
     });
     if (!known) return file.error(field, "unknown key (allowed: " + allowed + ")");
     if (!ok) return std::unexpected(ok.error());
