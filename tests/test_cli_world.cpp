@@ -210,6 +210,7 @@ TEST(CliRun, BadThreadsAndTrace) {
   expect_bad("run --ticks 1 --threads 100000", "--threads");
   expect_bad("run --ticks 1 --threads two", "--threads");
   expect_bad("run --ticks 1 --trace /no/such/dir/trace.jsonl", "/no/such/dir/trace.jsonl");
+  expect_bad("run --ticks 1 --trace ''", "--trace");
 }
 
 TEST(CliQuery, RayStraightDownHitsTheFloorTop) {

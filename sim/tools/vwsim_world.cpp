@@ -491,9 +491,14 @@ void add_world_commands(CLI::App& app, int& status) {
   run_cmd->add_flag("--json", run->json,
                     "One JSON line per tick instead of the summary: {tick, hash, step_ms, bodies: "
                     "[{id, name, kind, q, p, v, w, asleep}]} for movables, floats as %.9g");
-  run_cmd->add_option("--trace", run->trace,
-                      "Also write the --json records to FILE, one line per tick, as they are made");
-  run_cmd->callback([run, &status] { status = run_run(*run); });
+  CLI::Option* trace = run_cmd->add_option(
+      "--trace", run->trace,
+      "Also write the --json records to FILE, one line per tick, as they are made");
+  run_cmd->callback([run, trace, &status] {
+    status = trace->count() > 0 && run->trace.empty()
+                 ? vw::cli::error_exit("vwsim", "run: --trace: needs a file name")
+                 : run_run(*run);
+  });
 
   auto q = std::make_shared<QueryArgs>();
   CLI::App* query = app.add_subcommand(
