@@ -21,6 +21,9 @@ TCP_PORT=${TCP_PORT:-27777}
 UDP_PORT=${UDP_PORT:-27778}
 read -r -a SERVER_EXTRA <<<"${SERVER_ARGS:-}"
 read -r -a BOTS_EXTRA <<<"${BOTS_ARGS:-}"
+# A load test starts afresh and leaves no database behind, unless SERVER_ARGS names one.
+[[ " ${SERVER_ARGS:-} " == *" --db "* || " ${SERVER_ARGS:-} " == *" --no-db "* ]] ||
+  SERVER_EXTRA+=(--no-db)
 SERVER_BIN="$BUILD/server/vwserver"
 BOTS_BIN="$BUILD/client/vwbots"
 for b in "$SERVER_BIN" "$BOTS_BIN"; do

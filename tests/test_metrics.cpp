@@ -699,7 +699,7 @@ TEST(MetricsHttp, IdleConnectionsAreCappedAndTimedOut) {
   ASSERT_TRUE(wait_healthy(port));
   TestClient c(server->tcp_port());
   ASSERT_TRUE(c.join("player"));
-  // More idle connections than the cap: the extra ones are closed at once, no response.
+  // More idle connections than the cap: the oldest ones are closed for the newcomers, unanswered.
   std::vector<int> idle;
   for (std::size_t i = 0; i < server::http::kMaxConnections + 4; ++i) {
     const int fd = connect_loopback(port);
@@ -709,19 +709,19 @@ TEST(MetricsHttp, IdleConnectionsAreCappedAndTimedOut) {
   const auto before = c.snapshots_completed();
   play({&c}, std::chrono::milliseconds(300));
   EXPECT_GT(c.snapshots_completed(), before + 5) << "the game goes on";
-  int closed = 0;
-  for (int fd : idle) {
-    pollfd p{fd, POLLIN, 0};
+  std::vector<std::size_t> closed;
+  for (std::size_t i = 0; i < idle.size(); ++i) {
+    pollfd p{idle[i], POLLIN, 0};
     char ch;
-    if (::poll(&p, 1, 0) > 0 && ::recv(fd, &ch, 1, MSG_DONTWAIT) <= 0) ++closed;
+    if (::poll(&p, 1, 0) > 0 && ::recv(idle[i], &ch, 1, MSG_DONTWAIT) <= 0) closed.push_back(i);
   }
-  EXPECT_EQ(closed, 4);
-  // The capped ones are closed by the 5 s deadline.
+  EXPECT_EQ(closed, (std::vector<std::size_t>{0, 1, 2, 3}));
+  // The rest are closed by the request-head deadline.
   const auto t0 = Clock::now();
-  const std::string got = read_all(idle.front(), std::chrono::milliseconds(7000));
+  const std::string got = read_all(idle[4], std::chrono::milliseconds(7000));
   const double waited = std::chrono::duration<double>(Clock::now() - t0).count();
   EXPECT_TRUE(got.empty());
-  EXPECT_LT(waited, 6.5);
+  EXPECT_LT(waited, server::http::kHeaderTimeoutSeconds + 1.0);
   for (int fd : idle) ::close(fd);
   EXPECT_TRUE(wait_healthy(port));
   EXPECT_FALSE(c.closed());
@@ -759,7 +759,7 @@ TEST(MetricsHttp, VwserverLogsAndServesTheHttpPort) {
 
   vwtest::ServerProcess server;
   ASSERT_TRUE(server.start({"--tcp-port", "0", "--udp-port", "0", "--stats-interval", "0",
-                            "--http-port", std::to_string(port)}));
+                            "--http-port", std::to_string(port), "--no-db"}));
   const auto m = server.wait_line(std::regex(R"(HTTP 127\.0\.0\.1:(\d+))"), 15s);
   EXPECT_TRUE(m) << server.text;
   if (m) {

@@ -12,6 +12,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -425,21 +426,23 @@ TEST(Persistence, CommandLineFlags) {
   EXPECT_TRUE(c.fresh);
   const char* defaults[] = {"vwserver"};
   parsed = parse_command_line(1, defaults);
-  EXPECT_TRUE(std::get<ServerConfig>(parsed).db_path.empty());
+  EXPECT_EQ(std::get<ServerConfig>(parsed).db_path, "vworld-default.state.db");
   EXPECT_DOUBLE_EQ(std::get<ServerConfig>(parsed).checkpoint_interval, 1.0);
   const char* zero[] = {"vwserver", "--db", "x.db", "--checkpoint-interval", "0"};
   parsed = parse_command_line(5, zero);
   ASSERT_TRUE(std::holds_alternative<CommandLineExit>(parsed));
   EXPECT_NE(std::get<CommandLineExit>(parsed).message.find("--checkpoint-interval"),
             std::string::npos);
+  // --fresh alone starts over on the default database.
   const char* lonely[] = {"vwserver", "--fresh"};
   parsed = parse_command_line(2, lonely);
-  ASSERT_TRUE(std::holds_alternative<CommandLineExit>(parsed));
-  EXPECT_NE(std::get<CommandLineExit>(parsed).message.find("--db"), std::string::npos);
+  ASSERT_TRUE(std::holds_alternative<ServerConfig>(parsed));
+  EXPECT_TRUE(std::get<ServerConfig>(parsed).fresh);
+  EXPECT_EQ(std::get<ServerConfig>(parsed).db_path, "vworld-default.state.db");
   const char* help[] = {"vwserver", "--help"};
   parsed = parse_command_line(2, help);
   const std::string text = std::get<CommandLineExit>(parsed).message;
-  for (const char* flag : {"--db", "--checkpoint-interval", "--fresh"}) {
+  for (const char* flag : {"--db", "--no-db", "--checkpoint-interval", "--fresh"}) {
     EXPECT_NE(text.find(flag), std::string::npos) << flag;
   }
 }
@@ -752,6 +755,151 @@ TEST(PersistenceProcess, KillLoopNeverCorruptsTheDatabase) {
   EXPECT_NE(last.text.find("restored 58 of 58 saved models"), std::string::npos) << last.text;
   ASSERT_EQ(kill(last.pid, SIGTERM), 0);
   EXPECT_EQ(last.wait_exit(10s), 0) << last.text;
+}
+
+// ---- persistence by default, and databases that cannot be written ----
+
+TEST(Persistence, DefaultDatabaseBesideTheWorldAndNoDb) {
+  auto parse = [](std::vector<const char*> args) {
+    args.insert(args.begin(), "vwserver");
+    return parse_command_line(static_cast<int>(args.size()), args.data());
+  };
+  auto db_of = [&](std::vector<const char*> args) {
+    auto parsed = parse(std::move(args));
+    return std::holds_alternative<ServerConfig>(parsed) ? std::get<ServerConfig>(parsed).db_path
+                                                        : std::string("(exit)");
+  };
+  EXPECT_EQ(db_of({}), "vworld-default.state.db");
+  EXPECT_EQ(db_of({"--scene", "large"}), "vworld-large.state.db");
+  const std::string world = std::string(VW_TEST_DATA) + "/worlds/room.json";
+  EXPECT_EQ(db_of({"--world", world.c_str()}), std::string(VW_TEST_DATA) + "/worlds/room.state.db");
+  EXPECT_EQ(db_of({"--db", "/tmp/mine.db"}), "/tmp/mine.db");
+  EXPECT_EQ(db_of({"--no-db"}), "");
+  // --no-db with any database flag is a contradiction, named.
+  const std::vector<std::vector<const char*>> contradictions = {
+      {"--no-db", "--db", "x.db"},
+      {"--no-db", "--fresh"},
+      {"--no-db", "--checkpoint-interval", "2"}};
+  for (const auto& bad : contradictions) {
+    auto parsed = parse(bad);
+    ASSERT_TRUE(std::holds_alternative<CommandLineExit>(parsed)) << bad[1];
+    const auto& e = std::get<CommandLineExit>(parsed);
+    EXPECT_EQ(e.status, 2);
+    EXPECT_NE(e.message.find("--no-db"), std::string::npos) << e.message;
+    EXPECT_NE(e.message.find(bad[1]), std::string::npos) << e.message;
+  }
+}
+
+// The main job without --db: it keeps its state beside its world file, and a restart finds a
+// body where the last run left it (a crate dropped from 2 m that came to rest on the floor).
+TEST(PersistenceProcess, MainJobRestartKeepsAMovedBody) {
+  TempDir dir;
+  const std::string world = dir.file("drop.json");
+  std::ofstream(world) << R"({"version": 1, "name": "drop", "gravity": [0, -9.81, 0],
+    "meshes": {"slab": {"primitive": "box", "half_extents": [4, 0.25, 4]},
+               "crate": {"primitive": "box", "half_extents": [0.25, 0.25, 0.25]}},
+    "models": [{"name": "floor", "mesh": "slab", "kind": "stationary", "pose": {"p": [0, -0.25, 0]}},
+               {"name": "crate", "mesh": "crate", "kind": "dynamic", "pose": {"p": [1, 2, 0]}}]})";
+  const std::string db = dir.file("drop.state.db");
+  const std::vector<std::string> args = {"--world",    world, "--tcp-port",       "0",
+                                         "--udp-port", "0",   "--stats-interval", "0"};
+  Child first;
+  ASSERT_TRUE(first.start(args));
+  ASSERT_TRUE(first.wait_line(std::regex(R"(TCP 127\.0\.0\.1:\d+)"), 20s)) << first.text;
+  EXPECT_NE(first.text.find("'" + db + "' holds no state yet"), std::string::npos) << first.text;
+  std::this_thread::sleep_for(2500ms);  // it falls 2 m in 0.6 s, then settles
+  ASSERT_EQ(kill(first.pid, SIGTERM), 0);
+  EXPECT_EQ(first.wait_exit(10s), 0) << first.text;
+  auto stored = read_state(db);
+  ASSERT_TRUE(stored) << stored.error().message;
+  ASSERT_TRUE(*stored) << "nothing saved beside the world";
+  ASSERT_EQ((*stored)->state.bodies.size(), 1u);
+  const Vec3 rest = (*stored)->state.bodies[0].pose.p;
+  EXPECT_LT(rest.y, 0.5f) << "the crate never fell";
+
+  Child second;
+  ASSERT_TRUE(second.start(args));
+  const auto m = second.wait_line(std::regex(R"(TCP 127\.0\.0\.1:(\d+))"), 20s);
+  ASSERT_TRUE(m) << second.text;
+  EXPECT_NE(second.text.find("restored 1 of 1 saved models from '" + db + "'"), std::string::npos)
+      << second.text;
+  client::ClientOptions o;
+  o.name = "look";
+  o.exact_poses = true;
+  auto conn = client::Connection::connect(
+      {"127.0.0.1", static_cast<std::uint16_t>(std::stoi((*m)[1].str()))}, o);
+  ASSERT_TRUE(conn) << conn.error().message;
+  bool found = false;
+  for (const auto& [id, model] : (*conn)->session().models()) {
+    if (model.name != "crate") continue;
+    found = true;
+    EXPECT_LT(glm::length(model.catalogue_pose.p - rest), 0.05f)
+        << "the restart put the crate back at y " << model.catalogue_pose.p.y;
+  }
+  EXPECT_TRUE(found);
+  (*conn)->close();
+  ASSERT_EQ(kill(second.pid, SIGTERM), 0);
+  EXPECT_EQ(second.wait_exit(10s), 0) << second.text;
+  // --no-db: nothing is read or written.
+  Child none;
+  std::vector<std::string> no_db = args;
+  no_db.push_back("--no-db");
+  ASSERT_TRUE(none.start(no_db));
+  ASSERT_TRUE(none.wait_line(std::regex(R"(TCP 127\.0\.0\.1:\d+)"), 20s)) << none.text;
+  EXPECT_EQ(none.text.find("persistence"), std::string::npos) << none.text;
+  ASSERT_EQ(kill(none.pid, SIGTERM), 0);
+  EXPECT_EQ(none.wait_exit(10s), 0) << none.text;
+}
+
+// What an operator reads when the database cannot be written: the path, the OS's reason and
+// the real fix, never --fresh (which cannot help). As root, permission bits do not stop writes:
+// a path through a regular file does (ENOTDIR), always; a read-only mount (EROFS) does, where
+// the test may make one (a private mount namespace: unshare -m).
+void expect_unwritable_message(const std::string& message, const std::string& path,
+                               const std::string& reason) {
+  EXPECT_NE(message.find(path), std::string::npos) << message;
+  EXPECT_NE(message.find(reason), std::string::npos) << message;
+  EXPECT_NE(message.find("--db PATH"), std::string::npos) << message;
+  EXPECT_NE(message.find("--no-db"), std::string::npos) << message;
+  EXPECT_NE(message.find("--fresh cannot help"), std::string::npos) << message;
+  EXPECT_EQ(message.find("start with --fresh"), std::string::npos) << message;
+}
+
+TEST(Persistence, UnwritablePlacesNameTheReasonAndTheFix) {
+  TempDir dir;
+  const std::string file = dir.file("plain");
+  std::ofstream(file) << "not a directory";
+  const std::string under = file + "/world.db";
+  auto cp = Checkpointer::open(under, "test", false);
+  ASSERT_FALSE(cp);
+  expect_unwritable_message(cp.error().message, under, "Not a directory");
+}
+
+TEST(PersistenceProcess, ReadOnlyMountIsNotAFreshProblem) {
+  if (std::system("unshare -m --propagation private true >/dev/null 2>&1") != 0) {
+    GTEST_SKIP() << "no private mount namespace here (unshare -m): the ENOTDIR case above stands";
+  }
+  TempDir dir;
+  const std::string db = dir.file("world.db");
+  {  // a good database, written while the directory was writable
+    auto cp = Checkpointer::open(db, "default", false);
+    ASSERT_TRUE(cp) << cp.error().message;
+    WorldState st;
+    st.tick = 1;
+    ASSERT_TRUE((*cp)->flush(st));
+  }
+  const std::string d = dir.path.string();
+  // The directory remounted read-only for vwserver alone; `timeout` bounds it if it ever starts.
+  auto in_ro = [&](const std::string& flags) {
+    return vwtest::run("timeout", "20 unshare -m --propagation private sh -c \"mount --bind '" + d +
+                                      "' '" + d + "' && mount -o remount,bind,ro '" + d +
+                                      "' && exec '" + VWSERVER_PATH + "' " + flags + "\"");
+  };
+  for (const std::string& path : {db, dir.file("new.db")}) {  // an existing database, a new one
+    const auto r = in_ro("--db '" + path + "' --tcp-port 0 --udp-port 0 --stats-interval 0");
+    EXPECT_EQ(r.status, 1) << r.out << r.err;
+    expect_unwritable_message(r.out + r.err, path, "Read-only file system");
+  }
 }
 
 }  // namespace

@@ -1,5 +1,5 @@
-// The server's authority, against a real World: inputs (finite, unit, speed, walls, reach) and
-// commands (grab in reach and sight, one holder, capped throws and pushes).
+// The server's authority, against a real World: inputs (finite, unit, speed, walls, reach, the
+// walkable volume) and commands (grab in reach and sight, one holder, capped throws and pushes).
 #include <cmath>
 #include <limits>
 
@@ -7,6 +7,7 @@
 
 #include "vw/geometry/primitives.hpp"
 #include "vw/server/authority.hpp"
+#include "vw/world/scenes.hpp"
 #include "vw/world/world.hpp"
 
 namespace {
@@ -204,6 +205,155 @@ TEST(ServerAuthority, AvatarComesAndGoes) {
   ASSERT_TRUE(r.world.set_pose(r.other.left, Pose::translation({0.25f, 1.25f, -0.7f})));
   r.world.commit();
   EXPECT_TRUE(command_grab(r.world, r.other, Part::LeftHand, r.ball).ok);
+}
+
+// ---- The walkable volume: a ceiling and the room's edges ----
+
+scenes::SceneInfo one_spawn(const Vec3& head) {
+  return {"test", {{"a", Pose::translation(head)}}};
+}
+
+// The default world with one avatar at `head` (looking down -z), committed.
+struct DefaultRoom {
+  World world;
+  scenes::SceneInfo scene;
+  AvatarIds me;
+  AuthorityLimits limits;
+  explicit DefaultRoom(const Vec3& head) {
+    scene = *scenes::build_default_world(world);
+    auto meshes = add_avatar_meshes(world);
+    EXPECT_TRUE(meshes);
+    me = *add_avatar(world, *meshes, "me", spawn_poses(Pose::translation(head)), 0xff0000ffu);
+    world.commit();
+    limits.walkable = walkable_volume(world, scene);
+  }
+};
+
+// The avatar's poses with the head at `head` and the hands at their spawn offsets from it.
+AvatarPoses standing_at(const Vec3& head) {
+  return spawn_poses(Pose::translation(head));
+}
+
+TEST(ServerAuthority, WalkableVolumeIsTheStationaryBoundsUnderACeiling) {
+  Room r;  // floor 10 x 10 m (top y = 0, 0.5 m thick), a wall 3 m high across x = 1
+  const auto v = walkable_volume(r.world, one_spawn({0, 1.7f, 0}));
+  ASSERT_TRUE(v);
+  EXPECT_FLOAT_EQ(v->min.x, -5);
+  EXPECT_FLOAT_EQ(v->max.x, 5);
+  EXPECT_FLOAT_EQ(v->min.z, -5);
+  EXPECT_FLOAT_EQ(v->max.z, 5);
+  EXPECT_FLOAT_EQ(v->min.y, -0.5f);
+  EXPECT_FLOAT_EQ(v->max.y, 3.0f - kHeadRadius);  // the wall's top, less a head's radius
+  // A floor alone gives headroom above the highest spawn; a spawn outside grows the box.
+  World flat;
+  auto floor_mesh = flat.add_mesh("floor", *primitives::box({5, 0.25f, 5}));
+  ASSERT_TRUE(flat.add_model({"floor",
+                              *floor_mesh,
+                              ModelKind::Stationary,
+                              Pose::translation({0, -0.25f, 0}),
+                              {},
+                              Vec3(0),
+                              Vec3(0)}));
+  const auto f = walkable_volume(flat, one_spawn({7, 1.7f, 0}));
+  ASSERT_TRUE(f);
+  EXPECT_FLOAT_EQ(f->max.y, 1.7f + kMinHeadroom);
+  EXPECT_GE(f->max.x, 7.0f);
+  EXPECT_TRUE(f->contains({7, 1.7f, 0}));
+  // No stationary model: nothing to bound by.
+  World empty;
+  EXPECT_FALSE(walkable_volume(empty, one_spawn({0, 1.7f, 0})));
+  // The default world: its 12 m room, its 3 m walls.
+  DefaultRoom d({0, scenes::kEyeHeight, 0});
+  ASSERT_TRUE(d.limits.walkable);
+  EXPECT_FLOAT_EQ(d.limits.walkable->max.y, scenes::kWallHeight - kHeadRadius);
+  EXPECT_GT(d.limits.walkable->max.x, scenes::kRoomHalf);
+  EXPECT_LT(d.limits.walkable->max.x, scenes::kRoomHalf + 1.0f);
+}
+
+TEST(ServerAuthority, NoFlyingThroughTheCeiling) {
+  DefaultRoom d({0, 2.0f, 0});
+  const AvatarPoses start = standing_at({0, 2.0f, 0});
+  // Straight up at 4 m/s: 2 m in 0.5 s, to y = 4 m, a metre over the walls.
+  const AvatarPoses up = standing_at({0, 4.0f, 0});
+  const InputVerdict v = check_input(d.world, d.me, start, up, 0.5f, d.limits);
+  EXPECT_FALSE(v.part_ok[0]);
+  EXPECT_NE(v.reason.find("head: above the ceiling"), std::string::npos) << v.reason;
+  EXPECT_EQ(v.accepted.head.p, start.head.p);
+  // Without the volume the same flight was obeyed (what this test guards against).
+  EXPECT_TRUE(check_input(d.world, d.me, start, up, 0.5f).part_ok[0]);
+  // A hand raised above the ceiling is refused; the head stays obeyed.
+  AvatarPoses reach = start;
+  reach.right.p = start.head.p + Vec3(0.1f, 1.0f, 0);  // y 3.0: over the 2.88 m ceiling
+  const InputVerdict h = check_input(d.world, d.me, start, reach, 0.2f, d.limits);
+  EXPECT_TRUE(h.part_ok[0]);
+  EXPECT_FALSE(h.part_ok[2]);
+  EXPECT_NE(h.reason.find("right hand: above the ceiling"), std::string::npos) << h.reason;
+}
+
+TEST(ServerAuthority, NoFlyingOverTheWall) {
+  // Under the ceiling near the east wall, rising over it in one move and in small ones.
+  const float x0 = scenes::kRoomHalf - 0.4f;
+  DefaultRoom d({x0, 2.85f, 0});
+  const AvatarPoses start = standing_at({x0, 2.85f, 0});
+  const AvatarPoses over = standing_at({scenes::kRoomHalf + 1.0f, 3.5f, 0});
+  const InputVerdict v = check_input(d.world, d.me, start, over, 0.5f, d.limits);
+  EXPECT_FALSE(v.part_ok[0]) << "flew over the wall";
+  EXPECT_TRUE(check_input(d.world, d.me, start, over, 0.5f).part_ok[0])
+      << "the wall alone stopped it: the test no longer covers the ceiling";
+  // Creeping towards the wall and up from 2 m, 2 cm and 5 cm a tick: the head is held under the
+  // ceiling and inside the wall, never above or beyond them.
+  AvatarPoses at = standing_at({x0, 2.0f, 0});
+  for (int i = 0; i < 120; ++i) {
+    AvatarPoses next = at;
+    for (Part p : {Part::Head, Part::LeftHand, Part::RightHand}) next[p].p += Vec3(0.02f, 0.05f, 0);
+    at = check_input(d.world, d.me, at, next, 1.0f / 60, d.limits).accepted;
+  }
+  EXPECT_LE(at.head.p.y, d.limits.walkable->max.y);
+  EXPECT_LT(at.head.p.x, scenes::kRoomHalf) << "the head left the room";
+}
+
+TEST(ServerAuthority, NoLeavingTheBoundsAtSpeed) {
+  // The test room has no wall on the west: only the volume's edge (the floor's, x = -5) stops it.
+  Room r;
+  AuthorityLimits limits;
+  limits.walkable = walkable_volume(r.world, one_spawn({0, 1.7f, 0}));
+  const AvatarPoses edge = r.moved({-4.7f, 0, 0});
+  // 4.5 m in 0.5 s (9 m/s, under the head's 10 m/s): off the floor's edge.
+  const InputVerdict v = check_input(r.world, r.me, edge, r.moved({-9.2f, 0, 0}), 0.5f, limits);
+  EXPECT_FALSE(v.part_ok[0]);
+  EXPECT_NE(v.reason.find("head: outside the walkable volume"), std::string::npos) << v.reason;
+  EXPECT_EQ(v.accepted.head.p, edge.head.p);
+  // Out along z (4 m/s) too; up to the edge is fine.
+  const AvatarPoses south = r.moved({0, 0, 4.0f});
+  EXPECT_FALSE(check_input(r.world, r.me, south, r.moved({0, 0, 6.0f}), 0.5f, limits).part_ok[0]);
+  EXPECT_TRUE(check_input(r.world, r.me, edge, r.moved({-4.9f, 0, 0}), 0.1f, limits).part_ok[0]);
+}
+
+TEST(ServerAuthority, NormalWalkingIsNeverCorrected) {
+  // 20 s at 60 Hz in the default world: a 4 m circle at 1.4 m/s with a bobbing head and
+  // swinging hands, a crouch to the floor and a stretch to the ceiling.
+  DefaultRoom d({4.0f, scenes::kEyeHeight, 0});
+  AvatarPoses at = standing_at({4.0f, scenes::kEyeHeight, 0});
+  int refused = 0;
+  std::string first;
+  for (int i = 1; i <= 1200; ++i) {
+    const float t = static_cast<float>(i) / 60;
+    const float a = 1.4f / 4.0f * t;
+    float y = scenes::kEyeHeight + 0.04f * std::sin(2 * 3.14159f * 2 * t);
+    if (t > 8 && t < 10) y -= 1.0f * std::sin(3.14159f * (t - 8) / 2);  // crouch to 0.7 m
+    AvatarPoses next = standing_at({4.0f * std::cos(a), y, 4.0f * std::sin(a)});
+    const float swing = 0.3f * std::sin(2 * 3.14159f * t);
+    next.left.p.z += swing;
+    next.right.p.z -= swing;
+    if (t > 14 && t < 16) {  // the right hand up, to 1.1 m above the head, and back
+      const float w = std::sin(3.14159f * (t - 14) / 2);
+      next.right.p += w * (next.head.p + Vec3(0.2f, 1.1f, 0) - next.right.p);
+    }
+    const InputVerdict v = check_input(d.world, d.me, at, next, 1.0f / 60, d.limits);
+    if (!v.ok() && refused++ == 0) first = "t " + std::to_string(t) + ": " + v.reason;
+    at = v.accepted;
+  }
+  EXPECT_EQ(refused, 0) << first;
 }
 
 }  // namespace

@@ -3,9 +3,12 @@
 // timeouts, shutdown.
 #include <map>
 #include <random>
+#include <sstream>
 #include <vector>
 
 #include <gtest/gtest.h>
+#include <spdlog/sinks/ostream_sink.h>
+#include <spdlog/spdlog.h>
 
 #include "test_server_world.hpp"
 
@@ -14,6 +17,7 @@
 #include "vw/protocol/frames.hpp"
 #include "vw/protocol/snapshot.hpp"
 #include "vw/server/core.hpp"
+#include "vw/server/metrics.hpp"
 #include "vw/server/server.hpp"
 
 namespace {
@@ -364,6 +368,90 @@ TEST(ServerCore, AMoveThroughAWallIsCorrected) {
   f.tick();
   EXPECT_EQ(f.transport.of(1, M::Correction).size(), 2u);
   EXPECT_FALSE(f.transport.was_closed(1));
+}
+
+TEST(ServerCore, AFlightThroughTheCeilingIsCorrected) {
+  Fixture f;  // the wall is 3 m high: the world's ceiling is 3 m less a head's radius
+  const proto::Welcome* w = f.join(1);
+  ASSERT_NE(w, nullptr);
+  for (int i = 0; i < 30; ++i) f.tick();  // 0.5 s: time enough for 1.5 m
+  const AvatarPoses spawn = spawn_poses(net::from_proto(*w->spawn()));
+  net::InputInfo in;
+  in.sequence = 1;
+  in.head = spawn.head;
+  in.left_hand = spawn.left;
+  in.right_hand = spawn.right;
+  in.head.p.y += 1.5f;  // to 3.2 m, over the wall
+  f.frame(1, net::build_input(in));
+  f.tick();
+  auto corrections = f.transport.of(1, M::Correction);
+  ASSERT_EQ(corrections.size(), 1u);
+  const auto* c = corrections[0].env()->message_as_Correction();
+  EXPECT_NE(c->reason()->str().find("head: above the ceiling"), std::string::npos)
+      << c->reason()->str();
+  EXPECT_NEAR(c->head()->p().y(), spawn.head.p.y, 1e-5f);
+  EXPECT_NEAR(f.world.info(ModelId::unpack(w->avatar_head()))->pose.p.y, spawn.head.p.y, 1e-5f);
+}
+
+TEST(ServerCore, AnInputFloodGetsOneRateLimitedErrorASecond) {
+  Fixture f;
+  const proto::Welcome* w = f.join(1);
+  ASSERT_NE(w, nullptr);
+  const AvatarPoses spawn = spawn_poses(net::from_proto(*w->spawn()));
+  // 3 s of 1000 Inputs a second (the limit is 120), a tick every 16 ms.
+  std::size_t bytes_in = 0;
+  const double t0 = f.now;
+  for (std::uint32_t ms = 1; ms <= 3000; ++ms) {
+    f.now = t0 + ms / 1000.0;
+    net::InputInfo in;
+    in.sequence = ms;
+    in.head = spawn.head;
+    in.left_hand = spawn.left;
+    in.right_hand = spawn.right;
+    auto bytes = net::build_input(in);
+    bytes_in += bytes.size();
+    f.frame(1, std::move(bytes));
+    if (ms % 16 == 0) f.core->tick(f.now);
+  }
+  std::size_t errors = 0, bytes_out = 0;
+  for (const Sent& e : f.transport.of(1, M::Error)) {
+    const auto* err = e.env()->message_as_Error();
+    EXPECT_EQ(err->code(), proto::ErrorCode::RateLimited);
+    EXPECT_FALSE(err->fatal());
+    ++errors;
+    bytes_out += e.bytes.size();
+  }
+  EXPECT_EQ(errors, 3u);  // once in each second of the flood
+  EXPECT_EQ(f.core->counters().input_flood_errors, 3u);
+  EXPECT_GT(f.core->counters().inputs_rate_limited, 2000u);
+  EXPECT_LT(bytes_out, bytes_in / 100);
+  EXPECT_FALSE(f.transport.was_closed(1));
+  ServerStats stats;
+  stats.core = f.core->counters();
+  EXPECT_NE(render_metrics(stats).find("\nvw_input_flood_errors_total 3\n"), std::string::npos);
+}
+
+TEST(ServerCore, PeerNamesAndReasonsAreEscapedInTheLog) {
+  std::ostringstream log;
+  auto sink = std::make_shared<spdlog::sinks::ostream_sink_mt>(log);
+  auto saved = spdlog::default_logger();
+  spdlog::set_default_logger(std::make_shared<spdlog::logger>("capture", sink));
+  spdlog::set_level(spdlog::level::info);
+  {
+    Fixture f;
+    ASSERT_NE(f.join(1, "eve\n[info] client 1 'admin' joined \"x\""), nullptr);
+    f.frame(1, net::build_bye("gone\r\n[warn] forged"));
+  }
+  spdlog::set_default_logger(saved);
+  const std::string text = log.str();
+  EXPECT_NE(text.find("'eve\\n[info] client 1 'admin' joined \\\"x\\\"' joined"), std::string::npos)
+      << text;
+  EXPECT_NE(text.find("left: Bye: gone\\r\\n[warn] forged"), std::string::npos) << text;
+  std::istringstream lines(text);
+  for (std::string line; std::getline(lines, line);) {
+    EXPECT_FALSE(line.starts_with("[info] client 1 'admin'")) << "a forged line: " << line;
+    EXPECT_FALSE(line.starts_with("[warn] forged")) << "a forged line: " << line;
+  }
 }
 
 TEST(ServerCore, CommandsAreJudgedAndFloodsDropped) {

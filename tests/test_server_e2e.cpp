@@ -322,7 +322,8 @@ using Child = vwtest::ServerProcess;
 
 TEST(ServerE2E, SigtermSaysByeAndExitsZero) {
   Child child;
-  ASSERT_TRUE(child.start({"--tcp-port", "0", "--udp-port", "0", "--stats-interval", "0"}));
+  ASSERT_TRUE(
+      child.start({"--tcp-port", "0", "--udp-port", "0", "--stats-interval", "0", "--no-db"}));
   auto m = child.wait_line(std::regex(R"(TCP 127\.0\.0\.1:(\d+))"), 20s);
   ASSERT_TRUE(m) << child.text;
   const auto port = static_cast<std::uint16_t>(std::stoi((*m)[1].str()));
@@ -345,7 +346,7 @@ TEST(ServerE2E, SigtermSaysByeAndExitsZero) {
 TEST(ServerE2E, StartsOnAWorldFileAndStopsOnSigint) {
   Child child;
   ASSERT_TRUE(child.start({"--world", std::string(VW_TEST_DATA) + "/worlds/room.json", "--tcp-port",
-                           "0", "--tcp-only", "--tick-rate", "90"}));
+                           "0", "--tcp-only", "--tick-rate", "90", "--no-db"}));
   auto m = child.wait_line(std::regex(R"(TCP 127\.0\.0\.1:(\d+), TCP only)"), 20s);
   ASSERT_TRUE(m) << child.text;
   TestClient c(static_cast<std::uint16_t>(std::stoi((*m)[1].str())));
@@ -378,8 +379,8 @@ TEST(ServerE2E, BadFlagsNameTheFlag) {
 TEST(ServerE2E, APortInUseIsAClearError) {
   auto server = start_server();
   ASSERT_TRUE(server);
-  const RunResult r =
-      run(VWSERVER_PATH, "--tcp-port " + std::to_string(server->tcp_port()) + " --udp-port 0");
+  const RunResult r = run(
+      VWSERVER_PATH, "--tcp-port " + std::to_string(server->tcp_port()) + " --udp-port 0 --no-db");
   EXPECT_EQ(r.status, 1);
   EXPECT_NE((r.out + r.err).find(std::to_string(server->tcp_port())), std::string::npos)
       << r.out << r.err;

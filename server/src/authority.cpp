@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <vector>
 
 #include "vw/geometry/primitives.hpp"
@@ -70,6 +71,30 @@ AvatarPoses spawn_poses(const Pose& head) {
   const Vec3 right{kSpawnHandOffset[0], kSpawnHandOffset[1], kSpawnHandOffset[2]};
   const Vec3 left{-right.x, right.y, right.z};
   return {head, Pose{head.q, head.apply(left)}, Pose{head.q, head.apply(right)}};
+}
+
+std::optional<WalkableVolume> walkable_volume(const World& world, const scenes::SceneInfo& scene) {
+  std::optional<WalkableVolume> box;
+  auto grow = [&box](const Vec3& p) {
+    if (!box) box = WalkableVolume{p, p};
+    box->min = glm::min(box->min, p);
+    box->max = glm::max(box->max, p);
+  };
+  for (ModelId id : world.models()) {
+    const auto info = world.info(id);
+    if (!info || info->kind != ModelKind::Stationary) continue;
+    if (const Mesh* mesh = world.mesh(info->mesh)) {
+      for (const Vec3& v : mesh->vertices) grow(info->pose.apply(v));
+    }
+  }
+  if (!box) return std::nullopt;
+  box->max.y -= kHeadRadius;
+  for (const scenes::SpawnPoint& s : scene.spawns) {
+    const AvatarPoses a = spawn_poses(s.pose);
+    for (const Pose* p : {&a.head, &a.left, &a.right}) grow(p->p);
+    box->max.y = std::max(box->max.y, s.pose.p.y + kMinHeadroom);
+  }
+  return box;
 }
 
 Result<AvatarMeshes> add_avatar_meshes(World& world) {
@@ -162,6 +187,15 @@ InputVerdict check_input(const World& world, const AvatarIds& avatar, const Avat
     const float extent = std::max({std::fabs(next.p.x), std::fabs(next.p.y), std::fabs(next.p.z)});
     if (extent > limits.world_extent) {
       refuse(p, "position is outside the world");
+      continue;
+    }
+    if (limits.walkable && !limits.walkable->contains(next.p)) {
+      char why[80] = "outside the walkable volume";
+      if (next.p.y > limits.walkable->max.y) {
+        std::snprintf(why, sizeof why, "above the ceiling of the walkable volume (y %.2f m)",
+                      double(limits.walkable->max.y));
+      }
+      refuse(p, why);
       continue;
     }
     const float speed_limit = p == Part::Head ? limits.max_head_speed : limits.max_hand_speed;

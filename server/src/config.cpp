@@ -1,5 +1,7 @@
 #include "vw/server/config.hpp"
 
+#include <filesystem>
+
 #include <CLI/CLI.hpp>
 
 namespace vw::server {
@@ -58,20 +60,27 @@ std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const c
   // Metrics and health (docs/OPERATIONS.md).
   std::uint16_t http_port = 0;
   app.add_option("--http-port", http_port,
-                 "HTTP port for GET /metrics (Prometheus) and GET /healthz, on the same "
-                 "address as the game ports (0: off)")
+                 "HTTP port for GET /metrics (Prometheus) and GET /healthz (0: off)")
+      ->capture_default_str();
+  app.add_option("--http-bind", c.http_bind,
+                 "Address of the HTTP listener (0.0.0.0 for every interface; --bind-all does "
+                 "not move it)")
       ->capture_default_str();
   // Persistence.
+  bool no_db = false;
   auto* db = app.add_option("--db", c.db_path,
                             "SQLite database (WAL) for the world's dynamic state: restored on "
                             "start, checkpointed while running and on SIGTERM/SIGINT; default: "
-                            "no persistence");
-  app.add_option("--checkpoint-interval", c.checkpoint_interval,
-                 "Seconds between checkpoints to --db (> 0)")
-      ->check(CLI::PositiveNumber)
-      ->capture_default_str();
-  app.add_flag("--fresh", c.fresh, "Start from the world file, ignoring and overwriting --db")
-      ->needs(db);
+                            "beside --world FILE as FILE.state.db, or vworld-SCENE.state.db in "
+                            "the working directory");
+  auto* no_db_flag = app.add_flag("--no-db", no_db, "No persistence: the world starts afresh");
+  auto* interval = app.add_option("--checkpoint-interval", c.checkpoint_interval,
+                                  "Seconds between checkpoints to the database (> 0)")
+                       ->check(CLI::PositiveNumber)
+                       ->capture_default_str();
+  auto* fresh = app.add_flag("--fresh", c.fresh,
+                             "Start from the world, ignoring and overwriting the database");
+  no_db_flag->excludes(db)->excludes(fresh)->excludes(interval);
   try {
     app.parse(argc, argv);
   } catch (const CLI::CallForHelp&) {
@@ -81,12 +90,20 @@ std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const c
                            std::string("vwserver: ") + e.what() + "\nRun with --help for usage."};
   }
   if (http_port != 0) c.http_port = http_port;
+  if (!no_db && c.db_path.empty()) c.db_path = default_db_path(c);
   if (scene->count() > 0 && !c.world_file.empty()) {
     return CommandLineExit{2,
                            "vwserver: --world and --scene: give one of them (a world file or a "
                            "built-in scene)\nRun with --help for usage."};
   }
   return c;
+}
+
+std::string default_db_path(const ServerConfig& config) {
+  if (config.world_file.empty()) return "vworld-" + config.scene + ".state.db";
+  std::filesystem::path p(config.world_file);
+  p.replace_extension(".state.db");
+  return p.string();
 }
 
 }  // namespace vw::server

@@ -12,6 +12,7 @@
 #include <spdlog/spdlog.h>
 
 #include "vw/protocol/pose_codec.hpp"
+#include "vw/server/log_escape.hpp"
 
 namespace vw::server {
 
@@ -126,6 +127,7 @@ struct ServerCore::Session {
   std::vector<PendingCommand> commands;
 
   net::RateLimiter inputs{net::kMaxInputHz, net::kMaxInputHz / 4.0};
+  double input_flood_told = -1.0;  // when the last Error{RateLimited} for inputs went (1/s)
   net::RateLimiter command_limit{net::kMaxCommandHz, net::kMaxCommandHz};
   net::RateLimiter pings{net::kMaxPingHz, net::kMaxPingHz};
   net::RateLimiter datagrams{kDatagramHz, kDatagramBurst};
@@ -165,6 +167,9 @@ Result<std::unique_ptr<ServerCore>> ServerCore::create(World& world, scenes::Sce
   auto meshes = add_avatar_meshes(world);
   if (!meshes) return std::unexpected(meshes.error());
   core->avatar_meshes_ = *meshes;
+  if (!core->opt_.limits.walkable) {
+    core->opt_.limits.walkable = walkable_volume(world, core->scene_);  // the room, a ceiling
+  }
   if (auto r = core->index_world(); !r) return std::unexpected(r.error());
   return core;
 }
@@ -418,8 +423,9 @@ void ServerCore::on_hello(Session& s, const proto::Hello& m, double now) {
   s.needs_catalogue = true;  // after this tick's joins and leaves, in tick()
   by_client_id_[s.client_id] = s.conn;
   ++counters_.joined;
-  spdlog::info("client {} '{}' joined (conn {}, {}, avatar head {})", s.client_id, s.name, s.conn,
-               s.tcp_only ? "TCP only" : "UDP snapshots", s.avatar.head.pack());
+  spdlog::info("client {} '{}' joined (conn {}, {}, avatar head {})", s.client_id,
+               log_escape(s.name), s.conn, s.tcp_only ? "TCP only" : "UDP snapshots",
+               s.avatar.head.pack());
 }
 
 void ServerCore::on_input(Session& s, const proto::Input& m) {
@@ -429,6 +435,11 @@ void ServerCore::on_input(Session& s, const proto::Input& m) {
   }
   if (!s.inputs.allow(micros(now_))) {
     ++counters_.inputs_rate_limited;  // over kMaxInputHz: the newest of the rest will do
+    if (s.input_flood_told < 0 || now_ - s.input_flood_told >= 1.0) {  // one small frame a second
+      s.input_flood_told = now_;
+      ++counters_.input_flood_errors;
+      send(s, net::build_error(proto::ErrorCode::RateLimited, "Input over 120 Hz: dropped", false));
+    }
     return;
   }
   if (m.ack_tick() != 0) on_ack(s, m.ack_tick());
@@ -555,8 +566,8 @@ void ServerCore::send_udp(Session& s, std::span<const std::uint8_t> envelope) {
 
 void ServerCore::drop(Session& s, proto::ErrorCode code, std::string reason) {
   if (s.state == Session::State::Closed) return;
-  spdlog::warn("conn {} (client {} '{}') dropped: {} ({})", s.conn, s.client_id, s.name, reason,
-               proto::EnumNameErrorCode(code));
+  spdlog::warn("conn {} (client {} '{}') dropped: {} ({})", s.conn, s.client_id, log_escape(s.name),
+               log_escape(reason, kMaxLoggedReason), proto::EnumNameErrorCode(code));
   send(s, net::build_error(code, clip(reason), true));
   ++counters_.dropped;
   if (static_cast<std::size_t>(code) < counters_.dropped_by_code.size()) {
@@ -578,7 +589,8 @@ void ServerCore::close(Session& s, std::string_view why, bool by_peer) {
     by_client_id_.erase(s.client_id);
     if (by_peer) {
       ++counters_.left;
-      spdlog::info("client {} '{}' left: {}", s.client_id, s.name, why);
+      spdlog::info("client {} '{}' left: {}", s.client_id, log_escape(s.name),
+                   log_escape(why, kMaxLoggedReason));
     }
   }
   transport_.close(s.conn);

@@ -169,6 +169,9 @@ std::string render_metrics(const ServerStats& s) {
   w.sample("vw_inputs_rejected_total", c.inputs_stale, "reason", "stale");
   w.sample("vw_inputs_rejected_total", c.inputs_rate_limited, "reason", "rate_limited");
   w.sample("vw_inputs_rejected_total", c.corrections, "reason", "corrected");
+  w.counter("vw_input_flood_errors_total",
+            "Non-fatal Error{RateLimited} sent for Inputs over 120 Hz (1/s per client at most)",
+            c.input_flood_errors);
   w.counter("vw_commands_total", "Commands received", c.commands);
   w.counter("vw_commands_rejected_total", "Commands rejected", c.commands_rejected);
   w.counter("vw_unknown_messages_total", "Messages of unknown (newer) types, ignored",
@@ -203,7 +206,9 @@ std::string render_metrics(const ServerStats& s) {
             s.slow_clients);
   w.counter("vw_http_requests_total", "HTTP responses written (this endpoint included)",
             s.http_requests);
-  w.counter("vw_http_refused_total", "HTTP connections closed at accept (too many at once)",
+  w.counter("vw_http_refused_total",
+            "HTTP connections over 256 at once: the oldest still without a request closed, or "
+            "the newcomer when none is",
             s.http_refused);
   return w.take();
 }

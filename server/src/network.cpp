@@ -10,6 +10,7 @@
 #include <chrono>
 #include <csignal>
 #include <deque>
+#include <list>
 #include <map>
 #include <mutex>
 #include <thread>
@@ -144,17 +145,21 @@ class AsioNetwork final : public Network, public Transport {
       udp_port_ = udp_->local_endpoint().port();
     }
     if (config_.http_port) {
-      const tcp::endpoint hep(address, *config_.http_port);
+      const auto http_address = asio::ip::make_address(config_.http_bind, ec);
+      if (ec) return fail("--http-bind: bad address '" + config_.http_bind + "': " + ec.message());
+      const tcp::endpoint hep(http_address, *config_.http_port);
+      const std::string http_where =
+          "HTTP " + http_address.to_string() + ":" + std::to_string(*config_.http_port);
       if (http_acceptor_.open(hep.protocol(), ec); ec) {
-        return fail("cannot open " + where("HTTP", *config_.http_port) + ": " + ec.message());
+        return fail("cannot open " + http_where + ": " + ec.message());
       }
       http_acceptor_.set_option(tcp::acceptor::reuse_address(true), ec);
       if (http_acceptor_.bind(hep, ec); ec) {
-        return fail("cannot listen on " + where("HTTP", *config_.http_port) + ": " + ec.message() +
-                    " (choose another --http-port)");
+        return fail("cannot listen on " + http_where + ": " + ec.message() +
+                    " (choose another --http-port or --http-bind)");
       }
       if (http_acceptor_.listen(asio::socket_base::max_listen_connections, ec); ec) {
-        return fail("cannot listen on " + where("HTTP", *config_.http_port) + ": " + ec.message());
+        return fail("cannot listen on " + http_where + ": " + ec.message());
       }
       http_port_ = http_acceptor_.local_endpoint().port();
     }
@@ -484,15 +489,26 @@ class AsioNetwork final : public Network, public Transport {
   }
 
   // ---- HTTP: GET /metrics and /healthz (http.hpp) ----
-  // Each request is bounded (kMaxHeaderBytes, kTimeoutSeconds from accept to the last byte
-  // written, kMaxConnections at once) and touches no game connection: its own acceptor, its own
-  // counters; a rendering is a copy of the last published stats, never a wait on the tick.
+  // Each request is bounded (kMaxHeaderBytes; kHeaderTimeoutSeconds from accept to the blank
+  // line, kTimeoutSeconds to the last byte written; kMaxConnections at once) and touches no game
+  // connection: its own acceptor, its own counters; a rendering is a copy of the last published
+  // stats, never a wait on the tick. When full, the connection that has waited longest for its
+  // request head is closed for the newcomer, so slow or idle connections cannot keep a health
+  // probe (which sends its request at once) out.
   struct HttpConnection {
     explicit HttpConnection(tcp::socket s)
         : socket(std::move(s)), deadline(socket.get_executor()) {}
     tcp::socket socket;
     asio::steady_timer deadline;
+    std::list<std::shared_ptr<HttpConnection>>::iterator waiting;  // valid while in_waiting
+    bool in_waiting = false;  // in http_waiting_: no request head yet
+    bool counted = true;      // in http_active_ (an evicted one leaves it at once)
   };
+  void http_stop_waiting(HttpConnection& c) {
+    if (!c.in_waiting) return;
+    http_waiting_.erase(c.waiting);
+    c.in_waiting = false;
+  }
 
   asio::awaitable<void> http_accept_loop() {
     asio::steady_timer backoff(io_);
@@ -508,12 +524,21 @@ class AsioNetwork final : public Network, public Transport {
       asio::error_code ignored;
       if (http_active_ >= http::kMaxConnections) {
         ++counters_.http_refused;
-        socket.close(ignored);
-        continue;
+        if (http_waiting_.empty()) {  // every one is being answered: they end within the deadline
+          socket.close(ignored);
+          continue;
+        }
+        const auto oldest = http_waiting_.front();
+        http_stop_waiting(*oldest);
+        oldest->counted = false;
+        --http_active_;
+        oldest->socket.close(ignored);
       }
       ++http_active_;
-      asio::co_spawn(io_, http_session(std::make_shared<HttpConnection>(std::move(socket))),
-                     asio::detached);
+      auto c = std::make_shared<HttpConnection>(std::move(socket));
+      c->waiting = http_waiting_.insert(http_waiting_.end(), c);
+      c->in_waiting = true;
+      asio::co_spawn(io_, http_session(std::move(c)), asio::detached);
     }
   }
 
@@ -527,8 +552,12 @@ class AsioNetwork final : public Network, public Transport {
         c->socket.close(ignored);
       });
     };
-    arm(Clock::now() + std::chrono::duration_cast<Clock::duration>(
-                           std::chrono::duration<double>(http::kTimeoutSeconds)));
+    const auto accepted = Clock::now();
+    auto after = [accepted](double seconds) {
+      return accepted +
+             std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(seconds));
+    };
+    arm(after(http::kHeaderTimeoutSeconds));
     std::string received;
     std::array<char, 2048> buf;
     http::ParseResult parsed;
@@ -545,7 +574,9 @@ class AsioNetwork final : public Network, public Transport {
         parsed.status = http::Parse::TooLarge;
       }
     }
+    http_stop_waiting(*c);
     if (open && !stopping_) {
+      arm(after(http::kTimeoutSeconds));
       const std::string reply = http::respond(parsed, http_handlers_);
       auto [ec, written] = co_await asio::async_write(c->socket, asio::buffer(reply), use_nothrow);
       if (!ec) {
@@ -564,7 +595,7 @@ class AsioNetwork final : public Network, public Transport {
     c->deadline.cancel();
     asio::error_code ignored;
     c->socket.close(ignored);
-    --http_active_;
+    if (c->counted) --http_active_;
   }
 
   void wait_signal() {
@@ -609,7 +640,8 @@ class AsioNetwork final : public Network, public Transport {
   tcp::acceptor http_acceptor_;  // closed when there is no --http-port
   std::uint16_t http_port_ = 0;
   http::Handlers http_handlers_;
-  std::size_t http_active_ = 0;  // io thread only
+  std::size_t http_active_ = 0;                              // io thread only
+  std::list<std::shared_ptr<HttpConnection>> http_waiting_;  // no request head yet, oldest first
 
   // io thread only
   std::map<ConnId, ConnectionPtr> connections_;

@@ -1,12 +1,15 @@
 #include "vw/server/persistence.hpp"
 
 #include <sqlite3.h>
+#include <unistd.h>
 
 #include <algorithm>
+#include <cerrno>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <cstring>
 #include <filesystem>
 #include <type_traits>
 #include <utility>
@@ -88,9 +91,44 @@ std::optional<std::string> query_text(sqlite3* db, const char* sql, int& rc) {
   return std::string(t ? reinterpret_cast<const char*>(t) : "");
 }
 
+// Why the OS will not let SQLite write the database (the file, or its directory, where the WAL
+// and shared-memory files go), or empty. access() answers for this process: root passes
+// permission bits but not a read-only mount (EROFS) or a path through a regular file (ENOTDIR:
+// hence "dir/.", which also names a regular file as what it is).
+std::string unwritable(const std::string& path) {
+  const std::filesystem::path dir = std::filesystem::path(path).parent_path();
+  const std::string d = dir.empty() ? "." : dir.string();
+  auto fix = [](const std::string& what, int error) {
+    return what + ": " + std::strerror(error) +
+           "; --fresh cannot help: use a writable directory (mount it read-write or fix its "
+           "permissions), pick another --db PATH, or run with --no-db";
+  };
+  if (::access((d + "/.").c_str(), W_OK | X_OK) != 0) {
+    const int error = errno;
+    return fix("its directory '" + d + "' is not writable", error);
+  }
+  std::error_code ec;
+  if (std::filesystem::exists(path, ec) && ::access(path.c_str(), R_OK | W_OK) != 0) {
+    const int error = errno;
+    return fix("the file is not writable", error);
+  }
+  return {};
+}
+
+// An error about what the file holds: --fresh (start over) or another --db fixes it, unless the
+// file cannot be written at all, which only a writable place does.
 std::string suggest_fresh(const std::string& path, const std::string& what) {
+  if (const std::string why = unwritable(path); !why.empty()) {
+    return db_name(path) + ": " + what + "; " + why;
+  }
   return db_name(path) + ": " + what +
          " (start with --fresh to overwrite it, or pick another --db)";
+}
+
+// An error opening or writing the file: the OS's reason and the fix when there is one.
+std::string cannot_write(const std::string& path, const std::string& what) {
+  const std::string why = unwritable(path);
+  return db_name(path) + ": " + what + (why.empty() ? "" : "; " + why);
 }
 
 bool finite3(const Vec3& v) {
@@ -139,7 +177,7 @@ Result<std::optional<StoredState>> read_state(const std::string& path) {
   Db db;
   // Read-write (never create): opening a WAL database may need to recover its WAL.
   if (sqlite3_open_v2(path.c_str(), &db.db, SQLITE_OPEN_READWRITE, nullptr) != SQLITE_OK) {
-    return fail(db_name(path) + ": cannot open: " + db_error(db.db));
+    return fail(cannot_write(path, "cannot open: " + db_error(db.db)));
   }
   sqlite3_busy_timeout(db.db, 2000);
   int rc = SQLITE_OK;
@@ -298,27 +336,27 @@ Result<std::unique_ptr<Checkpointer>> Checkpointer::open(const std::string& path
   auto try_open = [&](Db& db) -> Result<void> {
     if (sqlite3_open_v2(path.c_str(), &db.db, SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE,
                         nullptr) != SQLITE_OK) {
-      return fail(db_name(path) + ": cannot open for writing: " + db_error(db.db));
+      return fail(cannot_write(path, "cannot open for writing: " + db_error(db.db)));
     }
     sqlite3_busy_timeout(db.db, 2000);
     sqlite3_extended_result_codes(db.db, 1);
     if (sqlite3_db_readonly(db.db, "main") == 1) {
-      return fail(db_name(path) + ": cannot open for writing: the file is read-only");
+      return fail(cannot_write(path, "cannot open for writing: the file is read-only"));
     }
     int rc = SQLITE_OK;
     const auto mode = query_text(db.db, "PRAGMA journal_mode=WAL", rc);
     if (rc != SQLITE_OK) {
       return fail(rc == SQLITE_NOTADB ? suggest_fresh(path, "the file is not a database")
-                                      : db_name(path) + ": cannot use: " + db_error(db.db));
+                                      : cannot_write(path, "cannot use: " + db_error(db.db)));
     }
     if (!mode || *mode != "wal") {
-      return fail(db_name(path) + ": cannot switch to WAL mode (journal mode " +
-                  mode.value_or("?") + ")");
+      return fail(cannot_write(
+          path, "cannot switch to WAL mode (journal mode " + mode.value_or("?") + ")"));
     }
     // See kSchema's comment for why NORMAL is enough in WAL mode.
     if (exec(db.db, "PRAGMA synchronous=NORMAL") != SQLITE_OK ||
         exec(db.db, "BEGIN IMMEDIATE") != SQLITE_OK) {
-      return fail(db_name(path) + ": " + db_error(db.db));
+      return fail(cannot_write(path, db_error(db.db)));
     }
     std::string err;
     if (exec(db.db, kSchema) != SQLITE_OK) err = db_error(db.db);
@@ -345,7 +383,7 @@ Result<std::unique_ptr<Checkpointer>> Checkpointer::open(const std::string& path
     }
     if (!err.empty()) {
       exec(db.db, "ROLLBACK");
-      return fail(db_name(path) + ": cannot create the schema: " + err);
+      return fail(cannot_write(path, "cannot create the schema: " + err));
     }
     return {};
   };
@@ -480,7 +518,7 @@ Result<void> Checkpointer::write(const WorldState& state) {
   auto failed = [&](const char* what) -> Result<void> {
     const std::string err = db_error(db_);
     if (!sqlite3_get_autocommit(db_)) step(s.rollback);
-    return fail(db_name(path_) + ": " + what + ": " + err);
+    return fail(cannot_write(path_, std::string(what) + ": " + err));
   };
   if (!step(s.begin)) return failed("begin");
   if (!step(s.clear)) return failed("delete");

@@ -176,7 +176,7 @@ void Server::Impl::run() {
                    : ", UDP " + config.bind_address() + ":" + std::to_string(net->udp_port()));
   if (net->http_port() != 0) {
     spdlog::info("vwserver: metrics and health on HTTP {}:{} (GET /metrics, GET /healthz)",
-                 config.bind_address(), net->http_port());
+                 config.http_bind, net->http_port());
   }
   const auto period = std::chrono::duration_cast<Clock::duration>(
       std::chrono::duration<double>(1.0 / config.tick_rate));

@@ -6,15 +6,26 @@
 
 #include <array>
 #include <cstdint>
+#include <optional>
 #include <span>
 #include <string>
 
 #include "vw/geometry/pose.hpp"
 #include "vw/geometry/types.hpp"
 #include "vw/ids.hpp"
+#include "vw/world/scenes.hpp"
 #include "vw/world/world.hpp"
 
 namespace vw::server {
+
+// Where heads and hands may be: an axis-aligned box (docs/OPERATIONS.md, "The walkable volume").
+struct WalkableVolume {
+  Vec3 min{0.0f}, max{0.0f};
+  bool contains(const Vec3& p) const {
+    return p.x >= min.x && p.x <= max.x && p.y >= min.y && p.y <= max.y && p.z >= min.z &&
+           p.z <= max.z;
+  }
+};
 
 struct AuthorityLimits {
   float max_head_speed = 10.0f;    // m/s
@@ -27,6 +38,9 @@ struct AuthorityLimits {
   float max_push_impulse = 20.0f;  // N s
   float unit_tolerance = 1e-3f;    // | |q| - 1 | accepted, as the protocol's check_pose
   float world_extent = 10000.0f;   // m: |coordinate| beyond this is refused outright
+  // Heads and hands outside it are refused; nullopt: no bound but world_extent (ServerCore sets
+  // it from its world with walkable_volume()).
+  std::optional<WalkableVolume> walkable;
 };
 
 enum class Part : std::uint8_t { Head = 0, LeftHand = 1, RightHand = 2 };
@@ -55,6 +69,15 @@ inline constexpr float kSpawnHandOffset[3] = {0.25f, -0.45f, -0.3f};  // right; 
 // Where the hands start for a head pose.
 AvatarPoses spawn_poses(const Pose& head);
 
+// Headroom above the highest spawn point's head, for worlds without walls to give a ceiling.
+inline constexpr float kMinHeadroom = 1.1f;  // m
+// The walkable volume of a world: the bounding box of its stationary models (floor, walls), its
+// top lowered by kHeadRadius so no part of a head reaches over the tallest wall; then grown to
+// hold every spawn point's avatar and kMinHeadroom above the highest spawn head. The walls
+// themselves are kept by check_input's ray test; this box is the ceiling and the outer edge.
+// nullopt when the world has no stationary model (nothing to bound it by).
+std::optional<WalkableVolume> walkable_volume(const World& world, const scenes::SceneInfo& scene);
+
 // Registers the avatar meshes once per World; add_avatar uses them.
 struct AvatarMeshes {
   MeshId head, hand;
@@ -73,9 +96,10 @@ struct InputVerdict {
 };
 
 // Checks a proposed head and hands against the last accepted poses, `elapsed` seconds after
-// them: finite, unit quaternion, within the speed limits, not passing through stationary models
-// (ignoring the avatar itself), hands within reach of the (accepted) head. Each part is judged
-// on its own; a refused part keeps its last accepted pose. Needs the World committed.
+// them: finite, unit quaternion, inside limits.walkable, within the speed limits, not passing
+// through stationary models (ignoring the avatar itself), hands within reach of the (accepted)
+// head. Each part is judged on its own; a refused part keeps its last accepted pose. Needs the
+// World committed.
 InputVerdict check_input(const World& world, const AvatarIds& avatar, const AvatarPoses& last,
                          const AvatarPoses& proposed, float elapsed,
                          const AuthorityLimits& limits = {});

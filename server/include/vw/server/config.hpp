@@ -22,13 +22,15 @@ struct ServerConfig {
   double timeout = 10.0;        // s without traffic before a client is dropped
   double hello_timeout = 5.0;   // s from accept to Hello
   int max_catch_up = 4;         // steps run at most per pump when late; the rest are dropped
-  // Persistence (docs/OPERATIONS.md): on when db_path is set (--db PATH).
+  // Persistence (docs/OPERATIONS.md): on when db_path is set. The command line sets it to --db
+  // PATH, or default_db_path() unless --no-db; a ServerConfig built in code starts without one.
   std::string db_path;               // SQLite database (WAL) of the world's dynamic state
   double checkpoint_interval = 1.0;  // s between checkpoints, > 0 (--checkpoint-interval)
   bool fresh = false;                // ignore (and overwrite) what the database holds (--fresh)
   // GET /metrics and /healthz on this port, same address (--http-port; 0 there means off).
   // nullopt: no HTTP listener; 0: an ephemeral port (tests; Server::http_port() tells which).
   std::optional<std::uint16_t> http_port;
+  std::string http_bind = "127.0.0.1";  // the HTTP listener's address (--http-bind)
   // Interest management (docs/PROTOCOL.md, "Interest management").
   bool interest = true;             // false: every movable model to every client
   double bandwidth_kbps = 256;      // per-client snapshot budget
@@ -45,5 +47,10 @@ struct CommandLineExit {
   std::string message;
 };
 std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const char* const* argv);
+
+// Where vwserver keeps its state without --db: beside --world FILE as FILE's stem + ".state.db"
+// (worlds/room.json -> worlds/room.state.db); for a built-in scene, "vworld-<scene>.state.db" in
+// the working directory.
+std::string default_db_path(const ServerConfig& config);
 
 }  // namespace vw::server

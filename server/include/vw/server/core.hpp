@@ -35,6 +35,7 @@ struct CoreCounters {
   std::uint64_t inputs = 0;
   std::uint64_t inputs_stale = 0;         // older sequence than one already seen
   std::uint64_t inputs_rate_limited = 0;  // over kMaxInputHz: dropped
+  std::uint64_t input_flood_errors = 0;  // Error{RateLimited} sent for them, 1/s per client at most
   std::uint64_t corrections = 0;
   std::uint64_t commands = 0;
   std::uint64_t commands_rejected = 0;

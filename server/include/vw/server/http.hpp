@@ -11,8 +11,12 @@
 namespace vw::server::http {
 
 inline constexpr std::size_t kMaxHeaderBytes = 8 * 1024;  // request line and headers
+inline constexpr double kHeaderTimeoutSeconds = 2.0;      // from accept to the request's blank line
 inline constexpr double kTimeoutSeconds = 5.0;            // from accept to the response written
-inline constexpr std::size_t kMaxConnections = 16;        // at once; more are closed at accept
+// At once. A newcomer over it closes the connection that has waited longest for its request head
+// (slowloris and idle floods cannot keep a probe out); only when every one is being answered is
+// the newcomer closed at accept.
+inline constexpr std::size_t kMaxConnections = 256;
 
 enum class Parse {
   Incomplete,  // no blank line yet: read more
