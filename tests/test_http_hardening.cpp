@@ -1,6 +1,7 @@
 // The HTTP listener under attack, over real loopback sockets: 40 slowloris connections that
-// trickle bytes (and come back when closed) and a flood of idle connections, while 20 probes of
-// GET /healthz must each get 200. And --http-bind: the listener's own address.
+// trickle bytes (and come back when closed) and a flood of connections, half idle and half
+// sending a whole request but never reading or closing, while 20 probes of GET /healthz must
+// each get 200. And --http-bind: the listener's own address.
 #include <arpa/inet.h>
 #include <fcntl.h>
 #include <netinet/in.h>
@@ -77,8 +78,9 @@ Probe probe_health(const char* address, std::uint16_t port, std::chrono::millise
 }
 
 // The attacker, on its own thread: `slow` connections each sending a request head one byte per
-// 100 ms (reconnecting whenever the server closes one), and idle connections opened one per
-// millisecond, at most `idle_open` held (the oldest closed beyond that). Bounded by stop().
+// 100 ms (reconnecting whenever the server closes one), and connections opened one per
+// millisecond, every second one sending a whole GET /metrics and never reading the answer or
+// closing, at most `idle_open` held (the oldest closed beyond that). Bounded by stop().
 class Attacker {
  public:
   Attacker(std::uint16_t port, int slow, std::size_t idle_open)
@@ -105,6 +107,7 @@ class Attacker {
     std::size_t sent = 0;
   };
   static constexpr std::string_view kHead = "GET /healthz HTTP/1.1\r\nHost: x\r\nX-Pad: ";
+  static constexpr std::string_view kWhole = "GET /metrics HTTP/1.1\r\nHost: x\r\n\r\n";
 
   void open_slow(Slow& s) {
     if (s.fd >= 0) ::close(s.fd);
@@ -119,8 +122,8 @@ class Attacker {
     while (!stop_ && Clock::now() < give_up) {
       const int fd = connect_to("127.0.0.1", port_);
       if (fd >= 0) {
+        if (idle_opened_++ % 2 == 1) ::send(fd, kWhole.data(), kWhole.size(), MSG_NOSIGNAL);
         idle_.push_back(fd);
-        ++idle_opened_;
       }
       while (idle_.size() > idle_open_) {
         ::close(idle_.front());
@@ -176,8 +179,8 @@ TEST(HttpHardening, HealthAnswersUnderSlowlorisAndAConnectionFlood) {
   ASSERT_TRUE(server);
   const std::uint16_t port = server->http_port();
   ASSERT_TRUE(wait_healthy("127.0.0.1", port));
-  // More idle connections held than the listener takes at once, so it is full throughout.
-  Attacker attack(port, 40, vw::server::http::kMaxConnections + 100);
+  // More connections held than the listener takes at once, so it is full throughout.
+  Attacker attack(port, 40, vw::server::http::kMaxConnections + 300);
   // Past the head deadline, so the slowloris connections have been cut and come back.
   std::this_thread::sleep_for(
       std::chrono::duration<double>(vw::server::http::kHeaderTimeoutSeconds + 0.5));
@@ -194,7 +197,8 @@ TEST(HttpHardening, HealthAnswersUnderSlowlorisAndAConnectionFlood) {
   std::sort(ms.begin(), ms.end());
   std::printf(
       "healthz under attack: %d of 20 answered 200; latency min %.2f ms, median %.2f ms, max "
-      "%.2f ms; attack: %zu idle connections opened, 40 slowloris connections sent %zu bytes and "
+      "%.2f ms; attack: %zu connections opened (half idle, half unclosed requests), 40 slowloris "
+      "connections sent %zu bytes and "
       "were reconnected %zu times\n",
       answered, ms.front(), ms[ms.size() / 2], ms.back(), idle, attack.slow_bytes(), reconnects);
   EXPECT_EQ(answered, 20);

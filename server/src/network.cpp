@@ -492,22 +492,22 @@ class AsioNetwork final : public Network, public Transport {
   // Each request is bounded (kMaxHeaderBytes; kHeaderTimeoutSeconds from accept to the blank
   // line, kTimeoutSeconds to the last byte written; kMaxConnections at once) and touches no game
   // connection: its own acceptor, its own counters; a rendering is a copy of the last published
-  // stats, never a wait on the tick. When full, the connection that has waited longest for its
-  // request head is closed for the newcomer, so slow or idle connections cannot keep a health
-  // probe (which sends its request at once) out.
+  // stats, never a wait on the tick. When full, a newcomer closes an answered connection still
+  // lingering, or else the one that has waited longest for its request head, so slow, idle or
+  // unclosed connections cannot keep a health probe (which sends its request at once) out.
   struct HttpConnection {
     explicit HttpConnection(tcp::socket s)
         : socket(std::move(s)), deadline(socket.get_executor()) {}
     tcp::socket socket;
     asio::steady_timer deadline;
-    std::list<std::shared_ptr<HttpConnection>>::iterator waiting;  // valid while in_waiting
-    bool in_waiting = false;  // in http_waiting_: no request head yet
-    bool counted = true;      // in http_active_ (an evicted one leaves it at once)
+    std::list<std::shared_ptr<HttpConnection>>::iterator evictable;  // valid while in_evictable
+    bool in_evictable = false;  // in http_evictable_: no request head yet, or answered
+    bool counted = true;        // in http_active_ (an evicted one leaves it at once)
   };
-  void http_stop_waiting(HttpConnection& c) {
-    if (!c.in_waiting) return;
-    http_waiting_.erase(c.waiting);
-    c.in_waiting = false;
+  void http_unlist(HttpConnection& c) {
+    if (!c.in_evictable) return;
+    http_evictable_.erase(c.evictable);
+    c.in_evictable = false;
   }
 
   asio::awaitable<void> http_accept_loop() {
@@ -524,20 +524,20 @@ class AsioNetwork final : public Network, public Transport {
       asio::error_code ignored;
       if (http_active_ >= http::kMaxConnections) {
         ++counters_.http_refused;
-        if (http_waiting_.empty()) {  // every one is being answered: they end within the deadline
+        if (http_evictable_.empty()) {  // every one is being answered: they end within 5 s
           socket.close(ignored);
           continue;
         }
-        const auto oldest = http_waiting_.front();
-        http_stop_waiting(*oldest);
-        oldest->counted = false;
+        const auto victim = http_evictable_.front();
+        http_unlist(*victim);
+        victim->counted = false;
         --http_active_;
-        oldest->socket.close(ignored);
+        victim->socket.close(ignored);
       }
       ++http_active_;
       auto c = std::make_shared<HttpConnection>(std::move(socket));
-      c->waiting = http_waiting_.insert(http_waiting_.end(), c);
-      c->in_waiting = true;
+      c->evictable = http_evictable_.insert(http_evictable_.end(), c);
+      c->in_evictable = true;
       asio::co_spawn(io_, http_session(std::move(c)), asio::detached);
     }
   }
@@ -574,7 +574,7 @@ class AsioNetwork final : public Network, public Transport {
         parsed.status = http::Parse::TooLarge;
       }
     }
-    http_stop_waiting(*c);
+    http_unlist(*c);
     if (open && !stopping_) {
       arm(after(http::kTimeoutSeconds));
       const std::string reply = http::respond(parsed, http_handlers_);
@@ -586,12 +586,16 @@ class AsioNetwork final : public Network, public Transport {
         asio::error_code ignored;
         c->socket.shutdown(tcp::socket::shutdown_send, ignored);
         arm(std::min(c->deadline.expiry(), Clock::now() + std::chrono::seconds(1)));
+        // Answered: the first to go when a newcomer needs the room.
+        c->evictable = http_evictable_.insert(http_evictable_.begin(), c);
+        c->in_evictable = true;
         for (;;) {
           auto [rec, rn] = co_await c->socket.async_read_some(asio::buffer(buf), use_nothrow);
           if (rec) break;
         }
       }
     }
+    http_unlist(*c);
     c->deadline.cancel();
     asio::error_code ignored;
     c->socket.close(ignored);
@@ -640,8 +644,10 @@ class AsioNetwork final : public Network, public Transport {
   tcp::acceptor http_acceptor_;  // closed when there is no --http-port
   std::uint16_t http_port_ = 0;
   http::Handlers http_handlers_;
-  std::size_t http_active_ = 0;                              // io thread only
-  std::list<std::shared_ptr<HttpConnection>> http_waiting_;  // no request head yet, oldest first
+  std::size_t http_active_ = 0;  // io thread only
+  // Closed first when full: answered ones lingering for the peer's FIN, then those without a
+  // request head, oldest first (a probe sends its head at once, so it is never among the oldest).
+  std::list<std::shared_ptr<HttpConnection>> http_evictable_;
 
   // io thread only
   std::map<ConnId, ConnectionPtr> connections_;

@@ -13,9 +13,9 @@ namespace vw::server::http {
 inline constexpr std::size_t kMaxHeaderBytes = 8 * 1024;  // request line and headers
 inline constexpr double kHeaderTimeoutSeconds = 2.0;      // from accept to the request's blank line
 inline constexpr double kTimeoutSeconds = 5.0;            // from accept to the response written
-// At once. A newcomer over it closes the connection that has waited longest for its request head
-// (slowloris and idle floods cannot keep a probe out); only when every one is being answered is
-// the newcomer closed at accept.
+// At once. A newcomer over it closes an answered connection waiting for the peer's FIN, or else
+// the one that has waited longest for its request head (slowloris, idle and unclosed connections
+// cannot keep a probe out); only when every one is being answered is the newcomer closed.
 inline constexpr std::size_t kMaxConnections = 256;
 
 enum class Parse {
