@@ -239,6 +239,10 @@ TEST(HttpHardening, HttpBindFlagDefaultsToLoopback) {
   auto moved = parse({"--http-port", "9100", "--http-bind", "0.0.0.0", "--no-db"});
   ASSERT_TRUE(std::holds_alternative<vw::server::ServerConfig>(moved));
   EXPECT_EQ(std::get<vw::server::ServerConfig>(moved).http_bind, "0.0.0.0");
+  auto alone = parse({"--http-bind", "127.0.0.1", "--no-db"});  // nothing to bind without a port
+  ASSERT_TRUE(std::holds_alternative<vw::server::CommandLineExit>(alone));
+  EXPECT_NE(std::get<vw::server::CommandLineExit>(alone).message.find("--http-port"),
+            std::string::npos);
 }
 
 }  // namespace

@@ -59,20 +59,21 @@ std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const c
       ->capture_default_str();
   // Metrics and health (docs/OPERATIONS.md).
   std::uint16_t http_port = 0;
-  app.add_option("--http-port", http_port,
-                 "HTTP port for GET /metrics (Prometheus) and GET /healthz (0: off)")
-      ->capture_default_str();
+  auto* http = app.add_option("--http-port", http_port,
+                              "HTTP port for GET /metrics (Prometheus) and GET /healthz (0: off)")
+                   ->capture_default_str();
   app.add_option("--http-bind", c.http_bind,
                  "Address of the HTTP listener (0.0.0.0 for every interface; --bind-all does "
                  "not move it)")
-      ->capture_default_str();
+      ->capture_default_str()
+      ->needs(http);
   // Persistence.
   bool no_db = false;
   auto* db = app.add_option("--db", c.db_path,
                             "SQLite database (WAL) for the world's dynamic state: restored on "
                             "start, checkpointed while running and on SIGTERM/SIGINT; default: "
-                            "beside --world FILE as FILE.state.db, or vworld-SCENE.state.db in "
-                            "the working directory");
+                            "beside --world FILE (room.json: room.state.db), or "
+                            "vworld-SCENE.state.db in the working directory");
   auto* no_db_flag = app.add_flag("--no-db", no_db, "No persistence: the world starts afresh");
   auto* interval = app.add_option("--checkpoint-interval", c.checkpoint_interval,
                                   "Seconds between checkpoints to the database (> 0)")
