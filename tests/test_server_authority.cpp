@@ -259,6 +259,20 @@ TEST(ServerAuthority, WalkableVolumeIsTheStationaryBoundsUnderACeiling) {
   EXPECT_FLOAT_EQ(f->max.y, 1.7f + kMinHeadroom);
   EXPECT_GE(f->max.x, 7.0f);
   EXPECT_TRUE(f->contains({7, 1.7f, 0}));
+  // Walls lower than a raised hand (2.5 m) still bound it: their top, not the headroom, stands.
+  auto low_wall = flat.add_mesh("low_wall", *primitives::box({0.1f, 1.25f, 4}));
+  ASSERT_TRUE(flat.add_model({"low_wall",
+                              *low_wall,
+                              ModelKind::Stationary,
+                              Pose::translation({4, 1.25f, 0}),
+                              {},
+                              Vec3(0),
+                              Vec3(0)}));
+  const auto low = walkable_volume(flat, one_spawn({0, 1.7f, 0}));
+  ASSERT_TRUE(low);
+  EXPECT_FLOAT_EQ(low->max.y, 2.5f - kHeadRadius);
+  // No spawn points: ServerCore's spawn at the origin, at eye height, is inside.
+  EXPECT_TRUE(walkable_volume(flat, {"none", {}})->contains({0, scenes::kEyeHeight, 0}));
   // No stationary model: nothing to bound by.
   World empty;
   EXPECT_FALSE(walkable_volume(empty, one_spawn({0, 1.7f, 0})));

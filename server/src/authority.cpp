@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <limits>
 #include <vector>
 
 #include "vw/geometry/primitives.hpp"
@@ -88,12 +89,21 @@ std::optional<WalkableVolume> walkable_volume(const World& world, const scenes::
     }
   }
   if (!box) return std::nullopt;
+  const float top = box->max.y;
   box->max.y -= kHeadRadius;
-  for (const scenes::SpawnPoint& s : scene.spawns) {
-    const AvatarPoses a = spawn_poses(s.pose);
+  // Without spawn points ServerCore spawns at the origin at eye height.
+  std::vector<Pose> spawns{Pose::translation({0.0f, scenes::kEyeHeight, 0.0f})};
+  if (!scene.spawns.empty()) spawns.clear();
+  for (const scenes::SpawnPoint& s : scene.spawns) spawns.push_back(s.pose);
+  float highest = -std::numeric_limits<float>::infinity();
+  for (const Pose& head : spawns) {
+    const AvatarPoses a = spawn_poses(head);
     for (const Pose* p : {&a.head, &a.left, &a.right}) grow(p->p);
-    box->max.y = std::max(box->max.y, s.pose.p.y + kMinHeadroom);
+    highest = std::max(highest, head.p.y);
   }
+  // Nothing stationary above the heads (a bare floor, low furniture): no wall to fly over, so
+  // headroom; otherwise the walls' top stands, however low.
+  if (top <= highest) box->max.y = std::max(box->max.y, highest + kMinHeadroom);
   return box;
 }
 

@@ -69,13 +69,14 @@ inline constexpr float kSpawnHandOffset[3] = {0.25f, -0.45f, -0.3f};  // right; 
 // Where the hands start for a head pose.
 AvatarPoses spawn_poses(const Pose& head);
 
-// Headroom above the highest spawn point's head, for worlds without walls to give a ceiling.
+// Headroom above the highest spawn head, for worlds with nothing stationary above the heads.
 inline constexpr float kMinHeadroom = 1.1f;  // m
 // The walkable volume of a world: the bounding box of its stationary models (floor, walls), its
-// top lowered by kHeadRadius so no part of a head reaches over the tallest wall; then grown to
-// hold every spawn point's avatar and kMinHeadroom above the highest spawn head. The walls
-// themselves are kept by check_input's ray test; this box is the ceiling and the outer edge.
-// nullopt when the world has no stationary model (nothing to bound it by).
+// top lowered by kHeadRadius so no part of a head reaches over the tallest wall; grown to hold
+// every spawn point's avatar (ServerCore's origin spawn when there are none); and, when nothing
+// stationary rises above the highest spawn head (a bare floor), kMinHeadroom above that head.
+// The walls themselves are kept by check_input's ray test; this box is the ceiling and the
+// outer edge. nullopt when the world has no stationary model (nothing to bound it by).
 std::optional<WalkableVolume> walkable_volume(const World& world, const scenes::SceneInfo& scene);
 
 // Registers the avatar meshes once per World; add_avatar uses them.
