@@ -10,6 +10,7 @@
 #include <chrono>
 #include <csignal>
 #include <deque>
+#include <list>
 #include <map>
 #include <mutex>
 #include <thread>
@@ -145,17 +146,21 @@ class AsioNetwork final : public Network, public Transport {
       udp_port_ = udp_->local_endpoint().port();
     }
     if (config_.http_port) {
-      const tcp::endpoint hep(address, *config_.http_port);
+      const auto http_address = asio::ip::make_address(config_.http_bind, ec);
+      if (ec) return fail("--http-bind: bad address '" + config_.http_bind + "': " + ec.message());
+      const tcp::endpoint hep(http_address, *config_.http_port);
+      const std::string http_where =
+          "HTTP " + http_address.to_string() + ":" + std::to_string(*config_.http_port);
       if (http_acceptor_.open(hep.protocol(), ec); ec) {
-        return fail("cannot open " + where("HTTP", *config_.http_port) + ": " + ec.message());
+        return fail("cannot open " + http_where + ": " + ec.message());
       }
       http_acceptor_.set_option(tcp::acceptor::reuse_address(true), ec);
       if (http_acceptor_.bind(hep, ec); ec) {
-        return fail("cannot listen on " + where("HTTP", *config_.http_port) + ": " + ec.message() +
-                    " (choose another --http-port)");
+        return fail("cannot listen on " + http_where + ": " + ec.message() +
+                    " (choose another --http-port or --http-bind)");
       }
       if (http_acceptor_.listen(asio::socket_base::max_listen_connections, ec); ec) {
-        return fail("cannot listen on " + where("HTTP", *config_.http_port) + ": " + ec.message());
+        return fail("cannot listen on " + http_where + ": " + ec.message());
       }
       http_port_ = http_acceptor_.local_endpoint().port();
     }
@@ -518,15 +523,26 @@ class AsioNetwork final : public Network, public Transport {
   }
 
   // ---- HTTP: GET /metrics and /healthz (http.hpp) ----
-  // Each request is bounded (kMaxHeaderBytes, kTimeoutSeconds from accept to the last byte
-  // written, kMaxConnections at once) and touches no game connection: its own acceptor, its own
-  // counters; a rendering is a copy of the last published stats, never a wait on the tick.
+  // Each request is bounded (kMaxHeaderBytes; kHeaderTimeoutSeconds from accept to the blank
+  // line, kTimeoutSeconds to the last byte written; kMaxConnections at once) and touches no game
+  // connection: its own acceptor, its own counters; a rendering is a copy of the last published
+  // stats, never a wait on the tick. When full, a newcomer closes an answered connection still
+  // lingering, or else the one that has waited longest for its request head, so slow, idle or
+  // unclosed connections cannot keep a health probe (which sends its request at once) out.
   struct HttpConnection {
     explicit HttpConnection(tcp::socket s)
         : socket(std::move(s)), deadline(socket.get_executor()) {}
     tcp::socket socket;
     asio::steady_timer deadline;
+    std::list<std::shared_ptr<HttpConnection>>::iterator evictable;  // valid while in_evictable
+    bool in_evictable = false;  // in http_evictable_: no request head yet, or answered
+    bool counted = true;        // in http_active_ (an evicted one leaves it at once)
   };
+  void http_unlist(HttpConnection& c) {
+    if (!c.in_evictable) return;
+    http_evictable_.erase(c.evictable);
+    c.in_evictable = false;
+  }
 
   asio::awaitable<void> http_accept_loop() {
     asio::steady_timer backoff(io_);
@@ -542,12 +558,21 @@ class AsioNetwork final : public Network, public Transport {
       asio::error_code ignored;
       if (http_active_ >= http::kMaxConnections) {
         ++counters_.http_refused;
-        socket.close(ignored);
-        continue;
+        if (http_evictable_.empty()) {  // every one is being answered: they end within 5 s
+          socket.close(ignored);
+          continue;
+        }
+        const auto victim = http_evictable_.front();
+        http_unlist(*victim);
+        victim->counted = false;
+        --http_active_;
+        victim->socket.close(ignored);
       }
       ++http_active_;
-      asio::co_spawn(io_, http_session(std::make_shared<HttpConnection>(std::move(socket))),
-                     asio::detached);
+      auto c = std::make_shared<HttpConnection>(std::move(socket));
+      c->evictable = http_evictable_.insert(http_evictable_.end(), c);
+      c->in_evictable = true;
+      asio::co_spawn(io_, http_session(std::move(c)), asio::detached);
     }
   }
 
@@ -561,8 +586,12 @@ class AsioNetwork final : public Network, public Transport {
         c->socket.close(ignored);
       });
     };
-    arm(Clock::now() + std::chrono::duration_cast<Clock::duration>(
-                           std::chrono::duration<double>(http::kTimeoutSeconds)));
+    const auto accepted = Clock::now();
+    auto after = [accepted](double seconds) {
+      return accepted +
+             std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(seconds));
+    };
+    arm(after(http::kHeaderTimeoutSeconds));
     std::string received;
     std::array<char, 2048> buf;
     http::ParseResult parsed;
@@ -579,7 +608,9 @@ class AsioNetwork final : public Network, public Transport {
         parsed.status = http::Parse::TooLarge;
       }
     }
+    http_unlist(*c);
     if (open && !stopping_) {
+      arm(after(http::kTimeoutSeconds));
       const std::string reply = http::respond(parsed, http_handlers_);
       auto [ec, written] = co_await asio::async_write(c->socket, asio::buffer(reply), use_nothrow);
       if (!ec) {
@@ -589,16 +620,20 @@ class AsioNetwork final : public Network, public Transport {
         asio::error_code ignored;
         c->socket.shutdown(tcp::socket::shutdown_send, ignored);
         arm(std::min(c->deadline.expiry(), Clock::now() + std::chrono::seconds(1)));
+        // Answered: the first to go when a newcomer needs the room.
+        c->evictable = http_evictable_.insert(http_evictable_.begin(), c);
+        c->in_evictable = true;
         for (;;) {
           auto [rec, rn] = co_await c->socket.async_read_some(asio::buffer(buf), use_nothrow);
           if (rec) break;
         }
       }
     }
+    http_unlist(*c);
     c->deadline.cancel();
     asio::error_code ignored;
     c->socket.close(ignored);
-    --http_active_;
+    if (c->counted) --http_active_;
   }
 
   void wait_signal() {
@@ -644,6 +679,9 @@ class AsioNetwork final : public Network, public Transport {
   std::uint16_t http_port_ = 0;
   http::Handlers http_handlers_;
   std::size_t http_active_ = 0;  // io thread only
+  // Closed first when full: answered ones lingering for the peer's FIN, then those without a
+  // request head, oldest first (a probe sends its head at once, so it is never among the oldest).
+  std::list<std::shared_ptr<HttpConnection>> http_evictable_;
 
   // io thread only
   std::map<ConnId, ConnectionPtr> connections_;
