@@ -9,7 +9,8 @@
 #   SERVER_ARGS="--scene large" BOTS_ARGS="--min-grabs 50" bash scripts/load-test.sh build/bots
 #
 # SERVER_ARGS and BOTS_ARGS (empty by default) are appended to the vwserver and vwbots command
-# lines, split at spaces.
+# lines, split at spaces. The server is closed (a fresh key, --auth-key) and every bot joins with
+# its own connect token; OPEN=1 runs an open server instead.
 set -euo pipefail
 
 BUILD=${1:?usage: load-test.sh BUILD_DIR}
@@ -43,8 +44,16 @@ cleanup() {
 }
 trap cleanup EXIT INT TERM
 
+AUTH_SERVER=() AUTH_BOTS=()
+if [[ "${OPEN:-0}" != 1 ]]; then
+  [[ -x "$BUILD/server/vwtoken" ]] || { echo "load-test: $BUILD/server/vwtoken not found" >&2; exit 1; }
+  "$BUILD/server/vwtoken" --new-key "$WORK/world.key" 2>/dev/null
+  AUTH_SERVER=(--auth-key "$WORK/world.key") AUTH_BOTS=(--auth-key "$WORK/world.key")
+fi
+
 "$SERVER_BIN" --tcp-port "$TCP_PORT" --udp-port "$UDP_PORT" --max-clients $((BOTS + 16)) \
-  --stats-interval 5 --timeout 10 ${SERVER_EXTRA[@]+"${SERVER_EXTRA[@]}"} >"$SERVER_LOG" 2>&1 &
+  --stats-interval 5 --timeout 10 ${AUTH_SERVER[@]+"${AUTH_SERVER[@]}"} \
+  ${SERVER_EXTRA[@]+"${SERVER_EXTRA[@]}"} >"$SERVER_LOG" 2>&1 &
 SERVER_PID=$!
 
 # Wait (at most 20 s) for "vwserver: ... TCP 127.0.0.1:PORT".
@@ -62,7 +71,7 @@ T0=$(date +%s.%N)
 set +e
 timeout $((DURATION + 60)) "$BOTS_BIN" --server "127.0.0.1:$TCP_PORT" --bots "$BOTS" \
   --duration "$DURATION" --rate "$RATE" --max-drops 0 --max-p99-ms "$MAX_P99_MS" \
-  --report "$REPORT" ${BOTS_EXTRA[@]+"${BOTS_EXTRA[@]}"}
+  --report "$REPORT" ${AUTH_BOTS[@]+"${AUTH_BOTS[@]}"} ${BOTS_EXTRA[@]+"${BOTS_EXTRA[@]}"}
 BOTS_STATUS=$?
 set -e
 CPU1=$(cpu_ticks)

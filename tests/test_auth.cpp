@@ -9,6 +9,8 @@
 #include <random>
 #include <string>
 #include <thread>
+
+#include <unistd.h>
 #include <vector>
 
 #include <gtest/gtest.h>
@@ -440,6 +442,52 @@ TEST(ServerSecurity, AMeshRequestOfUnknownHashesGetsOneError) {
   for (const auto& r : x.received()) errors += r.type == M::Error;
   EXPECT_EQ(errors, 1);
   EXPECT_FALSE(x.closed());
+}
+
+}  // namespace
+
+namespace {
+
+std::size_t resident_bytes() {
+  std::FILE* f = std::fopen("/proc/self/statm", "r");
+  if (!f) return 0;
+  unsigned long size = 0, resident = 0;
+  const int n = std::fscanf(f, "%lu %lu", &size, &resident);
+  std::fclose(f);
+  return n == 2 ? resident * static_cast<std::size_t>(sysconf(_SC_PAGESIZE)) : 0;
+}
+
+TEST(ServerSecurity, SlowReadersCannotGrowTheServer) {
+  auto server = start_server();
+  ASSERT_TRUE(server);
+  std::vector<std::unique_ptr<TestClient>> readers;
+  for (int i = 0; i < 8; ++i) {
+    readers.push_back(std::make_unique<TestClient>(server->tcp_port()));
+    ASSERT_TRUE(readers.back()->join("slow-" + std::to_string(i), true));  // TCP only
+  }
+  const std::size_t before = resident_bytes();
+  // They stop reading and keep asking, within every rate limit: MeshRequests of unknown hashes
+  // (4 Hz), inputs the authority corrects (100 Hz: a Correction each), pings (5 Hz), for 3 s.
+  std::vector<std::uint64_t> hashes(4096);
+  std::iota(hashes.begin(), hashes.end(), 7);
+  net::InputInfo far;
+  far.head = far.left_hand = far.right_hand = Pose::translation({0, 50, 0});
+  const auto start = std::chrono::steady_clock::now();
+  for (int step = 0; std::chrono::steady_clock::now() - start < 3s; ++step) {
+    for (auto& r : readers) {
+      far.sequence = static_cast<std::uint32_t>(step + 1);
+      r->send(net::build_input(far));
+      if (step % 25 == 0) r->send(net::build_mesh_request(hashes));
+      if (step % 20 == 0) r->send(net::build_ping({.client_time_us = 1}));
+    }
+    std::this_thread::sleep_for(10ms);
+  }
+  const std::size_t after = resident_bytes();
+  const double grown_mib = (double(after) - double(before)) / (1 << 20);
+  std::printf("8 slow readers for 3 s: the process grew by %.1f MiB\n", grown_mib);
+  EXPECT_LT(grown_mib, 64.0);
+  TestClient newcomer(server->tcp_port());
+  EXPECT_TRUE(newcomer.join("newcomer"));
 }
 
 }  // namespace
