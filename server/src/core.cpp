@@ -121,9 +121,10 @@ struct ServerCore::Session {
   bool needs_catalogue = false;
   double connected_at = 0, last_heard = 0;
 
-  UdpEndpoint peer;       // the TCP peer's address (port 0 when unknown)
-  net::SessionKeys keys;  // tx: server -> client, rx: client -> server
-  bool sealed = false;    // after Accept every frame both ways is sealed
+  UdpEndpoint peer;                         // the TCP peer's address (port 0 when unknown)
+  std::optional<net::DisplayInfo> display;  // Hello.display: the view-cone priority uses it
+  net::SessionKeys keys;                    // tx: server -> client, rx: client -> server
+  bool sealed = false;                      // after Accept every frame both ways is sealed
   net::FrameSealer frames_out;
   net::FrameOpener frames_in;
   net::ReplayWindow window;
@@ -465,6 +466,10 @@ void ServerCore::on_hello(Session& s, const proto::Hello& m, double now) {
                 "the server is full (" + std::to_string(opt_.config.max_clients) + " clients)");
   }
   s.name = m.client_name() && m.client_name()->size() > 0 ? m.client_name()->str() : "client";
+  if (const auto* d = m.display()) {
+    s.display = net::DisplayInfo{d->width(),  d->height(),   d->fov_left(), d->fov_right(),
+                                 d->fov_up(), d->fov_down(), d->ipd()};
+  }
   if (opt_.auth_key) {
     // A closed server: the connect token says who this is and holds the session's keys.
     const std::string_view token =
@@ -1026,7 +1031,13 @@ void ServerCore::send_snapshots_interest(double now) {
     t.codes = exact ? std::span<const net::EntityCode>(codes_exact)
                     : std::span<const net::EntityCode>(codes);
     t.index = exact ? &im_index_exact_ : &im_index_;
-    if (!s.interest) s.interest = std::make_unique<ClientInterest>(interest_, s.client_id);
+    if (!s.interest) {
+      s.interest = std::make_unique<ClientInterest>(interest_, s.client_id);
+      if (s.display) {
+        s.interest->set_view(s.display->fov_left, s.display->fov_right, s.display->fov_up,
+                             s.display->fov_down);
+      }
+    }
     const double t0 = clock_or_zero(opt_.clock);
     s.interest->select(t, s.accepted.head, *s.sender, world_, opt_.snapshot_bytes_per_tick,
                        im_selection_);

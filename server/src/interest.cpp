@@ -30,7 +30,29 @@ void InterestIndex::build(std::span<const InterestEntity> entities,
 }
 
 ClientInterest::ClientInterest(const InterestConfig& config, std::uint64_t client_id)
-    : cfg_(config), client_(client_id) {}
+    : cfg_(config), client_(client_id) {
+  const float half = glm::radians(cfg_.fov_degrees) * 0.5f;
+  set_view(-half, half, half, -half);
+}
+
+void ClientInterest::set_view(float fov_left, float fov_right, float fov_up, float fov_down) {
+  // Half-angles past 89 degrees are taken as 89: the cone test is in tangents.
+  const float lim = glm::radians(89.0f);
+  tan_left_ = std::tan(std::clamp(fov_left, -lim, lim));
+  tan_right_ = std::tan(std::clamp(fov_right, -lim, lim));
+  tan_down_ = std::tan(std::clamp(fov_down, -lim, lim));
+  tan_up_ = std::tan(std::clamp(fov_up, -lim, lim));
+}
+
+// Inside the client's view frustum (no near or far plane): in the head's frame the eye looks down
+// -z, x right, y up (docs/GEOMETRY.md).
+bool ClientInterest::in_view(const Pose& head, const Vec3& to) const {
+  const Vec3 v = rotate(conjugate(head.q), to);
+  const float depth = -v.z;
+  if (depth <= 0.0f) return false;
+  return v.x >= tan_left_ * depth && v.x <= tan_right_ * depth && v.y >= tan_down_ * depth &&
+         v.y <= tan_up_ * depth;
+}
 
 bool ClientInterest::culled(std::uint32_t unit_key) const {
   return unit_key >= units_.size() || !units_[unit_key].relevant;
@@ -222,8 +244,6 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
     return true;
   };
   const Vec3 eye = head.p;
-  const Vec3 forward = rotate(head.q, Vec3(0, 0, -1));
-  const float cos_half = std::cos(glm::radians(cfg_.fov_degrees) * 0.5f);
   const double floor_period = cfg_.floor_hz > 0 ? 1.0 / cfg_.floor_hz : 1e30;
   ranked_.clear();
   std::erase_if(dirty_list_, [&](std::uint32_t ent) {
@@ -248,7 +268,7 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
     const float dist = glm::length(to);
     float w = 1.0f / (1.0f + dist / cfg_.reference_distance);
     w *= 1.0f + std::min(glm::length(e.position - es.sent_position), 1.0f) / 0.1f;
-    if (dist < 1e-3f || glm::dot(to, forward) >= cos_half * dist) w *= cfg_.fov_boost;
+    if (dist < 1e-3f || in_view(head, to)) w *= cfg_.fov_boost;
     if (u.owner != 0) w *= cfg_.avatar_weight;
     es.acc += w * static_cast<float>(dt);
     const double waited = t.now - es.last_sent;

@@ -116,11 +116,18 @@ class ClientInterest {
   // bytes the transport adds to each part (a sealed datagram's header and tag, a frame's length).
   void sent(const InterestTick& t, const net::SnapshotSender& sender, std::size_t part_overhead);
 
+  // The client's own view (Hello.display: OpenXR angles from the view axis, radians, left and
+  // down negative) for the view-cone priority; until set, a symmetric cone of fov_degrees.
+  void set_view(float fov_left, float fov_right, float fov_up, float fov_down);
+
   // Tests and metrics.
   bool culled(std::uint32_t unit_key) const;
   double tokens() const { return tokens_; }
 
  private:
+  bool in_view(const Pose& head, const Vec3& to) const;
+  // tan of the view's half-angles: left (negative), right, down (negative), up.
+  float tan_left_ = 0, tan_right_ = 0, tan_down_ = 0, tan_up_ = 0;
   struct EntityState {
     float acc = 0;
     double last_sent = -1e9;
