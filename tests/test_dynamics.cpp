@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 #include <glm/geometric.hpp>
 
+#include "physics_helpers.hpp"
 #include "vw/geometry/primitives.hpp"
 #include "vw/geometry/rotation.hpp"
 #include "vw/world/scenes.hpp"
@@ -44,16 +45,7 @@ void add_floor(World& w, float friction = 0.6f, float restitution = 0.0f) {
 vw::ModelId add(World& w, const std::string& name, vw::MeshId mesh, Pose pose,
                 ModelKind kind = ModelKind::Dynamic, float restitution = 0.0f,
                 float friction = 0.6f) {
-  ModelDef d;
-  d.name = name;
-  d.mesh = mesh;
-  d.kind = kind;
-  d.pose = pose;
-  d.material.restitution = restitution;
-  d.material.friction = friction;
-  auto id = w.add_model(d);
-  EXPECT_TRUE(id.has_value()) << (id ? "" : id.error().message);
-  return id ? *id : vw::ModelId{};
+  return vw::physics_test::add_model(w, name, mesh, pose, kind, restitution, friction);
 }
 
 Vec3 pos(const World& w, vw::ModelId id) {

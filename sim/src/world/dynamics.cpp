@@ -167,11 +167,21 @@ struct SolverBody {
   Vec3 x, x0;  // centre of mass now and at the step's start
   Quat q, q0;
   Quat dq = Quat::identity();  // q * q0^-1: the rotation so far this step
+  Vec3 x_sub{0.0f};            // centre of mass and rotation at the substep's start (sweeps)
+  Quat q_sub = Quat::identity();
   Vec3 v, w;
   float inv_mass;
   Mat3 inv_inertia;
+  Mat3 inertia_local{0.0f};  // about the centre of mass, mesh frame (for the gyroscopic term)
   bool dynamic;
-  bool touched = false;  // had a contact point this step
+  bool touched = false;      // had a contact point this step
+  bool turning = false;      // turns fast: contact rows re-evaluated each substep
+  Vec3 turn_offset{0.0f};    // midpoint minus end angular velocity of the gyroscopic update
+  bool round = false;        // a sphere: its contact points do not turn with it
+  bool near_static = false;  // has a contact (maybe speculative) on stationary geometry
+
+  // A contact point's lever arm now, from the one at the step's start.
+  Vec3 lever(const Vec3& anchor) const { return round ? anchor : rotate(dq, anchor); }
 };
 
 // One row of the contact Jacobian: the angular parts r x d for each body and their images
@@ -197,6 +207,9 @@ struct Manifold {
   float friction, restitution;
   std::uint32_t first, count;
   bool touching = false;
+  // Two spheres: the normal is the line of centres, re-evaluated every substep (radii > 0).
+  float sphere_a = 0, sphere_b = 0;
+  bool apart = false;  // spheres that will not meet within this substep: nothing to solve
 };
 
 // Points found by the shape tests before they become solver contacts.
@@ -655,6 +668,7 @@ struct Step {
       points.push_back(c);
     }
     m.count = static_cast<std::uint32_t>(points.size()) - m.first;
+    if (b_static && m.count > 0) bodies[m.a].near_static = true;
     manifolds.push_back(m);
     raw.clear();
   }
@@ -669,6 +683,13 @@ struct Step {
     const ShapeKind sa = ma.shape, sb = mb.shape;
     if (sa == ShapeKind::Sphere && sb == ShapeKind::Sphere) {
       sphere_sphere(ma, pa, mb, pb, limit);
+      const std::size_t before = manifolds.size();
+      emit(a, b, false);
+      if (manifolds.size() > before) {
+        manifolds.back().sphere_a = ma.radius;
+        manifolds.back().sphere_b = mb.radius;
+      }
+      return;
     } else if (sa == ShapeKind::Sphere) {
       sphere_against_mesh(ma, pa, mb, &pb, limit, false);
     } else if (sb == ShapeKind::Sphere) {
@@ -759,6 +780,8 @@ struct Step {
     b.dynamic = s.kind == ModelKind::Dynamic;
     b.inv_mass = b.dynamic ? s.inv_mass : 0.0f;
     b.inv_inertia = b.dynamic ? w.inv_inertia_world(slot) : Mat3(0.0f);
+    if (b.dynamic) b.inertia_local = glm::inverse(s.inv_inertia_local);
+    b.round = w.meshes[s.mesh.slot()].shape == ShapeKind::Sphere;
     body_of[slot] = static_cast<std::uint32_t>(bodies.size());
     bodies.push_back(b);
   }
@@ -833,22 +856,9 @@ struct Step {
       const SolverBody* B = m.b == kNone ? nullptr : &bodies[m.b];
       const float ma = A.inv_mass, mb = B ? B->inv_mass : 0.0f;
       const Mat3 ia = A.inv_inertia, ib = B ? B->inv_inertia : Mat3(0.0f);
-      const Vec3 dirs[3] = {m.n, m.t1, m.t2};
       for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
         ContactPoint& c = points[k];
-        float mass[3];
-        for (int d = 0; d < 3; ++d) {
-          Jacobian& j = c.j[d];
-          j.ra = glm::cross(c.anchor_a, dirs[d]);
-          j.rb = glm::cross(c.anchor_b, dirs[d]);
-          j.ia = ia * j.ra;
-          j.ib = ib * j.rb;
-          const float kk = ma + mb + glm::dot(j.ra, j.ia) + glm::dot(j.rb, j.ib);
-          mass[d] = kk > 0 ? 1.0f / kk : 0.0f;
-        }
-        c.normal_mass = mass[0];
-        c.tangent_mass[0] = mass[1];
-        c.tangent_mass[1] = mass[2];
+        jacobians(m, c, c.anchor_a, c.anchor_b, ma, mb, ia, ib);
         c.relative_velocity = relative(m, c, 0);
         auto it = std::lower_bound(
             cache.begin(), cache.end(), c.key,
@@ -859,6 +869,91 @@ struct Step {
           c.tangent_impulse[1] = glm::dot(it->tangent, m.t2);
         }
       }
+    }
+  }
+
+  // The rows along n, t1, t2 of one point, with lever arms ra, rb from the centres of mass,
+  // and their effective masses.
+  static void jacobians(const Manifold& m, ContactPoint& c, const Vec3& ra, const Vec3& rb,
+                        float ma, float mb, const Mat3& ia, const Mat3& ib) {
+    const Vec3 dirs[3] = {m.n, m.t1, m.t2};
+    float mass[3];
+    for (int d = 0; d < 3; ++d) {
+      Jacobian& j = c.j[d];
+      j.ra = glm::cross(ra, dirs[d]);
+      j.rb = glm::cross(rb, dirs[d]);
+      j.ia = ia * j.ra;
+      j.ib = ib * j.rb;
+      const float kk = ma + mb + glm::dot(j.ra, j.ia) + glm::dot(j.rb, j.ib);
+      mass[d] = kk > 0 ? 1.0f / kk : 0.0f;
+    }
+    c.normal_mass = mass[0];
+    c.tangent_mass[0] = mass[1];
+    c.tangent_mass[1] = mass[2];
+  }
+
+  // A body that turns fast turns its contact points with it: lever arms and the world inverse
+  // inertia taken at the step's start would then apply impulses at the wrong places and add
+  // energy (a thin plank spinning against a wall). Those are re-evaluated each substep.
+  static constexpr float kTurnPerSubstep = 0.02f;  // rad
+
+  void refresh_turning(float h) {
+    bool any = false;
+    for (SolverBody& b : bodies) {
+      b.turning = b.dynamic && glm::length(b.w) * h > kTurnPerSubstep;
+      if (!b.turning) continue;
+      any = true;
+      const Mat3 r = to_matrix(b.q);
+      b.inv_inertia = r * w.slots[b.slot].inv_inertia_local * glm::transpose(r);
+    }
+    if (!any) return;
+    for (Manifold& m : manifolds) {
+      SolverBody& A = bodies[m.a];
+      SolverBody* B = m.b == kNone ? nullptr : &bodies[m.b];
+      if (m.sphere_a > 0 || (!A.turning && !(B && B->turning))) continue;
+      for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
+        ContactPoint& c = points[k];
+        const Vec3 ra = A.lever(c.anchor_a);
+        const Vec3 rb = B ? B->lever(c.anchor_b) : Vec3(0.0f);
+        jacobians(m, c, ra, rb, A.inv_mass, B ? B->inv_mass : 0.0f, A.inv_inertia,
+                  B ? B->inv_inertia : Mat3(0.0f));
+      }
+    }
+  }
+
+  // Two spheres touch along the line of centres at the time they touch, not at the step's
+  // start: a glancing pair's normal turns as they approach. Each substep takes it where the
+  // spheres will meet within the substep (the time of impact at their current velocities),
+  // else where they are. Once the contact has pushed, its normal stays for the rest of the step,
+  // restitution included: an impact is one impulse along one normal, not a slide around the
+  // other sphere. The friction impulse keeps its world direction.
+  void refresh_sphere_normals(float h) {
+    for (Manifold& m : manifolds) {
+      if (m.sphere_a == 0 || m.count != 1 || points[m.first].max_normal_impulse > 0) continue;
+      const SolverBody& A = bodies[m.a];
+      const SolverBody& B = bodies[m.b];
+      Vec3 d = B.x - A.x;
+      const Vec3 u = B.v - A.v;
+      const float reach = m.sphere_a + m.sphere_b;
+      const float qa = glm::dot(u, u), qb = 2 * glm::dot(d, u), qc = glm::dot(d, d) - reach * reach;
+      const float disc = qb * qb - 4 * qa * qc;
+      // The linear speculative bound would push a glancing pair early, along a wrong normal.
+      m.apart = qc > 0;
+      if (qc > 0 && qb < 0 && disc >= 0) {
+        const float toi = (-qb - std::sqrt(disc)) / (2 * qa);
+        if (toi <= h) d += u * toi, m.apart = false;
+      }
+      const float len = glm::length(d);
+      if (len < 1e-9f) continue;
+      ContactPoint& c = points[m.first];
+      const Vec3 friction = c.tangent_impulse[0] * m.t1 + c.tangent_impulse[1] * m.t2;
+      m.n = d / len;
+      tangents(m.n, m.t1, m.t2);
+      c.tangent_impulse[0] = glm::dot(friction, m.t1);
+      c.tangent_impulse[1] = glm::dot(friction, m.t2);
+      c.anchor_a = m.sphere_a * m.n;
+      c.anchor_b = -m.sphere_b * m.n;
+      jacobians(m, c, c.anchor_a, c.anchor_b, A.inv_mass, B.inv_mass, A.inv_inertia, B.inv_inertia);
     }
   }
 
@@ -898,6 +993,7 @@ struct Step {
 
   void warm_start() {
     for (Manifold& m : manifolds) {
+      if (m.apart) continue;
       for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
         const ContactPoint& c = points[k];
         apply(m, c, c.normal_impulse, c.tangent_impulse[0], c.tangent_impulse[1]);
@@ -907,13 +1003,14 @@ struct Step {
 
   float separation(const Manifold& m, const ContactPoint& c) const {
     const SolverBody& A = bodies[m.a];
-    const Vec3 pa = A.x + rotate(A.dq, c.anchor_a);
+    if (m.sphere_a > 0) return glm::distance(A.x, bodies[m.b].x) - m.sphere_a - m.sphere_b;
+    const Vec3 pa = A.x + A.lever(c.anchor_a);
     Vec3 pb;
     if (m.b == kNone) {
       pb = A.x0 + c.anchor_a;  // the stationary side stays where it was
     } else {
       const SolverBody& B = bodies[m.b];
-      pb = B.x + rotate(B.dq, c.anchor_b);
+      pb = B.x + B.lever(c.anchor_b);
     }
     return glm::dot(pb - pa, m.n) + c.base_separation;
   }
@@ -924,6 +1021,7 @@ struct Step {
     const float a1 = 2 * zeta + h * omega, a2 = h * omega * a1, a3 = 1 / (1 + a2);
     const float bias_rate = omega / a1, mass_scale = a2 * a3, impulse_scale = a3;
     for (Manifold& m : manifolds) {
+      if (m.apart) continue;
       for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
         ContactPoint& c = points[k];
         const float s = separation(m, c);
@@ -1011,10 +1109,48 @@ struct Step {
     }
   }
 
+  // normalize((1, h w / 2) q): the Cayley map, the rotation that matches the implicit midpoint
+  // rule of gyroscopic() exactly (a free body's world angular momentum stays put).
   static void integrate_rotation(Quat& q, const Vec3& om, float h) {
     const Quat dq = Quat{0, om.x, om.y, om.z} * q;
     q = normalize_fast({q.a + 0.5f * h * dq.a, q.b + 0.5f * h * dq.b, q.c + 0.5f * h * dq.c,
                         q.d + 0.5f * h * dq.d});
+  }
+
+  // The gyroscopic term -w x (I w), implicit: Euler's equations in the body frame by the
+  // implicit midpoint rule, I (w1 - w0) = -h wm x (I wm) with wm = (w0 + w1) / 2 (three Newton
+  // steps; Bullet and Jolt take one backward-Euler step, which bleeds energy). The rule keeps
+  // the free body's rotational energy and |L| exactly, and it is the Cayley rotation by wm
+  // (integrate_rotation's update) that keeps L fixed as a world vector too. So the rotation
+  // uses wm (turn_offset carries it past the solver's change), and the new velocity is stored
+  // in the world at the rotation the body will have. A last rescale keeps rounding from ever
+  // adding energy. A spin about the intermediate axis flips (Dzhanibekov), the others hold.
+  static void gyroscopic(SolverBody& b, float h) {
+    b.turn_offset = Vec3(0.0f);
+    if (glm::dot(b.w, b.w) < 1e-8f) return;
+    const Mat3 r0 = to_matrix(b.q);
+    const Vec3 w0 = glm::transpose(r0) * b.w;
+    const Mat3& inertia = b.inertia_local;
+    Vec3 w1 = w0;
+    for (int k = 0; k < 3; ++k) {
+      const Vec3 wm = 0.5f * (w0 + w1);
+      const Vec3 iwm = inertia * wm;
+      const Vec3 f = inertia * (w1 - w0) + h * glm::cross(wm, iwm);
+      const Mat3 jac = inertia + (0.5f * h) * (skew(wm) * inertia - skew(iwm));
+      w1 -= glm::inverse(jac) * f;
+    }
+    const float e0 = glm::dot(w0, inertia * w0), e1 = glm::dot(w1, inertia * w1);
+    if (e1 > e0 && e1 > 0) w1 *= std::sqrt(e0 / e1);
+    const Vec3 turn = r0 * (0.5f * (w0 + w1));  // world frame
+    Quat q1 = b.q;
+    integrate_rotation(q1, turn, h);
+    b.w = rotate(q1, w1);
+    b.turn_offset = turn - b.w;
+  }
+
+  // skew(a) b = a x b.
+  static Mat3 skew(const Vec3& a) {
+    return Mat3(Vec3(0, a.z, -a.y), Vec3(-a.z, 0, a.x), Vec3(a.y, -a.x, 0));
   }
 
   void integrate_velocities(float h) {
@@ -1022,6 +1158,7 @@ struct Step {
     for (SolverBody& b : bodies) {
       if (!b.dynamic) continue;
       b.v += g * h;
+      if (w.slots[b.slot].held_by == kNone) gyroscopic(b, h);
     }
   }
 
@@ -1029,6 +1166,8 @@ struct Step {
     const Vec3 g = w.def.gravity;
     const float vmax = w.def.max_linear_speed;
     for (SolverBody& b : bodies) {
+      b.x_sub = b.x;
+      b.q_sub = b.q;
       if (b.dynamic) {
         const float speed = glm::length(b.v);
         if (speed > vmax) b.v *= vmax / speed;
@@ -1039,8 +1178,211 @@ struct Step {
       // flight follows the parabola; touching bodies use semi-implicit Euler, as the solver.
       const bool free = b.dynamic && !b.touched && w.slots[b.slot].held_by == kNone;
       b.x += (free ? b.v - 0.5f * h * g : b.v) * h;
-      integrate_rotation(b.q, b.w, h);
+      integrate_rotation(b.q, b.w + b.turn_offset, h);
       b.dq = b.q * conjugate(b.q0);
+    }
+  }
+
+  // --- continuous collision ----------------------------------------------------------------
+  // After each substep's integration, each fast body's hull points travel chords from the
+  // substep's start pose to its end pose (the rotation included, so a spinning plank's ends
+  // are swept too). The earliest chord that enters a front face puts the body back to just
+  // before that time, and an impulse at the hit point (restitution at most, no friction)
+  // removes the approach: no energy is added. Chords that end less than a slop deep are left to
+  // the contact solver (resting and sliding contacts). Spheres are caught by their speculative
+  // contact, which is exact for them.
+
+  struct Sweep {
+    float t = 2;        // fraction of the substep at the hit
+    Vec3 point{0.0f};   // world, at the hit
+    Vec3 normal{0.0f};  // world, unit, out of the struck surface
+    int count = 0;      // points summed into `point`
+  };
+  static constexpr float kSameTime = 0.05f;  // of a substep
+
+  Pose pose_of(const SolverBody& b, const Vec3& x, const Quat& q) const {
+    return Pose{q, x - rotate(q, w.slots[b.slot].com_local)};
+  }
+
+  // How far any point of the body moved since the step's start (an upper bound).
+  float travel(const SolverBody& b) const {
+    const Quat dq = b.dq.a < 0 ? -b.dq : b.dq;
+    const float turn = 2 * std::acos(std::min(1.0f, dq.a));
+    return glm::length(b.x - b.x0) + turn * w.meshes[w.slots[b.slot].mesh.slot()].radius;
+  }
+
+  bool fast(const SolverBody& b) const {
+    return b.dynamic && w.slots[b.slot].held_by == kNone && travel(b) > kLinearSlop;
+  }
+  bool is_sphere(const SolverBody& b) const {
+    return w.meshes[w.slots[b.slot].mesh.slot()].shape == ShapeKind::Sphere;
+  }
+
+  // Each point's chord from the step's start (pose p0) to the substep's end (p1), all in the
+  // frame of `scene`. A chord that enters a front face and ends more than a slop behind it
+  // has gone too deep for the contact solver (which may push it out of the far side of a thin
+  // wall): the earliest fraction of this substep (from pose ps) at which the point is 1 mm
+  // short of that face goes into `best`, with the face's normal and the point there.
+  static void sweep_points(RTCScene scene, const std::vector<Vec3>& pts, const Pose& p0,
+                           const Pose& ps, const Pose& p1, Sweep& best, std::uint32_t& geom) {
+    RTCIntersectContext ctx;
+    rtcInitIntersectContext(&ctx);
+    for (const Vec3& pt : pts) {
+      const Vec3 a = p0.apply(pt), e = p1.apply(pt);
+      const Vec3 d = e - a;
+      const float len = glm::length(d);
+      if (len < kLinearSlop) continue;
+      RTCRayHit rh;
+      rh.ray.org_x = a.x, rh.ray.org_y = a.y, rh.ray.org_z = a.z;
+      rh.ray.dir_x = d.x / len, rh.ray.dir_y = d.y / len, rh.ray.dir_z = d.z / len;
+      rh.ray.tnear = 0;
+      rh.ray.tfar = len;
+      rh.ray.time = 0;
+      rh.ray.mask = 0xffffffffu;
+      rh.ray.id = 0;
+      rh.ray.flags = 0;
+      rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+      rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+      rtcIntersect1(scene, &ctx, &rh);
+      if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID) continue;
+      const Vec3 ng(rh.hit.Ng_x, rh.hit.Ng_y, rh.hit.Ng_z);  // the front (CCW) side
+      const float nl = glm::length(ng);
+      if (nl < 1e-12f || glm::dot(ng, d) >= 0) continue;  // leaving, or along the face
+      const Vec3 n = ng / nl;
+      const Vec3 on_face = a + d * (rh.ray.tfar / len);
+      const Vec3 from = ps.apply(pt);
+      const float depth_end = glm::dot(on_face - e, n), depth_from = glm::dot(on_face - from, n);
+      if (depth_end <= kLinearSlop || depth_end <= depth_from) continue;
+      const float target = std::max(depth_from, -0.001f);
+      const float t = std::clamp((target - depth_from) / (depth_end - depth_from), 0.0f, 1.0f);
+      const Vec3 at = from + (e - from) * t;
+      // Points that reach the same face at about the same time (a face or an edge landing
+      // flat) share the impact: its impulse goes through their centre, not one corner.
+      if (t < best.t - kSameTime || (t < best.t + kSameTime && glm::dot(n, best.normal) < 0.99f)) {
+        best.t = t;
+        best.point = at;
+        best.normal = n;
+        best.count = 1;
+        geom = rh.hit.geomID;
+      } else if (t < best.t + kSameTime) {
+        best.t = std::min(best.t, t);
+        best.point += at;
+        ++best.count;
+      }
+    }
+  }
+
+  // Both chords of each point: from the step's start (a point creeping in over several
+  // substeps) and from the substep's start (a fast turn's arc, which the long chord cuts).
+  static void sweep_chords(RTCScene scene, const std::vector<Vec3>& pts, const Pose& p0,
+                           const Pose& ps, const Pose& p1, Sweep& best, std::uint32_t& geom) {
+    sweep_points(scene, pts, p0, ps, p1, best, geom);
+    sweep_points(scene, pts, ps, ps, p1, best, geom);
+    if (best.count > 1) best.point /= static_cast<float>(best.count);
+  }
+
+  static void rewind(SolverBody& b, float t) {
+    if (!b.dynamic) return;  // a kinematic body goes where it is sent
+    b.x = b.x_sub + (b.x - b.x_sub) * t;
+    b.q = nlerp(b.q_sub, b.q, t);
+    b.dq = b.q * conjugate(b.q0);
+  }
+
+  // The impulse along n (from A into B; B null: stationary) that stops the approach at p, or
+  // bounces it back with restitution e.
+  static void impact(SolverBody& a, SolverBody* b, const Vec3& p, const Vec3& n, float e,
+                     float threshold) {
+    const Vec3 ra = p - a.x;
+    Vec3 vrel = -(a.v + glm::cross(a.w, ra));
+    Vec3 rb(0.0f);
+    if (b) {
+      rb = p - b->x;
+      vrel += b->v + glm::cross(b->w, rb);
+    }
+    const float vn = glm::dot(vrel, n);  // < 0: approaching
+    if (vn >= 0) return;
+    const Vec3 ja = glm::cross(ra, n);
+    const Vec3 ia = a.inv_inertia * ja;
+    float k = a.inv_mass + glm::dot(ja, ia);
+    Vec3 jb(0.0f), ib(0.0f);
+    if (b) {
+      jb = glm::cross(rb, n);
+      ib = b->inv_inertia * jb;
+      k += b->inv_mass + glm::dot(jb, ib);
+    }
+    if (k <= 0) return;
+    const float bounce = vn < -threshold ? e : 0.0f;
+    const float j = -(1 + bounce) * vn / k;
+    a.v -= a.inv_mass * j * n;
+    a.w -= j * ia;
+    if (b) {
+      b->v += b->inv_mass * j * n;
+      b->w += j * ib;
+    }
+  }
+
+  void sweep_static(SolverBody& b) {
+    const Slot& s = w.slots[b.slot];
+    const MeshData& m = w.meshes[s.mesh.slot()];
+    Sweep hit;
+    std::uint32_t geom = 0;
+    sweep_chords(w.static_scene, m.points, pose_of(b, b.x0, b.q0), pose_of(b, b.x_sub, b.q_sub),
+                 pose_of(b, b.x, b.q), hit, geom);
+    if (hit.t > 1) return;
+    rewind(b, hit.t);
+    const Material& other = w.slots[w.static_geom_to_slot[geom]].material;
+    // The normal points out of the struck surface, so from it (B) to the body (A): flip.
+    impact(b, nullptr, hit.point, -hit.normal, std::max(s.material.restitution, other.restitution),
+           w.def.restitution_threshold);
+  }
+
+  // A's points swept through B's mesh and B's through A's, in the other's frame.
+  void sweep_pair(SolverBody& a, SolverBody& b) {
+    const MeshData& ma = w.meshes[w.slots[a.slot].mesh.slot()];
+    const MeshData& mb = w.meshes[w.slots[b.slot].mesh.slot()];
+    const Pose a0 = pose_of(a, a.x0, a.q0), as = pose_of(a, a.x_sub, a.q_sub);
+    const Pose a1 = pose_of(a, a.x, a.q);
+    const Pose b0 = pose_of(b, b.x0, b.q0), bs = pose_of(b, b.x_sub, b.q_sub);
+    const Pose b1 = pose_of(b, b.x, b.q);
+    Sweep in_b, in_a;
+    std::uint32_t geom = 0;
+    sweep_chords(mb.blas, ma.points, b0.inverse() * a0, bs.inverse() * as, b1.inverse() * a1, in_b,
+                 geom);
+    sweep_chords(ma.blas, mb.points, a0.inverse() * b0, as.inverse() * bs, a1.inverse() * b1, in_a,
+                 geom);
+    const bool b_struck = in_b.t <= in_a.t;
+    const Sweep& hit = b_struck ? in_b : in_a;
+    if (hit.t > 1) return;
+    // The hit in the struck body's frame at the hit time, then in the world.
+    const float t = hit.t;
+    const Pose struck = b_struck
+                            ? pose_of(b, b.x_sub + (b.x - b.x_sub) * t, nlerp(b.q_sub, b.q, t))
+                            : pose_of(a, a.x_sub + (a.x - a.x_sub) * t, nlerp(a.q_sub, a.q, t));
+    const Vec3 p = struck.apply(hit.point);
+    const Vec3 n_out = struck.apply_direction(hit.normal);  // out of the struck body
+    rewind(a, t);
+    rewind(b, t);
+    const float e =
+        std::max(w.slots[a.slot].material.restitution, w.slots[b.slot].material.restitution);
+    // impact() wants the normal from A into B.
+    impact(a, &b, p, b_struck ? -n_out : n_out, e, w.def.restitution_threshold);
+  }
+
+  // Only what can be reached this step is swept: the narrow phase's speculative contacts
+  // already reach as far as a body can travel in the step (rotation included), so a body with
+  // no contact on stationary geometry, or a pair without a manifold, has nothing to hit.
+  void sweep() {
+    if (w.static_scene && !w.static_geom_to_slot.empty()) {
+      for (SolverBody& b : bodies) {
+        if (b.near_static && fast(b) && !is_sphere(b)) sweep_static(b);
+      }
+    }
+    for (const Manifold& m : manifolds) {
+      if (m.b == kNone || m.count == 0) continue;
+      SolverBody& a = bodies[m.a];
+      SolverBody& b = bodies[m.b];
+      if ((!fast(a) && !fast(b)) || (is_sphere(a) && is_sphere(b))) continue;
+      sweep_pair(a, b);
     }
   }
 
@@ -1184,9 +1526,12 @@ void World::Impl::dynamics_step(float dt) {
   for (int i = 0; i < substeps; ++i) {
     st.integrate_velocities(h);
     st.drive_held(h);
+    st.refresh_sphere_normals(h);
+    st.refresh_turning(h);
     st.warm_start();
     for (int k = 0; k < std::max(1, def.solve_iterations); ++k) st.solve(h, true);
     st.integrate_positions(h);
+    st.sweep();
     for (int k = 0; k < def.relax_iterations; ++k) st.solve(h, false);
   }
   st.restitution();
