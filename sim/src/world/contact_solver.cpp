@@ -1,0 +1,295 @@
+// Contact solver: soft-step sequential impulses over the manifolds (contact rows, warm start,
+// Coulomb friction, speculative contacts, relax, restitution) and the impulses kept for the next
+// step.
+#include <iterator>
+
+#include "step.hpp"
+
+namespace vw::dyn {
+
+// --- the solver ------------------------------------------------------------------------------
+
+void Step::prepare() {
+  // Warm starting: the cache is sorted by key; look each point up.
+  const auto& cache = w.contacts->impulses;
+  for (Manifold& m : manifolds) {
+    SolverBody& A = bodies[m.a];
+    const SolverBody* B = m.b == kNone ? nullptr : &bodies[m.b];
+    const float ma = A.inv_mass, mb = B ? B->inv_mass : 0.0f;
+    const Mat3 ia = A.inv_inertia, ib = B ? B->inv_inertia : Mat3(0.0f);
+    for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
+      ContactPoint& c = points[k];
+      jacobians(m, c, c.anchor_a, c.anchor_b, ma, mb, ia, ib);
+      c.relative_velocity = relative(m, c, 0);
+      auto it = std::lower_bound(
+          cache.begin(), cache.end(), c.key,
+          [](const CachedImpulse& x, const FeatureKey& key) { return x.key < key; });
+      if (it != cache.end() && it->key == c.key) {
+        c.normal_impulse = it->normal;
+        c.tangent_impulse[0] = glm::dot(it->tangent, m.t1);
+        c.tangent_impulse[1] = glm::dot(it->tangent, m.t2);
+      }
+    }
+  }
+}
+
+// The rows along n, t1, t2 of one point, with lever arms ra, rb from the centres of mass,
+// and their effective masses.
+
+void Step::jacobians(const Manifold& m, ContactPoint& c, const Vec3& ra, const Vec3& rb, float ma,
+                     float mb, const Mat3& ia, const Mat3& ib) {
+  const Vec3 dirs[3] = {m.n, m.t1, m.t2};
+  float mass[3];
+  for (int d = 0; d < 3; ++d) {
+    Jacobian& j = c.j[d];
+    j.ra = glm::cross(ra, dirs[d]);
+    j.rb = glm::cross(rb, dirs[d]);
+    j.ia = ia * j.ra;
+    j.ib = ib * j.rb;
+    const float kk = ma + mb + glm::dot(j.ra, j.ia) + glm::dot(j.rb, j.ib);
+    mass[d] = kk > 0 ? 1.0f / kk : 0.0f;
+  }
+  c.normal_mass = mass[0];
+  c.tangent_mass[0] = mass[1];
+  c.tangent_mass[1] = mass[2];
+}
+
+// rad
+
+void Step::refresh_turning(float h) {
+  bool any = false;
+  for (SolverBody& b : bodies) {
+    b.turning = b.dynamic && glm::length(b.w) * h > kTurnPerSubstep;
+    if (!b.turning) continue;
+    any = true;
+    const Mat3 r = to_matrix(b.q);
+    b.inv_inertia = r * w.slots[b.slot].inv_inertia_local * glm::transpose(r);
+  }
+  if (!any) return;
+  for (Manifold& m : manifolds) {
+    SolverBody& A = bodies[m.a];
+    SolverBody* B = m.b == kNone ? nullptr : &bodies[m.b];
+    if (m.sphere_a > 0 || (!A.turning && !(B && B->turning))) continue;
+    for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
+      ContactPoint& c = points[k];
+      const Vec3 ra = A.lever(c.anchor_a);
+      const Vec3 rb = B ? B->lever(c.anchor_b) : Vec3(0.0f);
+      jacobians(m, c, ra, rb, A.inv_mass, B ? B->inv_mass : 0.0f, A.inv_inertia,
+                B ? B->inv_inertia : Mat3(0.0f));
+    }
+  }
+}
+
+// Two spheres touch along the line of centres at the time they touch, not at the step's
+// start: a glancing pair's normal turns as they approach. Each substep takes it where the
+// spheres will meet within the substep (the time of impact at their current velocities),
+// else where they are. Once the contact has pushed, its normal stays for the rest of the step,
+// restitution included: an impact is one impulse along one normal, not a slide around the
+// other sphere. The friction impulse keeps its world direction.
+
+void Step::refresh_sphere_normals(float h) {
+  for (Manifold& m : manifolds) {
+    if (m.sphere_a == 0 || m.count != 1 || points[m.first].max_normal_impulse > 0) continue;
+    const SolverBody& A = bodies[m.a];
+    const SolverBody& B = bodies[m.b];
+    Vec3 d = B.x - A.x;
+    const Vec3 u = B.v - A.v;
+    const float reach = m.sphere_a + m.sphere_b;
+    const float qa = glm::dot(u, u), qb = 2 * glm::dot(d, u), qc = glm::dot(d, d) - reach * reach;
+    const float disc = qb * qb - 4 * qa * qc;
+    // The linear speculative bound would push a glancing pair early, along a wrong normal.
+    m.apart = qc > 0;
+    if (qc > 0 && qb < 0 && disc >= 0) {
+      const float toi = (-qb - std::sqrt(disc)) / (2 * qa);
+      if (toi <= h) d += u * toi, m.apart = false;
+    }
+    const float len = glm::length(d);
+    if (len < 1e-9f) continue;
+    ContactPoint& c = points[m.first];
+    const Vec3 friction = c.tangent_impulse[0] * m.t1 + c.tangent_impulse[1] * m.t2;
+    m.n = d / len;
+    tangents(m.n, m.t1, m.t2);
+    c.tangent_impulse[0] = glm::dot(friction, m.t1);
+    c.tangent_impulse[1] = glm::dot(friction, m.t2);
+    c.anchor_a = m.sphere_a * m.n;
+    c.anchor_b = -m.sphere_b * m.n;
+    jacobians(m, c, c.anchor_a, c.anchor_b, A.inv_mass, B.inv_mass, A.inv_inertia, B.inv_inertia);
+  }
+}
+
+// Bodies with a contact (even a speculative one) this step; the others are in free flight.
+
+void Step::mark_touched() {
+  for (const Manifold& m : manifolds) {
+    if (m.count == 0) continue;
+    bodies[m.a].touched = true;
+    if (m.b != kNone) bodies[m.b].touched = true;
+  }
+}
+
+// Relative velocity of B against A at the point along direction d (0 = n, 1 = t1, 2 = t2).
+
+float Step::relative(const Manifold& m, const ContactPoint& c, int d) const {
+  const Vec3& dir = d == 0 ? m.n : d == 1 ? m.t1 : m.t2;
+  const SolverBody& A = bodies[m.a];
+  float v = -glm::dot(A.v, dir) - glm::dot(A.w, c.j[d].ra);
+  if (m.b != kNone) {
+    const SolverBody& B = bodies[m.b];
+    v += glm::dot(B.v, dir) + glm::dot(B.w, c.j[d].rb);
+  }
+  return v;
+}
+
+// Impulses l[0] n + l[1] t1 + l[2] t2 on B, and their opposite on A.
+
+void Step::apply(const Manifold& m, const ContactPoint& c, float ln, float l1, float l2) {
+  const Vec3 p = ln * m.n + l1 * m.t1 + l2 * m.t2;
+  SolverBody& A = bodies[m.a];
+  A.v -= A.inv_mass * p;
+  A.w -= ln * c.j[0].ia + l1 * c.j[1].ia + l2 * c.j[2].ia;
+  if (m.b != kNone) {
+    SolverBody& B = bodies[m.b];
+    B.v += B.inv_mass * p;
+    B.w += ln * c.j[0].ib + l1 * c.j[1].ib + l2 * c.j[2].ib;
+  }
+}
+
+void Step::warm_start() {
+  for (Manifold& m : manifolds) {
+    if (m.apart) continue;
+    for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
+      const ContactPoint& c = points[k];
+      apply(m, c, c.normal_impulse, c.tangent_impulse[0], c.tangent_impulse[1]);
+    }
+  }
+}
+
+float Step::separation(const Manifold& m, const ContactPoint& c) const {
+  const SolverBody& A = bodies[m.a];
+  if (m.sphere_a > 0) return glm::distance(A.x, bodies[m.b].x) - m.sphere_a - m.sphere_b;
+  const Vec3 pa = A.x + A.lever(c.anchor_a);
+  Vec3 pb;
+  if (m.b == kNone) {
+    pb = A.x0 + c.anchor_a;  // the stationary side stays where it was
+  } else {
+    const SolverBody& B = bodies[m.b];
+    pb = B.x + B.lever(c.anchor_b);
+  }
+  return glm::dot(pb - pa, m.n) + c.base_separation;
+}
+
+void Step::solve(float h, bool use_bias) {
+  const float hz = std::min(w.def.contact_hertz, 0.25f / h);
+  const float omega = 2 * kPi * hz, zeta = w.def.contact_damping;
+  const float a1 = 2 * zeta + h * omega, a2 = h * omega * a1, a3 = 1 / (1 + a2);
+  const float bias_rate = omega / a1, mass_scale = a2 * a3, impulse_scale = a3;
+  for (Manifold& m : manifolds) {
+    if (m.apart) continue;
+    for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
+      ContactPoint& c = points[k];
+      const float s = separation(m, c);
+      float bias = 0, ms = 1, is = 0;
+      if (s > 0) {
+        bias = s / h;  // speculative: may close the gap, not more
+      } else if (use_bias) {
+        bias = std::max(bias_rate * s, -w.def.max_push_speed);
+        ms = mass_scale;
+        is = impulse_scale;
+      }
+      const float vn = relative(m, c, 0);
+      // Until the contact first pushes, remember the approach speed: restitution bounces
+      // with the speed at impact, not the speed at the start of the step.
+      if (use_bias && c.max_normal_impulse == 0) c.relative_velocity = vn;
+      float impulse = -c.normal_mass * ms * (vn + bias) - is * c.normal_impulse;
+      const float next = std::max(c.normal_impulse + impulse, 0.0f);
+      impulse = next - c.normal_impulse;
+      c.normal_impulse = next;
+      c.max_normal_impulse = std::max(c.max_normal_impulse, impulse);
+      apply(m, c, impulse, 0, 0);
+    }
+    for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
+      ContactPoint& c = points[k];
+      const float limit = m.friction * c.normal_impulse;
+      float l1 = c.tangent_impulse[0] - c.tangent_mass[0] * relative(m, c, 1);
+      float l2 = c.tangent_impulse[1] - c.tangent_mass[1] * relative(m, c, 2);
+      const float len = std::sqrt(l1 * l1 + l2 * l2);
+      if (len > limit && len > 0) {  // Coulomb's cone
+        l1 *= limit / len;
+        l2 *= limit / len;
+      }
+      const float d1 = l1 - c.tangent_impulse[0], d2 = l2 - c.tangent_impulse[1];
+      c.tangent_impulse[0] = l1;
+      c.tangent_impulse[1] = l2;
+      apply(m, c, 0, d1, d2);
+    }
+  }
+}
+
+void Step::restitution() {
+  for (Manifold& m : manifolds) {
+    if (m.restitution == 0) continue;
+    for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
+      ContactPoint& c = points[k];
+      if (c.relative_velocity > -w.def.restitution_threshold || c.max_normal_impulse == 0) {
+        continue;
+      }
+      const float vn = relative(m, c, 0);
+      float impulse = -c.normal_mass * (vn + m.restitution * c.relative_velocity);
+      const float next = std::max(c.normal_impulse + impulse, 0.0f);
+      impulse = next - c.normal_impulse;
+      c.normal_impulse = next;
+      apply(m, c, impulse, 0, 0);
+    }
+  }
+}
+
+void Step::store_and_events() {
+  ContactCache& cache = *w.contacts;
+  cache.impulses.clear();
+  std::vector<std::uint64_t> touching;
+  for (const Manifold& m : manifolds) {
+    for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
+      const ContactPoint& c = points[k];
+      cache.impulses.push_back(
+          {c.key, c.normal_impulse, c.tangent_impulse[0] * m.t1 + c.tangent_impulse[1] * m.t2});
+    }
+    if (m.touching) {
+      touching.push_back(pair_key(std::min(m.slot_a, m.slot_b), std::max(m.slot_a, m.slot_b)));
+    }
+  }
+  std::sort(cache.impulses.begin(), cache.impulses.end(),
+            [](const CachedImpulse& x, const CachedImpulse& y) { return x.key < y.key; });
+  std::sort(touching.begin(), touching.end());
+  touching.erase(std::unique(touching.begin(), touching.end()), touching.end());
+  // Pairs of sleeping bodies keep touching while they sleep.
+  for (std::uint64_t k : cache.touching) {
+    const auto a = static_cast<std::uint32_t>(k >> 32), b = static_cast<std::uint32_t>(k);
+    const bool keep = a < w.slots.size() && b < w.slots.size() && w.slots[a].alive &&
+                      w.slots[b].alive &&
+                      (w.slots[a].sleeping || w.slots[a].kind == ModelKind::Stationary) &&
+                      (w.slots[b].sleeping || w.slots[b].kind == ModelKind::Stationary);
+    if (keep) touching.push_back(k);
+  }
+  std::sort(touching.begin(), touching.end());
+  touching.erase(std::unique(touching.begin(), touching.end()), touching.end());
+  auto event = [this](std::uint64_t k) {
+    return ContactEvent{w.id_of(static_cast<std::uint32_t>(k >> 32)),
+                        w.id_of(static_cast<std::uint32_t>(k))};
+  };
+  std::vector<std::uint64_t> diff;
+  std::set_difference(touching.begin(), touching.end(), cache.touching.begin(),
+                      cache.touching.end(), std::back_inserter(diff));
+  for (std::uint64_t k : diff) w.begun.push_back(event(k));
+  diff.clear();
+  std::set_difference(cache.touching.begin(), cache.touching.end(), touching.begin(),
+                      touching.end(), std::back_inserter(diff));
+  for (std::uint64_t k : diff) {
+    const auto a = static_cast<std::uint32_t>(k >> 32), b = static_cast<std::uint32_t>(k);
+    if (a < w.slots.size() && b < w.slots.size() && w.slots[a].alive && w.slots[b].alive) {
+      w.ended.push_back(event(k));
+    }
+  }
+  cache.touching = std::move(touching);
+}
+
+}  // namespace vw::dyn

@@ -1,0 +1,201 @@
+// Continuous collision: hull points swept through stationary and dynamic geometry each substep
+// (rotation included), time of impact and an impulse that never adds energy.
+#include "step.hpp"
+
+namespace vw::dyn {
+
+// of a substep
+
+Pose Step::pose_of(const SolverBody& b, const Vec3& x, const Quat& q) const {
+  return Pose{q, x - rotate(q, w.slots[b.slot].com_local)};
+}
+
+// How far any point of the body moved since the step's start (an upper bound).
+
+float Step::travel(const SolverBody& b) const {
+  const Quat dq = b.dq.a < 0 ? -b.dq : b.dq;
+  const float turn = 2 * std::acos(std::min(1.0f, dq.a));
+  return glm::length(b.x - b.x0) + turn * w.meshes[w.slots[b.slot].mesh.slot()].radius;
+}
+
+bool Step::fast(const SolverBody& b) const {
+  return b.dynamic && w.slots[b.slot].held_by == kNone && travel(b) > kLinearSlop;
+}
+
+bool Step::is_sphere(const SolverBody& b) const {
+  return w.meshes[w.slots[b.slot].mesh.slot()].shape == ShapeKind::Sphere;
+}
+
+// Each point's chord from the step's start (pose p0) to the substep's end (p1), all in the
+// frame of `scene`. A chord that enters a front face and ends more than a slop behind it
+// has gone too deep for the contact solver (which may push it out of the far side of a thin
+// wall): the earliest fraction of this substep (from pose ps) at which the point is 1 mm
+// short of that face goes into `best`, with the face's normal and the point there.
+
+void Step::sweep_points(RTCScene scene, const std::vector<Vec3>& pts, const Pose& p0,
+                        const Pose& ps, const Pose& p1, Sweep& best, std::uint32_t& geom) {
+  RTCIntersectContext ctx;
+  rtcInitIntersectContext(&ctx);
+  for (const Vec3& pt : pts) {
+    const Vec3 a = p0.apply(pt), e = p1.apply(pt);
+    const Vec3 d = e - a;
+    const float len = glm::length(d);
+    if (len < kLinearSlop) continue;
+    RTCRayHit rh;
+    rh.ray.org_x = a.x, rh.ray.org_y = a.y, rh.ray.org_z = a.z;
+    rh.ray.dir_x = d.x / len, rh.ray.dir_y = d.y / len, rh.ray.dir_z = d.z / len;
+    rh.ray.tnear = 0;
+    rh.ray.tfar = len;
+    rh.ray.time = 0;
+    rh.ray.mask = 0xffffffffu;
+    rh.ray.id = 0;
+    rh.ray.flags = 0;
+    rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+    rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+    rtcIntersect1(scene, &ctx, &rh);
+    if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID) continue;
+    const Vec3 ng(rh.hit.Ng_x, rh.hit.Ng_y, rh.hit.Ng_z);  // the front (CCW) side
+    const float nl = glm::length(ng);
+    if (nl < 1e-12f || glm::dot(ng, d) >= 0) continue;  // leaving, or along the face
+    const Vec3 n = ng / nl;
+    const Vec3 on_face = a + d * (rh.ray.tfar / len);
+    const Vec3 from = ps.apply(pt);
+    const float depth_end = glm::dot(on_face - e, n), depth_from = glm::dot(on_face - from, n);
+    if (depth_end <= kLinearSlop || depth_end <= depth_from) continue;
+    const float target = std::max(depth_from, -0.001f);
+    const float t = std::clamp((target - depth_from) / (depth_end - depth_from), 0.0f, 1.0f);
+    const Vec3 at = from + (e - from) * t;
+    // Points that reach the same face at about the same time (a face or an edge landing
+    // flat) share the impact: its impulse goes through their centre, not one corner.
+    if (t < best.t - kSameTime || (t < best.t + kSameTime && glm::dot(n, best.normal) < 0.99f)) {
+      best.t = t;
+      best.point = at;
+      best.normal = n;
+      best.count = 1;
+      geom = rh.hit.geomID;
+    } else if (t < best.t + kSameTime) {
+      best.t = std::min(best.t, t);
+      best.point += at;
+      ++best.count;
+    }
+  }
+}
+
+// Both chords of each point: from the step's start (a point creeping in over several
+// substeps) and from the substep's start (a fast turn's arc, which the long chord cuts).
+
+void Step::sweep_chords(RTCScene scene, const std::vector<Vec3>& pts, const Pose& p0,
+                        const Pose& ps, const Pose& p1, Sweep& best, std::uint32_t& geom) {
+  sweep_points(scene, pts, p0, ps, p1, best, geom);
+  sweep_points(scene, pts, ps, ps, p1, best, geom);
+  if (best.count > 1) best.point /= static_cast<float>(best.count);
+}
+
+void Step::rewind(SolverBody& b, float t) {
+  if (!b.dynamic) return;  // a kinematic body goes where it is sent
+  b.x = b.x_sub + (b.x - b.x_sub) * t;
+  b.q = nlerp(b.q_sub, b.q, t);
+  b.dq = b.q * conjugate(b.q0);
+}
+
+// The impulse along n (from A into B; B null: stationary) that stops the approach at p, or
+// bounces it back with restitution e.
+
+void Step::impact(SolverBody& a, SolverBody* b, const Vec3& p, const Vec3& n, float e,
+                  float threshold) {
+  const Vec3 ra = p - a.x;
+  Vec3 vrel = -(a.v + glm::cross(a.w, ra));
+  Vec3 rb(0.0f);
+  if (b) {
+    rb = p - b->x;
+    vrel += b->v + glm::cross(b->w, rb);
+  }
+  const float vn = glm::dot(vrel, n);  // < 0: approaching
+  if (vn >= 0) return;
+  const Vec3 ja = glm::cross(ra, n);
+  const Vec3 ia = a.inv_inertia * ja;
+  float k = a.inv_mass + glm::dot(ja, ia);
+  Vec3 jb(0.0f), ib(0.0f);
+  if (b) {
+    jb = glm::cross(rb, n);
+    ib = b->inv_inertia * jb;
+    k += b->inv_mass + glm::dot(jb, ib);
+  }
+  if (k <= 0) return;
+  const float bounce = vn < -threshold ? e : 0.0f;
+  const float j = -(1 + bounce) * vn / k;
+  a.v -= a.inv_mass * j * n;
+  a.w -= j * ia;
+  if (b) {
+    b->v += b->inv_mass * j * n;
+    b->w += j * ib;
+  }
+}
+
+void Step::sweep_static(SolverBody& b) {
+  const Slot& s = w.slots[b.slot];
+  const MeshData& m = w.meshes[s.mesh.slot()];
+  Sweep hit;
+  std::uint32_t geom = 0;
+  sweep_chords(w.static_scene, m.points, pose_of(b, b.x0, b.q0), pose_of(b, b.x_sub, b.q_sub),
+               pose_of(b, b.x, b.q), hit, geom);
+  if (hit.t > 1) return;
+  rewind(b, hit.t);
+  const Material& other = w.slots[w.static_geom_to_slot[geom]].material;
+  // The normal points out of the struck surface, so from it (B) to the body (A): flip.
+  impact(b, nullptr, hit.point, -hit.normal, std::max(s.material.restitution, other.restitution),
+         w.def.restitution_threshold);
+}
+
+// A's points swept through B's mesh and B's through A's, in the other's frame.
+
+void Step::sweep_pair(SolverBody& a, SolverBody& b) {
+  const MeshData& ma = w.meshes[w.slots[a.slot].mesh.slot()];
+  const MeshData& mb = w.meshes[w.slots[b.slot].mesh.slot()];
+  const Pose a0 = pose_of(a, a.x0, a.q0), as = pose_of(a, a.x_sub, a.q_sub);
+  const Pose a1 = pose_of(a, a.x, a.q);
+  const Pose b0 = pose_of(b, b.x0, b.q0), bs = pose_of(b, b.x_sub, b.q_sub);
+  const Pose b1 = pose_of(b, b.x, b.q);
+  Sweep in_b, in_a;
+  std::uint32_t geom = 0;
+  sweep_chords(mb.blas, ma.points, b0.inverse() * a0, bs.inverse() * as, b1.inverse() * a1, in_b,
+               geom);
+  sweep_chords(ma.blas, mb.points, a0.inverse() * b0, as.inverse() * bs, a1.inverse() * b1, in_a,
+               geom);
+  const bool b_struck = in_b.t <= in_a.t;
+  const Sweep& hit = b_struck ? in_b : in_a;
+  if (hit.t > 1) return;
+  // The hit in the struck body's frame at the hit time, then in the world.
+  const float t = hit.t;
+  const Pose struck = b_struck ? pose_of(b, b.x_sub + (b.x - b.x_sub) * t, nlerp(b.q_sub, b.q, t))
+                               : pose_of(a, a.x_sub + (a.x - a.x_sub) * t, nlerp(a.q_sub, a.q, t));
+  const Vec3 p = struck.apply(hit.point);
+  const Vec3 n_out = struck.apply_direction(hit.normal);  // out of the struck body
+  rewind(a, t);
+  rewind(b, t);
+  const float e =
+      std::max(w.slots[a.slot].material.restitution, w.slots[b.slot].material.restitution);
+  // impact() wants the normal from A into B.
+  impact(a, &b, p, b_struck ? -n_out : n_out, e, w.def.restitution_threshold);
+}
+
+// Only what can be reached this step is swept: the narrow phase's speculative contacts
+// already reach as far as a body can travel in the step (rotation included), so a body with
+// no contact on stationary geometry, or a pair without a manifold, has nothing to hit.
+
+void Step::sweep() {
+  if (w.static_scene && !w.static_geom_to_slot.empty()) {
+    for (SolverBody& b : bodies) {
+      if (b.near_static && fast(b) && !is_sphere(b)) sweep_static(b);
+    }
+  }
+  for (const Manifold& m : manifolds) {
+    if (m.b == kNone || m.count == 0) continue;
+    SolverBody& a = bodies[m.a];
+    SolverBody& b = bodies[m.b];
+    if ((!fast(a) && !fast(b)) || (is_sphere(a) && is_sphere(b))) continue;
+    sweep_pair(a, b);
+  }
+}
+
+}  // namespace vw::dyn

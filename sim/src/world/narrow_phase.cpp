@@ -1,0 +1,568 @@
+// Narrow phase: contact manifolds from the shapes (sphere, convex, mesh; closest points on
+// Embree BVHs), at most four points each, and the waking of sleeping islands that are touched.
+#include "step.hpp"
+
+namespace vw::dyn {
+
+namespace {
+
+// The closest of a gathered set of triangles to p, within radius: the answer a full query
+// would give (same tie-break), without walking the BVH again for each point.
+bool closest_among(const std::vector<ClosestQuery::Candidate>& cands, ClosestQuery& q,
+                   float radius) {
+  for (const auto& t : cands) {
+    if (std::fabs(glm::dot(q.p - t.a, t.n)) > radius) continue;  // its plane is already too far
+    const TriangleClosest cp = closest_point_on_triangle(q.p, t.a, t.b, t.c);
+    const Vec3 d = q.p - cp.point;
+    const float d2 = glm::dot(d, d);
+    if (d2 > radius * radius) continue;
+    if (q.found && (d2 > q.dist2 || (d2 == q.dist2 && (t.geom > q.geom ||
+                                                       (t.geom == q.geom && t.prim >= q.prim))))) {
+      continue;
+    }
+    q.found = true;
+    q.dist2 = d2;
+    q.point = cp.point;
+    q.normal = t.n;
+    q.on_face = cp.feature == TriangleFeature::Face;
+    q.geom = t.geom;
+    q.prim = t.prim;
+  }
+  return q.found;
+}
+
+bool closest_callback(RTCPointQueryFunctionArguments* args) {
+  auto* q = static_cast<ClosestQuery*>(args->userPtr);
+  Vec3 a, b, c;
+  if (q->mesh) {
+    const Triangle& t = q->mesh->mesh.triangles[args->primID];
+    a = q->mesh->mesh.vertices[t[0]];
+    b = q->mesh->mesh.vertices[t[1]];
+    c = q->mesh->mesh.vertices[t[2]];
+  } else {
+    const std::uint32_t slot = q->world->static_geom_to_slot[args->geomID];
+    const Slot& s = q->world->slots[slot];
+    const Triangle& t = q->world->meshes[s.mesh.slot()].mesh.triangles[args->primID];
+    a = s.world_vertices[t[0]];
+    b = s.world_vertices[t[1]];
+    c = s.world_vertices[t[2]];
+  }
+  const TriangleClosest cp = closest_point_on_triangle(q->p, a, b, c);
+  const Vec3 d = q->p - cp.point;
+  const float d2 = glm::dot(d, d);
+  if (q->gather) {
+    if (d2 > args->query->radius * args->query->radius) return false;
+    const Vec3 n = glm::cross(b - a, c - a);
+    const float len = glm::length(n);
+    if (len >= 1e-12f) q->gather->push_back({args->geomID, args->primID, a, b, c, n / len});
+    return false;
+  }
+  if (q->per_geom) {
+    if (d2 > args->query->radius * args->query->radius) return false;
+    ClosestQuery* slot = nullptr;
+    for (ClosestQuery& g : *q->per_geom) {
+      if (g.geom == args->geomID) slot = &g;
+    }
+    if (!slot) {
+      q->per_geom->push_back(ClosestQuery{});
+      slot = &q->per_geom->back();
+      slot->geom = args->geomID;
+    }
+    if (slot->found && (d2 > slot->dist2 || (d2 == slot->dist2 && args->primID >= slot->prim))) {
+      return false;
+    }
+    const Vec3 n = glm::cross(b - a, c - a);
+    const float len = glm::length(n);
+    if (len < 1e-12f) return false;
+    slot->found = true;
+    slot->dist2 = d2;
+    slot->point = cp.point;
+    slot->normal = n / len;
+    slot->on_face = cp.feature == TriangleFeature::Face;
+    slot->prim = args->primID;
+    return false;
+  }
+  // Ties go to the lower (geometry, triangle): the answer must not depend on traversal order.
+  if (q->found && (d2 > q->dist2 ||
+                   (d2 == q->dist2 && (args->geomID > q->geom ||
+                                       (args->geomID == q->geom && args->primID >= q->prim))))) {
+    return false;
+  }
+  const Vec3 n = glm::cross(b - a, c - a);
+  const float len = glm::length(n);
+  if (len < 1e-12f) return false;
+  q->found = true;
+  q->dist2 = d2;
+  q->point = cp.point;
+  q->normal = n / len;
+  q->on_face = cp.feature == TriangleFeature::Face;
+  q->geom = args->geomID;
+  q->prim = args->primID;
+  const float r = std::sqrt(d2);
+  if (r < args->query->radius) {
+    args->query->radius = r;
+    return true;
+  }
+  return false;
+}
+
+bool closest_on(RTCScene scene, ClosestQuery& q, float radius) {
+  RTCPointQuery pq;
+  pq.x = q.p.x;
+  pq.y = q.p.y;
+  pq.z = q.p.z;
+  pq.radius = radius;
+  pq.time = 0;
+  RTCPointQueryContext ctx;
+  rtcInitPointQueryContext(&ctx);
+  rtcPointQuery(scene, &pq, &ctx, closest_callback, &q);
+  return q.found;
+}
+
+}  // namespace
+
+// --- shape tests: each appends RawPoints with normals from A to B -------------------------
+
+// A point p of A (world) against B's surface given by a closest-point query.
+
+void Step::point_against(const ClosestQuery& q, const Vec3& p, float limit, std::uint32_t feature,
+                         const Pose* b_pose) {
+  if (!q.found) return;
+  Vec3 qp = q.point, nt = q.normal;
+  if (b_pose) {
+    qp = b_pose->apply(qp);
+    nt = b_pose->apply_direction(nt);
+  }
+  const float d = std::sqrt(q.dist2);
+  const float signed_d = glm::dot(p - qp, nt);
+  Vec3 n;
+  float s;
+  if (q.on_face || d < 1e-6f || signed_d < 0) {
+    n = -nt;  // B's outward normal, reversed: from A into B
+    s = signed_d;
+  } else {
+    n = (qp - p) / d;
+    s = d;
+  }
+  if (s > limit) return;
+  raw.push_back({p, qp, s, feature, n});
+}
+
+void Step::sphere_against_mesh(const MeshData& ma, const Pose& pa, const MeshData& mb,
+                               const Pose* pb, float limit, bool swap) {
+  const Vec3 c = pa.apply(ma.com);
+  ClosestQuery q;
+  q.world = &w;
+  q.mesh = pb ? &mb : nullptr;
+  q.p = pb ? pb->to_local(c) : c;
+  closest_on(pb ? mb.blas : w.static_scene, q, ma.radius + limit);
+  if (!q.found) return;
+  const std::size_t before = raw.size();
+  point_against(q, c, ma.radius + limit, 0, pb);
+  if (raw.size() == before) return;
+  RawPoint& r = raw.back();
+  r.s -= ma.radius;
+  r.pa = c + r.n * ma.radius;
+  if (r.s > limit) {
+    raw.pop_back();
+    return;
+  }
+  if (swap) {
+    std::swap(r.pa, r.pb);
+    r.n = -r.n;
+  }
+}
+
+void Step::sphere_sphere(const MeshData& ma, const Pose& pa, const MeshData& mb, const Pose& pb,
+                         float limit) {
+  const Vec3 ca = pa.apply(ma.com), cb = pb.apply(mb.com);
+  const Vec3 d = cb - ca;
+  const float len = glm::length(d);
+  const float s = len - ma.radius - mb.radius;
+  if (s > limit) return;
+  const Vec3 n = len > 1e-9f ? d / len : Vec3(0, 1, 0);
+  raw.push_back({ca + n * ma.radius, cb - n * mb.radius, s, 0, n});
+}
+
+// Points of A against a non-convex (or any) B through closest points on B's BVH.
+
+void Step::points_against_mesh(const MeshData& ma, const Pose& pa, const MeshData& mb,
+                               const Pose* pb, float limit, std::uint32_t side, bool swap) {
+  for (std::uint32_t i = 0; i < ma.points.size(); ++i) {
+    const Vec3 p = pa.apply(ma.points[i]);
+    ClosestQuery q;
+    q.world = &w;
+    q.mesh = pb ? &mb : nullptr;
+    q.p = pb ? pb->to_local(p) : p;
+    if (!closest_on(pb ? mb.blas : w.static_scene, q, limit + kLinearSlop)) continue;
+    const std::size_t before = raw.size();
+    point_against(q, p, limit, side | i, pb);
+    if (swap && raw.size() > before) {
+      RawPoint& r = raw.back();
+      std::swap(r.pa, r.pb);
+      r.n = -r.n;
+    }
+  }
+}
+
+// Convex against convex: the face axis of greatest separation gives one normal for the whole
+// manifold; points of each body near the other's face become contacts.
+
+void Step::convex_convex(const MeshData& ma, const Pose& pa, const MeshData& mb, const Pose& pb,
+                         float limit) {
+  // Separation along each face normal of `ref`: the incident hull's lowest vertex. The normal
+  // is turned into the incident frame once, so no vertex is transformed.
+  auto face_separation = [](const MeshData& ref, const Pose& rp, const MeshData& inc,
+                            const Pose& ip, std::size_t& best_plane) {
+    const Pose to_ref = rp.inverse() * ip;
+    const Quat to_inc = conjugate(to_ref.q);
+    const std::vector<Vec3>& verts = inc.mesh.vertices;
+    float best = -1e30f;
+    for (std::size_t k = 0; k < ref.planes.size(); ++k) {
+      const Vec3 n(ref.planes[k]);
+      const Vec3 n_inc = rotate(to_inc, n);
+      const float offset = glm::dot(n, to_ref.p) + ref.planes[k].w;
+      float lo = 1e30f;
+      for (const Vec3& v : verts) lo = std::min(lo, glm::dot(n_inc, v));
+      if (lo + offset > best) best = lo + offset, best_plane = k;
+    }
+    return best;
+  };
+  std::size_t plane_a = 0, plane_b = 0;
+  const float sep_b = face_separation(mb, pb, ma, pa, plane_b);
+  if (sep_b > limit) return;
+  const float sep_a = face_separation(ma, pa, mb, pb, plane_a);
+  if (sep_a > limit) return;
+  const bool ref_is_b = sep_b >= sep_a - 0.1f * kLinearSlop;
+  const MeshData& ref = ref_is_b ? mb : ma;
+  const MeshData& inc = ref_is_b ? ma : mb;
+  const Pose& rp = ref_is_b ? pb : pa;
+  const Pose& ip = ref_is_b ? pa : pb;
+  const Vec4 rplane = ref.planes[ref_is_b ? plane_b : plane_a];
+  const Vec3 n_ref_local(rplane);
+  const Vec3 n_ref = rp.apply_direction(n_ref_local);
+  const Vec3 n = ref_is_b ? -n_ref : n_ref;  // from A to B
+  const std::uint32_t inc_side = ref_is_b ? 0 : kSideB, ref_side = ref_is_b ? kSideB : 0;
+  const std::size_t first = raw.size();
+
+  auto inside_others = [](const MeshData& m, const Vec3& p, const Vec3& skip) {
+    for (const Vec4& pl : m.planes) {
+      if (glm::dot(Vec3(pl), skip) > 0.999f) continue;
+      if (glm::dot(Vec3(pl), p) + pl.w > kLinearSlop) return false;
+    }
+    return true;
+  };
+  // Incident points near the reference face.
+  const Pose inc_to_ref = rp.inverse() * ip;
+  for (std::uint32_t i = 0; i < inc.points.size(); ++i) {
+    const Vec3 p = inc_to_ref.apply(inc.points[i]);
+    const float d = glm::dot(n_ref_local, p) + rplane.w;
+    if (d > limit || !inside_others(ref, p, n_ref_local)) continue;
+    const Vec3 on_inc = ip.apply(inc.points[i]);
+    const Vec3 on_ref = rp.apply(p - d * n_ref_local);
+    if (ref_is_b) {
+      raw.push_back({on_inc, on_ref, d, inc_side | i, n});
+    } else {
+      raw.push_back({on_ref, on_inc, d, inc_side | i, n});
+    }
+  }
+  // Reference points near the incident body's most opposed face.
+  const Vec3 n_in_inc = ip.inverse().apply_direction(-n_ref);
+  std::size_t opposed = 0;
+  float most = -2;
+  for (std::size_t k = 0; k < inc.planes.size(); ++k) {
+    const float c = glm::dot(Vec3(inc.planes[k]), n_in_inc);
+    if (c > most) most = c, opposed = k;
+  }
+  const Vec4 iplane = inc.planes[opposed];
+  const Pose ref_to_inc = ip.inverse() * rp;
+  for (std::uint32_t i = 0; i < ref.points.size(); ++i) {
+    const Vec3 u = ref_to_inc.apply(ref.points[i]);
+    const float d = glm::dot(Vec3(iplane), u) + iplane.w;
+    if (d > limit || !inside_others(inc, u, Vec3(iplane))) continue;
+    const Vec3 on_ref = rp.apply(ref.points[i]);
+    bool duplicate = false;
+    for (std::size_t k = first; k < raw.size() && !duplicate; ++k) {
+      const Vec3 other = ref_is_b ? raw[k].pb : raw[k].pa;
+      duplicate = glm::distance(other, on_ref) < 2 * kLinearSlop;
+    }
+    if (duplicate) continue;
+    const Vec3 on_inc = ip.apply(u - d * Vec3(iplane));
+    if (ref_is_b) {
+      raw.push_back({on_inc, on_ref, d, ref_side | i, n});
+    } else {
+      raw.push_back({on_ref, on_inc, d, ref_side | i, n});
+    }
+  }
+}
+
+// At most four points per manifold, all within a slop of the deepest: an extreme one along
+// a tangent (stable from step to step, which keeps the warm start), the farthest from it,
+// and the two that span the largest area with them. Redundant points only make
+// Gauss-Seidel lopsided; points well above the deepest are not yet touching.
+
+void Step::reduce() {
+  if (raw.size() <= 1) return;
+  float s_min = raw[0].s;
+  for (const RawPoint& r : raw) s_min = std::min(s_min, r.s);
+  std::vector<RawPoint>& near = near_points;
+  near.clear();
+  for (const RawPoint& r : raw) {
+    if (r.s <= s_min + kLinearSlop) near.push_back(r);
+  }
+  if (near.size() <= 4) {
+    raw.swap(near);
+    return;
+  }
+  Vec3 t1, t2;
+  tangents(near[0].n, t1, t2);
+  std::size_t keep[4] = {0, 0, 0, 0};
+  for (std::size_t i = 1; i < near.size(); ++i) {
+    const float di = glm::dot(near[i].pa, t1), dk = glm::dot(near[keep[0]].pa, t1);
+    if (di < dk - 1e-5f || (di < dk + 1e-5f && near[i].feature < near[keep[0]].feature)) {
+      keep[0] = i;
+    }
+  }
+  const Vec3 p0 = near[keep[0]].pa;
+  float best = -1;
+  for (std::size_t i = 0; i < near.size(); ++i) {
+    const float d = glm::distance(near[i].pa, p0);
+    if (d > best) best = d, keep[1] = i;
+  }
+  const Vec3 p1 = near[keep[1]].pa;
+  const Vec3 n = near[keep[0]].n;
+  float most = 0, least = 0;
+  keep[2] = keep[3] = keep[0];
+  for (std::size_t i = 0; i < near.size(); ++i) {
+    const float area = glm::dot(glm::cross(p1 - p0, near[i].pa - p0), n);
+    if (area > most) most = area, keep[2] = i;
+    if (area < least) least = area, keep[3] = i;
+  }
+  raw.clear();
+  for (std::size_t k = 0; k < 4; ++k) {
+    bool dup = false;
+    for (std::size_t j = 0; j < k; ++j) dup |= keep[j] == keep[k];
+    if (!dup) raw.push_back(near[keep[k]]);
+  }
+}
+
+// Appends a manifold for slots a, b (b may be a stationary model) from the raw points.
+
+void Step::emit(std::uint32_t slot_a, std::uint32_t slot_b, bool b_static) {
+  if (raw.empty()) return;
+  reduce();
+  const Material& ma = w.slots[slot_a].material;
+  const Material& mb = w.slots[slot_b].material;
+  Manifold m;
+  m.slot_a = slot_a;
+  m.slot_b = slot_b;
+  m.a = body_of[slot_a];
+  m.b = b_static ? kNone : body_of[slot_b];
+  m.friction = std::sqrt(ma.friction * mb.friction);
+  m.restitution = std::max(ma.restitution, mb.restitution);
+  // One normal per manifold: the deepest point's (convex pairs share one already).
+  std::size_t deepest = 0;
+  for (std::size_t i = 1; i < raw.size(); ++i) {
+    if (raw[i].s < raw[deepest].s) deepest = i;
+  }
+  m.n = raw[deepest].n;
+  tangents(m.n, m.t1, m.t2);
+  m.first = static_cast<std::uint32_t>(points.size());
+  const std::uint64_t key = pair_key(slot_a, slot_b);
+  for (const RawPoint& r : raw) {
+    // A point whose own normal disagrees strongly with the manifold's is another contact
+    // region (e.g. a body in a corner): keep it, measured along the manifold normal.
+    ContactPoint c;
+    const float s = glm::dot(r.pb - r.pa, m.n);
+    const float sep = glm::dot(r.n, m.n) > 0.7f ? r.s : s;
+    c.key = {key, r.feature};
+    const Vec3 mid = 0.5f * (r.pa + r.pb);
+    const Vec3 xa = bodies[m.a].x0;
+    const Vec3 xb = m.b == kNone ? mid : bodies[m.b].x0;
+    c.anchor_a = mid - xa;
+    c.anchor_b = mid - xb;
+    c.base_separation = sep - glm::dot((xb + c.anchor_b) - (xa + c.anchor_a), m.n);
+    if (sep < kLinearSlop) m.touching = true;
+    points.push_back(c);
+  }
+  m.count = static_cast<std::uint32_t>(points.size()) - m.first;
+  if (b_static && m.count > 0) bodies[m.a].near_static = true;
+  manifolds.push_back(m);
+  raw.clear();
+}
+
+void Step::pair_contacts(std::uint32_t a, std::uint32_t b) {
+  const MeshData& ma = w.meshes[w.slots[a].mesh.slot()];
+  const MeshData& mb = w.meshes[w.slots[b].mesh.slot()];
+  const Pose& pa = w.states[a].pose;
+  const Pose& pb = w.states[b].pose;
+  const float limit = w.def.contact_margin + reach(a) + reach(b);
+  raw.clear();
+  const ShapeKind sa = ma.shape, sb = mb.shape;
+  if (sa == ShapeKind::Sphere && sb == ShapeKind::Sphere) {
+    sphere_sphere(ma, pa, mb, pb, limit);
+    const std::size_t before = manifolds.size();
+    emit(a, b, false);
+    if (manifolds.size() > before) {
+      manifolds.back().sphere_a = ma.radius;
+      manifolds.back().sphere_b = mb.radius;
+    }
+    return;
+  } else if (sa == ShapeKind::Sphere) {
+    sphere_against_mesh(ma, pa, mb, &pb, limit, false);
+  } else if (sb == ShapeKind::Sphere) {
+    sphere_against_mesh(mb, pb, ma, &pa, limit, true);
+  } else if (sa == ShapeKind::Convex && sb == ShapeKind::Convex) {
+    convex_convex(ma, pa, mb, pb, limit);
+  } else {
+    points_against_mesh(ma, pa, mb, &pb, limit, 0, false);
+    points_against_mesh(mb, pb, ma, &pa, limit, kSideB, true);
+  }
+  emit(a, b, false);
+}
+
+void Step::static_contacts(std::uint32_t a) {
+  if (!w.static_scene || w.static_geom_to_slot.empty()) return;
+  const MeshData& ma = w.meshes[w.slots[a].mesh.slot()];
+  const Pose& pa = w.states[a].pose;
+  const float limit = w.def.contact_margin + reach(a);
+  const Vec3 centre = pa.apply(ma.com);
+  raw.clear();
+  if (ma.shape == ShapeKind::Sphere) {
+    std::vector<ClosestQuery> hits;
+    ClosestQuery all;
+    all.world = &w;
+    all.p = centre;
+    all.per_geom = &hits;
+    closest_on(w.static_scene, all, ma.radius + limit);
+    std::sort(hits.begin(), hits.end(),
+              [](const ClosestQuery& x, const ClosestQuery& y) { return x.geom < y.geom; });
+    for (const ClosestQuery& hit : hits) {
+      point_against(hit, centre, ma.radius + limit, 0, nullptr);
+      if (raw.empty()) continue;
+      RawPoint& r = raw.back();
+      r.s -= ma.radius;
+      r.pa = centre + r.n * ma.radius;
+      if (r.s > limit) {
+        raw.clear();
+        continue;
+      }
+      emit(a, w.static_geom_to_slot[hit.geom], true);
+    }
+    return;
+  }
+  // The stationary triangles near the body, once (none: nothing to touch); then each point
+  // against those.
+  gathered.clear();
+  ClosestQuery around;
+  around.world = &w;
+  around.p = centre;
+  around.gather = &gathered;
+  closest_on(w.static_scene, around, ma.radius + limit + kLinearSlop);
+  if (gathered.empty()) return;
+  const bool use_gathered = gathered.size() <= 64;
+  // Each point's manifold goes with the stationary model it touches.
+  std::vector<std::pair<std::uint32_t, RawPoint>> found;
+  for (std::uint32_t i = 0; i < ma.points.size(); ++i) {
+    const Vec3 p = pa.apply(ma.points[i]);
+    ClosestQuery q;
+    q.world = &w;
+    q.p = p;
+    const bool hit = use_gathered ? closest_among(gathered, q, limit + kLinearSlop)
+                                  : closest_on(w.static_scene, q, limit + kLinearSlop);
+    if (!hit) continue;
+    raw.clear();
+    point_against(q, p, limit, i, nullptr);
+    if (!raw.empty()) found.emplace_back(w.static_geom_to_slot[q.geom], raw.back());
+  }
+  raw.clear();
+  std::stable_sort(found.begin(), found.end(),
+                   [](const auto& x, const auto& y) { return x.first < y.first; });
+  for (std::size_t i = 0; i < found.size();) {
+    const std::uint32_t s = found[i].first;
+    for (; i < found.size() && found[i].first == s; ++i) raw.push_back(found[i].second);
+    emit(a, s, true);
+  }
+}
+
+void Step::add_body(std::uint32_t slot) {
+  if (body_of[slot] != kNone) return;
+  const Slot& s = w.slots[slot];
+  const BodyState& st = w.states[slot];
+  SolverBody b;
+  b.slot = slot;
+  b.x = b.x0 = st.pose.apply(s.com_local);
+  b.q = b.q0 = st.pose.q;
+  b.v = st.v;
+  b.w = st.w;
+  b.dynamic = s.kind == ModelKind::Dynamic;
+  b.inv_mass = b.dynamic ? s.inv_mass : 0.0f;
+  b.inv_inertia = b.dynamic ? w.inv_inertia_world(slot) : Mat3(0.0f);
+  if (b.dynamic) b.inertia_local = glm::inverse(s.inv_inertia_local);
+  b.round = w.meshes[s.mesh.slot()].shape == ShapeKind::Sphere;
+  body_of[slot] = static_cast<std::uint32_t>(bodies.size());
+  bodies.push_back(b);
+}
+
+// Wakes the sleeping islands that an awake or moving body touches (islands are the touching
+// pairs remembered from the last step).
+
+bool Step::wake_touched() {
+  std::vector<std::uint32_t> to_wake;
+  for (auto [a, b] : pairs) {
+    const bool sa = w.slots[a].sleeping, sb = w.slots[b].sleeping;
+    if (sa == sb) continue;
+    const std::uint32_t sleeper = sa ? a : b;
+    raw.clear();
+    const std::size_t m0 = manifolds.size(), p0 = points.size();
+    add_body(a);
+    add_body(b);
+    pair_contacts(a, b);
+    bool touch = false;
+    for (std::size_t i = m0; i < manifolds.size(); ++i) touch |= manifolds[i].count > 0;
+    manifolds.resize(m0);
+    points.resize(p0);
+    if (touch) to_wake.push_back(sleeper);
+  }
+  if (to_wake.empty()) return false;
+  // Flood over the remembered touching pairs.
+  while (!to_wake.empty()) {
+    const std::uint32_t s = to_wake.back();
+    to_wake.pop_back();
+    if (!w.slots[s].sleeping) continue;
+    w.wake(s);
+    for (std::uint64_t k : w.contacts->touching) {
+      const auto a = static_cast<std::uint32_t>(k >> 32), b = static_cast<std::uint32_t>(k);
+      const std::uint32_t other = a == s ? b : b == s ? a : kNone;
+      if (other != kNone && other < w.slots.size() && w.slots[other].alive &&
+          w.slots[other].sleeping) {
+        to_wake.push_back(other);
+      }
+    }
+  }
+  return true;
+}
+
+void Step::narrow_phase() {
+  body_of.assign(w.slots.size(), kNone);
+  bodies.clear();
+  if (wake_touched()) broad_phase();
+  body_of.assign(w.slots.size(), kNone);
+  bodies.clear();
+  manifolds.clear();
+  points.clear();
+  for (std::uint32_t i = 0; i < w.slots.size(); ++i) {
+    if (awake_dynamic(i) || (w.slots[i].alive && w.slots[i].kind == ModelKind::Kinematic)) {
+      add_body(i);
+    }
+  }
+  for (auto [a, b] : pairs) {
+    if (w.slots[a].sleeping || w.slots[b].sleeping) continue;
+    pair_contacts(a, b);
+  }
+  for (std::uint32_t i = 0; i < w.slots.size(); ++i) {
+    if (awake_dynamic(i)) static_contacts(i);
+  }
+}
+
+}  // namespace vw::dyn

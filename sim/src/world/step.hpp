@@ -1,0 +1,286 @@
+#pragma once
+// The rigid-body step's shared state, not a public header. World::Impl::dynamics_step
+// (dynamics.cpp) runs the phases in order, one file each:
+//   broad_phase.cpp     sweep and prune over the swept AABBs
+//   narrow_phase.cpp    contact manifolds from the shapes, waking touched islands
+//   contact_solver.cpp  soft-step sequential impulses: warm start, solve, relax, restitution
+//   integrate.cpp       kinematic targets, gravity and gyroscopic term, positions, write-back
+//   continuous.cpp      swept hull points and time of impact, each substep
+//   islands.cpp         islands and sleep
+// Single-threaded and ordered by slot: the same inputs give the same bits.
+#include <embree3/rtcore.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <utility>
+#include <vector>
+
+#include <glm/geometric.hpp>
+#include <glm/matrix.hpp>
+
+#include "contact_cache.hpp"
+#include "vw/geometry/closest.hpp"
+#include "world_impl.hpp"
+
+namespace vw {
+namespace dyn {
+inline constexpr float kLinearSlop = 0.005f;  // m: touching, and the tolerance of face tests
+inline constexpr float kMaxAngularSpeed = 100.0f;
+inline constexpr std::uint32_t kSideB = 0x80000000u;
+
+inline std::uint64_t pair_key(std::uint32_t a, std::uint32_t b) {
+  return (std::uint64_t{a} << 32) | b;
+}
+
+// --- closest points on Embree scenes --------------------------------------------------------
+
+struct ClosestQuery {
+  const World::Impl* world = nullptr;
+  const MeshData* mesh = nullptr;  // query in this mesh's frame; null: the static scene
+  Vec3 p{0.0f};
+  bool found = false;
+  float dist2 = 0;
+  Vec3 point{0.0f};
+  Vec3 normal{0.0f};  // the triangle's outward (CCW) unit normal
+  bool on_face = false;
+  std::uint32_t geom = 0, prim = 0;
+  // Collect mode: the closest triangle of every geometry within the radius (a ball in a
+  // corner touches the floor and the wall).
+  std::vector<ClosestQuery>* per_geom = nullptr;
+  // Gather mode: every triangle within the radius, for many points near one place.
+  struct Candidate {
+    std::uint32_t geom, prim;
+    Vec3 a, b, c, n;
+  };
+  std::vector<Candidate>* gather = nullptr;
+};
+
+// --- solver data ------------------------------------------------------------------------------
+
+struct SolverBody {
+  std::uint32_t slot;
+  Vec3 x, x0;  // centre of mass now and at the step's start
+  Quat q, q0;
+  Quat dq = Quat::identity();  // q * q0^-1: the rotation so far this step
+  Vec3 x_sub{0.0f};            // centre of mass and rotation at the substep's start (sweeps)
+  Quat q_sub = Quat::identity();
+  Vec3 v, w;
+  float inv_mass;
+  Mat3 inv_inertia;
+  Mat3 inertia_local{0.0f};  // about the centre of mass, mesh frame (for the gyroscopic term)
+  bool dynamic;
+  bool touched = false;      // had a contact point this step
+  bool turning = false;      // turns fast: contact rows re-evaluated each substep
+  Vec3 turn_offset{0.0f};    // midpoint minus end angular velocity of the gyroscopic update
+  bool round = false;        // a sphere: its contact points do not turn with it
+  bool near_static = false;  // has a contact (maybe speculative) on stationary geometry
+
+  // A contact point's lever arm now, from the one at the step's start.
+  Vec3 lever(const Vec3& anchor) const { return round ? anchor : rotate(dq, anchor); }
+};
+
+// One row of the contact Jacobian: the angular parts r x d for each body and their images
+// under the inverse inertia, computed once per step.
+struct Jacobian {
+  Vec3 ra, rb, ia, ib;
+};
+
+struct ContactPoint {
+  Vec3 anchor_a, anchor_b;  // from each centre of mass at the step's start (world axes)
+  Jacobian j[3];            // along n, t1, t2
+  float base_separation;    // s0 - dot(pb0 - pa0, n): current s = dot(pb - pa, n) + this
+  float normal_mass, tangent_mass[2];
+  float normal_impulse = 0, tangent_impulse[2] = {0, 0}, max_normal_impulse = 0;
+  float relative_velocity = 0;
+  FeatureKey key;
+};
+
+struct Manifold {
+  std::uint32_t a, b;  // solver body indices; b == kNone against stationary geometry
+  std::uint32_t slot_a, slot_b;
+  Vec3 n, t1, t2;  // n from A to B
+  float friction, restitution;
+  std::uint32_t first, count;
+  bool touching = false;
+  // Two spheres: the normal is the line of centres, re-evaluated every substep (radii > 0).
+  float sphere_a = 0, sphere_b = 0;
+  bool apart = false;  // spheres that will not meet within this substep: nothing to solve
+};
+
+// Points found by the shape tests before they become solver contacts.
+struct RawPoint {
+  Vec3 pa, pb;  // on A's and on B's surface, world
+  float s;      // separation along n
+  std::uint32_t feature;
+  Vec3 n;  // for per-point shapes the normal may differ point by point
+};
+
+inline void tangents(const Vec3& n, Vec3& t1, Vec3& t2) {
+  t1 = std::fabs(n.x) < 0.57735f ? glm::normalize(glm::cross(n, Vec3(1, 0, 0)))
+                                 : glm::normalize(glm::cross(n, Vec3(0, 1, 0)));
+  t2 = glm::cross(n, t1);
+}
+
+struct SweepBox {
+  Vec3 lo, hi;
+};
+
+}  // namespace dyn
+
+// The step's working arrays, kept by the world between steps so that a step allocates nothing
+// once the world has settled in.
+struct DynamicsScratch {  // world_impl.hpp holds it
+  std::vector<dyn::SweepBox> boxes;
+  std::vector<dyn::SolverBody> bodies;
+  std::vector<std::uint32_t> body_of;                          // slot -> solver body, or kNone
+  std::vector<std::pair<std::uint32_t, std::uint32_t>> pairs;  // slots, a < b
+  std::vector<dyn::Manifold> manifolds;
+  std::vector<dyn::ContactPoint> points;
+  std::vector<dyn::RawPoint> raw, near;
+  std::vector<dyn::ClosestQuery::Candidate> gathered;
+};
+
+namespace dyn {
+
+struct Step {
+  Step(World::Impl& world, float step_dt)
+      : w(world),
+        dt(step_dt),
+        bodies(world.scratch->bodies),
+        body_of(world.scratch->body_of),
+        pairs(world.scratch->pairs),
+        manifolds(world.scratch->manifolds),
+        points(world.scratch->points),
+        raw(world.scratch->raw),
+        near_points(world.scratch->near),
+        gathered(world.scratch->gathered) {
+    bodies.clear();
+    manifolds.clear();
+    points.clear();
+    raw.clear();
+  }
+  World::Impl& w;
+  float dt;
+  std::vector<SolverBody>& bodies;
+  std::vector<std::uint32_t>& body_of;
+  std::vector<std::pair<std::uint32_t, std::uint32_t>>& pairs;
+  std::vector<Manifold>& manifolds;
+  std::vector<ContactPoint>& points;
+  std::vector<RawPoint>& raw;
+  std::vector<RawPoint>& near_points;
+  std::vector<ClosestQuery::Candidate>& gathered;
+
+  double clock() const { return w.def.clock ? w.def.clock() : 0.0; }
+
+  Vec3 com(std::uint32_t slot) const { return w.states[slot].pose.apply(w.slots[slot].com_local); }
+
+  bool awake_dynamic(std::uint32_t slot) const {
+    const Slot& s = w.slots[slot];
+    return s.alive && s.kind == ModelKind::Dynamic && !s.sleeping;
+  }
+  bool moving_kinematic(std::uint32_t slot) const {
+    const Slot& s = w.slots[slot];
+    const BodyState& st = w.states[slot];
+    return s.alive && s.kind == ModelKind::Kinematic &&
+           (glm::dot(st.v, st.v) > 0 || glm::dot(st.w, st.w) > 0);
+  }
+
+  // How far a body's surface can travel this step: for speculative contacts and the AABBs.
+  float reach(std::uint32_t slot) const {
+    const BodyState& st = w.states[slot];
+    const MeshData& m = w.meshes[w.slots[slot].mesh.slot()];
+    return (glm::length(st.v) + glm::length(st.w) * m.radius) * dt;
+  }
+
+  // A body that turns fast turns its contact points with it: lever arms and the world inverse
+  // inertia taken at the step's start would then apply impulses at the wrong places and add
+  // energy (a thin plank spinning against a wall). Those are re-evaluated each substep.
+  static constexpr float kTurnPerSubstep = 0.02f;
+
+  // --- continuous collision ----------------------------------------------------------------
+  // After each substep's integration, each fast body's hull points travel chords from the
+  // substep's start pose to its end pose (the rotation included, so a spinning plank's ends
+  // are swept too). The earliest chord that enters a front face puts the body back to just
+  // before that time, and an impulse at the hit point (restitution at most, no friction)
+  // removes the approach: no energy is added. Chords that end less than a slop deep are left to
+  // the contact solver (resting and sliding contacts). Spheres are caught by their speculative
+  // contact, which is exact for them.
+
+  struct Sweep {
+    float t = 2;        // fraction of the substep at the hit
+    Vec3 point{0.0f};   // world, at the hit
+    Vec3 normal{0.0f};  // world, unit, out of the struck surface
+    int count = 0;      // points summed into `point`
+  };
+  static constexpr float kSameTime = 0.05f;
+
+  // --- broad_phase.cpp ---
+  void broad_phase();
+
+  // --- narrow_phase.cpp ---
+  void point_against(const ClosestQuery& q, const Vec3& p, float limit, std::uint32_t feature,
+                     const Pose* b_pose);
+  void sphere_against_mesh(const MeshData& ma, const Pose& pa, const MeshData& mb, const Pose* pb,
+                           float limit, bool swap);
+  void sphere_sphere(const MeshData& ma, const Pose& pa, const MeshData& mb, const Pose& pb,
+                     float limit);
+  void points_against_mesh(const MeshData& ma, const Pose& pa, const MeshData& mb, const Pose* pb,
+                           float limit, std::uint32_t side, bool swap);
+  void convex_convex(const MeshData& ma, const Pose& pa, const MeshData& mb, const Pose& pb,
+                     float limit);
+  void reduce();
+  void emit(std::uint32_t slot_a, std::uint32_t slot_b, bool b_static);
+  void pair_contacts(std::uint32_t a, std::uint32_t b);
+  void static_contacts(std::uint32_t a);
+  void add_body(std::uint32_t slot);
+  bool wake_touched();
+  void narrow_phase();
+
+  // --- contact_solver.cpp ---
+  void prepare();
+  static void jacobians(const Manifold& m, ContactPoint& c, const Vec3& ra, const Vec3& rb,
+                        float ma, float mb, const Mat3& ia, const Mat3& ib);
+  void refresh_turning(float h);
+  void refresh_sphere_normals(float h);
+  void mark_touched();
+  float relative(const Manifold& m, const ContactPoint& c, int d) const;
+  void apply(const Manifold& m, const ContactPoint& c, float ln, float l1, float l2);
+  void warm_start();
+  float separation(const Manifold& m, const ContactPoint& c) const;
+  void solve(float h, bool use_bias);
+  void restitution();
+  void store_and_events();
+
+  // --- continuous.cpp ---
+  Pose pose_of(const SolverBody& b, const Vec3& x, const Quat& q) const;
+  float travel(const SolverBody& b) const;
+  bool fast(const SolverBody& b) const;
+  bool is_sphere(const SolverBody& b) const;
+  static void sweep_points(RTCScene scene, const std::vector<Vec3>& pts, const Pose& p0,
+                           const Pose& ps, const Pose& p1, Sweep& best, std::uint32_t& geom);
+  static void sweep_chords(RTCScene scene, const std::vector<Vec3>& pts, const Pose& p0,
+                           const Pose& ps, const Pose& p1, Sweep& best, std::uint32_t& geom);
+  static void rewind(SolverBody& b, float t);
+  static void impact(SolverBody& a, SolverBody* b, const Vec3& p, const Vec3& n, float e,
+                     float threshold);
+  void sweep_static(SolverBody& b);
+  void sweep_pair(SolverBody& a, SolverBody& b);
+  void sweep();
+
+  // --- integrate.cpp ---
+  void kinematic_velocities();
+  void drive_held(float h);
+  static void integrate_rotation(Quat& q, const Vec3& om, float h);
+  static void gyroscopic(SolverBody& b, float h);
+  static Mat3 skew(const Vec3& a);
+  void integrate_velocities(float h);
+  void integrate_positions(float h);
+  void write_back();
+
+  // --- islands.cpp ---
+  void sleep();
+};
+
+}  // namespace dyn
+}  // namespace vw
