@@ -2,6 +2,7 @@
 // Bullet's btDiscreteDynamicsWorld with the same shapes, masses, materials and rate.
 //   ./build/release/bench/vw_bench --benchmark_filter='Step'
 // Each run first simulates 1 s (the bodies are falling and landing), then times 2 s of steps.
+#include <chrono>
 #include <cmath>
 #include <memory>
 #include <string>
@@ -20,8 +21,17 @@ constexpr float kDt = 1.0f / 60.0f;
 constexpr int kWarmupSteps = 60;
 constexpr int kTimedSteps = 120;
 
+// The step's phases need a clock; the world owns none (StepProfile).
+double now_ms() {
+  return std::chrono::duration<double, std::milli>(
+             std::chrono::steady_clock::now().time_since_epoch())
+      .count();
+}
+
 std::unique_ptr<vw::World> our_pile(int bodies) {
-  auto w = std::make_unique<vw::World>();
+  vw::WorldDef def;
+  def.clock = now_ms;
+  auto w = std::make_unique<vw::World>(def);
   if (!vw::scenes::build_pile(*w, bodies, 7)) return nullptr;
   return w;
 }
@@ -83,10 +93,30 @@ void BM_StepOurs(benchmark::State& state) {
     return;
   }
   for (int i = 0; i < kWarmupSteps; ++i) w->step(kDt);
-  for (auto _ : state) w->step(kDt);
+  vw::StepProfile sum;
+  for (auto _ : state) {
+    w->step(kDt);
+    const vw::StepProfile& p = w->profile();
+    sum.broadphase += p.broadphase;
+    sum.narrowphase += p.narrowphase;
+    sum.solve += p.solve;
+    sum.integrate += p.integrate;
+    sum.continuous += p.continuous;
+    sum.sleep += p.sleep;
+    sum.commit += p.commit + p.kinematic;
+  }
   int asleep = 0;
   for (auto id : w->models()) asleep += w->info(id)->sleeping;
   state.counters["asleep"] = asleep;
+  // Mean milliseconds per step in each phase (StepProfile; commit includes kinematic).
+  const double n = static_cast<double>(state.iterations());
+  state.counters["broad_ms"] = sum.broadphase / n;
+  state.counters["narrow_ms"] = sum.narrowphase / n;
+  state.counters["solve_ms"] = sum.solve / n;
+  state.counters["integrate_ms"] = sum.integrate / n;
+  state.counters["ccd_ms"] = sum.continuous / n;
+  state.counters["sleep_ms"] = sum.sleep / n;
+  state.counters["commit_ms"] = sum.commit / n;
 }
 
 void BM_StepBullet(benchmark::State& state) {

@@ -12,10 +12,14 @@ Pose Step::pose_of(const SolverBody& b, const Vec3& x, const Quat& q) const {
 
 // How far any point of the body moved since the step's start (an upper bound).
 
-float Step::travel(const SolverBody& b) const {
+float Step::turn_reach(const SolverBody& b) const {
   const Quat dq = b.dq.a < 0 ? -b.dq : b.dq;
   const float turn = 2 * std::acos(std::min(1.0f, dq.a));
-  return glm::length(b.x - b.x0) + turn * w.meshes[w.slots[b.slot].mesh.slot()].radius;
+  return turn * w.meshes[w.slots[b.slot].mesh.slot()].radius;
+}
+
+float Step::travel(const SolverBody& b) const {
+  return glm::length(b.x - b.x0) + turn_reach(b);
 }
 
 bool Step::fast(const SolverBody& b) const {
@@ -158,10 +162,16 @@ void Step::sweep_pair(SolverBody& a, SolverBody& b) {
   const Pose b1 = pose_of(b, b.x, b.q);
   Sweep in_b, in_a;
   std::uint32_t geom = 0;
-  sweep_chords(mb.blas, ma.points, b0.inverse() * a0, bs.inverse() * as, b1.inverse() * a1, in_b,
-               geom);
-  sweep_chords(ma.blas, mb.points, a0.inverse() * b0, as.inverse() * bs, a1.inverse() * b1, in_a,
-               geom);
+  // A sphere's own points are not swept (its speculative contact is exact for it): the other
+  // body's points are swept through the sphere's mesh.
+  if (!a.round) {
+    sweep_chords(mb.blas, ma.points, b0.inverse() * a0, bs.inverse() * as, b1.inverse() * a1, in_b,
+                 geom);
+  }
+  if (!b.round) {
+    sweep_chords(ma.blas, mb.points, a0.inverse() * b0, as.inverse() * bs, a1.inverse() * b1, in_a,
+                 geom);
+  }
   const bool b_struck = in_b.t <= in_a.t;
   const Sweep& hit = b_struck ? in_b : in_a;
   if (hit.t > 1) return;
@@ -193,7 +203,10 @@ void Step::sweep() {
     if (m.b == kNone || m.count == 0) continue;
     SolverBody& a = bodies[m.a];
     SolverBody& b = bodies[m.b];
-    if ((!fast(a) && !fast(b)) || (is_sphere(a) && is_sphere(b))) continue;
+    if ((!fast(a) && !fast(b)) || (a.round && b.round)) continue;
+    // Bodies that move together (a falling or settling pile) cannot pass through each other.
+    const float relative = glm::length((a.x - a.x0) - (b.x - b.x0)) + turn_reach(a) + turn_reach(b);
+    if (relative <= kLinearSlop) continue;
     sweep_pair(a, b);
   }
 }

@@ -254,6 +254,7 @@ struct Step {
 
   // --- continuous.cpp ---
   Pose pose_of(const SolverBody& b, const Vec3& x, const Quat& q) const;
+  float turn_reach(const SolverBody& b) const;
   float travel(const SolverBody& b) const;
   bool fast(const SolverBody& b) const;
   bool is_sphere(const SolverBody& b) const;
