@@ -138,8 +138,8 @@ TEST(CliRun, JsonNumbersRoundTripBitForBit) {
     char hash[24];
     std::snprintf(hash, sizeof hash, "0x%016" PRIx64, world.state_hash());
     EXPECT_EQ(j["hash"], hash) << "tick " << t + 1;
-    for (const char* phase :
-         {"integrate", "commit", "broadphase", "narrowphase", "solve", "sleep", "total"}) {
+    for (const char* phase : {"kinematic", "commit", "broadphase", "narrowphase", "solve",
+                              "integrate", "continuous", "sleep", "total"}) {
       ASSERT_TRUE(j["step_ms"].contains(phase)) << phase << " in " << j["step_ms"].dump();
       EXPECT_GE(j["step_ms"][phase].get<double>(), 0.0) << phase;
     }

@@ -216,13 +216,11 @@ TickRecord tick_record(const vw::World& world, const std::vector<vw::ModelId>& b
   r.key("hash");
   r.string(hash);
   const vw::StepProfile& prof = world.profile();
-  const std::pair<const char*, double> phases[] = {{"integrate", prof.integrate},
-                                                   {"commit", prof.commit},
-                                                   {"broadphase", prof.broadphase},
-                                                   {"narrowphase", prof.narrowphase},
-                                                   {"solve", prof.solve},
-                                                   {"sleep", prof.sleep},
-                                                   {"total", prof.total}};
+  // StepProfile's phases, in step order (world.hpp says what each covers).
+  const std::pair<const char*, double> phases[] = {
+      {"kinematic", prof.kinematic},     {"commit", prof.commit}, {"broadphase", prof.broadphase},
+      {"narrowphase", prof.narrowphase}, {"solve", prof.solve},   {"integrate", prof.integrate},
+      {"continuous", prof.continuous},   {"sleep", prof.sleep},   {"total", prof.total}};
   r.key("step_ms");
   r.open('{');
   for (const auto& [name, ms] : phases) {
