@@ -16,9 +16,9 @@ struct ServerConfig {
   std::uint16_t udp_port = 7777;  // 0: ephemeral
   bool bind_all = false;          // false: 127.0.0.1 only
   std::string log_level = "info";
-  int tick_rate = 60;     // Hz, 30..120
-  bool tcp_only = false;  // no UDP socket; snapshots go over TCP for everyone
-  int max_clients = 200;  // measured: the default world at 60 Hz on 2 cores (PERFORMANCE.md)
+  int tick_rate = 60;           // Hz, 30..120
+  bool tcp_only = false;        // no UDP socket; snapshots go over TCP for everyone
+  int max_clients = 200;        // measured: the default world at 60 Hz on 2 cores (PERFORMANCE.md)
   double stats_interval = 5.0;  // s between stats lines; 0 disables them
   double timeout = 10.0;        // s without traffic before a client is dropped
   double hello_timeout = 5.0;   // s from accept to Hello
@@ -28,7 +28,7 @@ struct ServerConfig {
   std::vector<std::string> public_addresses;  // "HOST:PORT" tokens may name; default: the bind
   int max_handshakes = 128;                   // connections before an accepted Hello, at once
   int max_handshakes_per_address = 16;        // of those, from one IP address
-  int max_catch_up = 4;         // steps run at most per pump when late; the rest are dropped
+  int max_catch_up = 4;  // steps run at most per pump when late; the rest are dropped
   // Persistence (docs/OPERATIONS.md): on when db_path is set. The command line sets it to --db
   // PATH, or default_db_path() unless --no-db; a ServerConfig built in code starts without one.
   std::string db_path;               // SQLite database (WAL) of the world's dynamic state
