@@ -26,8 +26,8 @@ struct ServerConfig {
   std::string auth_key_file;   // --auth-key: admit only connect tokens sealed with this key
   bool insecure_open = false;  // --insecure-open: allow --bind-all without --auth-key
   std::vector<std::string> public_addresses;  // "HOST:PORT" tokens may name; default: the bind
-  int max_handshakes = 128;                   // connections before an accepted Hello, at once
-  int max_handshakes_per_address = 16;        // of those, from one IP address
+  int max_handshakes = 256;                   // connections before an accepted Hello, at once
+  int max_handshakes_per_address = 64;        // of those, from one IP address
   int max_catch_up = 4;  // steps run at most per pump when late; the rest are dropped
   // Persistence (docs/OPERATIONS.md): on when db_path is set. The command line sets it to --db
   // PATH, or default_db_path() unless --no-db; a ServerConfig built in code starts without one.
