@@ -491,3 +491,35 @@ TEST(ServerSecurity, SlowReadersCannotGrowTheServer) {
 }
 
 }  // namespace
+
+namespace {
+
+TEST(ServerSecurity, ConnectionsPerAddressAreCappedWhenAsked) {
+  server::ServerConfig c;
+  c.max_connections_per_address = 3;
+  auto server = start_server(c);
+  ASSERT_TRUE(server);
+  std::vector<std::unique_ptr<TestClient>> in;
+  for (int i = 0; i < 3; ++i) {
+    in.push_back(std::make_unique<TestClient>(server->tcp_port()));
+    ASSERT_TRUE(in.back()->join("c" + std::to_string(i)));
+  }
+  TestClient fourth(server->tcp_port());  // the same address: refused at accept
+  auto e = fourth.wait_for(M::Error, 3s);
+  ASSERT_TRUE(e);
+  EXPECT_EQ(e->envelope()->message_as_Error()->code(), proto::ErrorCode::ServerFull);
+  EXPECT_NE(e->envelope()->message_as_Error()->reason()->str().find("your address"),
+            std::string::npos);
+  // Another address is not affected.
+  asio::io_context io;
+  asio::ip::tcp::socket other(io);
+  asio::error_code ec;
+  other.open(asio::ip::tcp::v4(), ec);
+  other.bind({asio::ip::make_address_v4("127.0.0.3"), 0}, ec);
+  other.connect({asio::ip::make_address_v4("127.0.0.1"), server->tcp_port()}, ec);
+  ASSERT_FALSE(ec) << ec.message();
+  std::this_thread::sleep_for(200ms);
+  EXPECT_EQ(server->stats().connections_refused, 1u);
+}
+
+}  // namespace

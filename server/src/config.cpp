@@ -63,6 +63,11 @@ std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const c
                  "Of those, from one IP address")
       ->check(CLI::Range(1, 65536))
       ->capture_default_str();
+  app.add_option("--max-connections-per-address", c.max_connections_per_address,
+                 "Connections of any kind from one IP address (0: no limit; a NAT may hide many "
+                 "users behind one)")
+      ->check(CLI::Range(0, 65536))
+      ->capture_default_str();
   // Interest management.
   app.add_flag("!--no-interest", c.interest,
                "Send every movable model to every client (no budget, no culling)");

@@ -344,8 +344,14 @@ class AsioNetwork final : public Network, public Transport {
   void loop_done(const ConnectionPtr& c) {
     if (--c->loops > 0) return;
     leave_handshake_pool(*c);
+    forget_address(*c);
     connections_.erase(c->id);
     --connection_count_;
+  }
+
+  void forget_address(Connection& c) {
+    auto it = connections_by_address_.find(c.address);
+    if (it != connections_by_address_.end() && --it->second == 0) connections_by_address_.erase(it);
   }
 
   void leave_handshake_pool(Connection& c) {
@@ -364,6 +370,12 @@ class AsioNetwork final : public Network, public Transport {
       return "too many connections";
     if (handshakes_ >= static_cast<std::size_t>(config_.max_handshakes))
       return "too many handshakes in progress; retry shortly";
+    if (config_.max_connections_per_address > 0) {
+      auto n = connections_by_address_.find(address);
+      if (n != connections_by_address_.end() &&
+          n->second >= static_cast<std::size_t>(config_.max_connections_per_address))
+        return "too many connections from your address";
+    }
     auto it = handshakes_by_address_.find(address);
     if (it != handshakes_by_address_.end() &&
         it->second >= static_cast<std::size_t>(config_.max_handshakes_per_address))
@@ -401,6 +413,7 @@ class AsioNetwork final : public Network, public Transport {
       c->address = peer_address.address;
       ++handshakes_;
       ++handshakes_by_address_[c->address];
+      ++connections_by_address_[c->address];
       connections_[c->id] = c;
       ++connection_count_;
       NetEvent e;
@@ -687,6 +700,7 @@ class AsioNetwork final : public Network, public Transport {
   std::map<ConnId, ConnectionPtr> connections_;
   std::size_t handshakes_ = 0;
   std::map<std::array<std::uint8_t, 16>, std::size_t> handshakes_by_address_;
+  std::map<std::array<std::uint8_t, 16>, std::size_t> connections_by_address_;
   ConnId next_id_ = 1;
   bool stopping_ = false;
   std::atomic<std::size_t> connection_count_{0};

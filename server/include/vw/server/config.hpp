@@ -28,6 +28,7 @@ struct ServerConfig {
   std::vector<std::string> public_addresses;  // "HOST:PORT" tokens may name; default: the bind
   int max_handshakes = 256;                   // connections before an accepted Hello, at once
   int max_handshakes_per_address = 64;        // of those, from one IP address
+  int max_connections_per_address = 0;        // connections of any kind from one IP (0: no limit)
   int max_catch_up = 4;  // steps run at most per pump when late; the rest are dropped
   // Persistence (docs/OPERATIONS.md): on when db_path is set. The command line sets it to --db
   // PATH, or default_db_path() unless --no-db; a ServerConfig built in code starts without one.
