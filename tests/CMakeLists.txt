@@ -16,3 +16,10 @@ add_dependencies(vw_tests vwsim vwclient vwserver vwbots)
 find_package(SQLite3 REQUIRED)
 target_link_libraries(vw_tests PRIVATE SQLite::SQLite3)  # test_persistence.cpp
 gtest_discover_tests(vw_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)
+
+# vwrelay: the lossy TCP + UDP relay of scripts/fault-test.sh (standalone Asio, one source).
+find_package(Threads REQUIRED)
+add_executable(vwrelay ${CMAKE_CURRENT_SOURCE_DIR}/relay/vwrelay.cpp)
+target_link_libraries(vwrelay PRIVATE CLI11::CLI11 Threads::Threads vw_options)
+target_compile_definitions(vwrelay PRIVATE ASIO_STANDALONE ASIO_NO_DEPRECATED)
+target_compile_definitions(vw_tests PRIVATE VW_FUZZ_DIR="${PROJECT_SOURCE_DIR}/fuzz")  # test_fuzz_regressions.cpp
