@@ -14,6 +14,7 @@ option(VW_WERROR "Treat warnings as errors (CI turns this on)" OFF)
 option(VW_BUILD_TESTS "Build the GoogleTest suite" ON)
 option(VW_BUILD_BENCH "Build the Google Benchmark programs" ON)
 set(VW_SANITIZE "" CACHE STRING "Sanitizers: '', 'address,undefined' or 'thread'")
+option(VW_FUZZ "Build the libFuzzer targets in fuzz/ (clang only: the fuzz preset)" OFF)
 
 # One place for warnings and float flags: every target of ours links vw_options.
 add_library(vw_options INTERFACE)
@@ -31,8 +32,23 @@ if(VW_SANITIZE)
   # GCC 12's sanitizer instrumentation makes -Wmaybe-uninitialized misfire inside libstdc++
   # (<regex>, std::function); the release CI build keeps it as an error.
   target_compile_options(vw_options INTERFACE -fsanitize=${VW_SANITIZE} -fno-omit-frame-pointer
-    -fno-sanitize-recover=all -Wno-error=maybe-uninitialized)
+    -fno-sanitize-recover=all $<$<CXX_COMPILER_ID:GNU>:-Wno-error=maybe-uninitialized>)
   target_link_options(vw_options INTERFACE -fsanitize=${VW_SANITIZE})
+  # GCC warns (-Wtsan) that ThreadSanitizer does not model the fences inside Asio's handler
+  # allocator: an error under -Werror, so the TSan build keeps it a warning.
+  if(VW_SANITIZE MATCHES "thread" AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+    target_compile_options(vw_options INTERFACE -Wno-error=tsan)
+  endif()
+endif()
+
+if(VW_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "VW_FUZZ=ON needs clang for libFuzzer, not ${CMAKE_CXX_COMPILER_ID}: "
+      "configure with `cmake --preset fuzz` (CMAKE_CXX_COMPILER=clang++)")
+  endif()
+  # Coverage for libFuzzer in every library the targets link; std::expected for clang-14.
+  target_compile_options(vw_options INTERFACE -fsanitize=fuzzer-no-link)
+  target_include_directories(vw_options SYSTEM BEFORE INTERFACE ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/compat)
 endif()
 
 find_package(glm CONFIG REQUIRED)
@@ -53,4 +69,7 @@ if(VW_BUILD_TESTS)
 endif()
 if(VW_BUILD_BENCH)
   add_subdirectory(bench)
+endif()
+if(VW_FUZZ)
+  add_subdirectory(fuzz)
 endif()

@@ -17,6 +17,8 @@ PACKAGES=(
   libbullet-dev
   # formatting check, and what the network tests use to make their own namespaces
   clang-format iproute2 procps
+  # the fuzz preset: clang++ (Debian 12's clang is 14) and libFuzzer (scripts/fuzz.sh)
+  clang clang-14 libfuzzer-14-dev
 )
 
 missing=()

@@ -34,7 +34,18 @@ bash scripts/check-format.sh
 cmake --preset asan
 cmake --build --preset asan -j "$jobs" --target vw_tests
 ctest --preset asan -j "$jobs" --timeout 900 \
-  -R '^(Rotation|Quaternion|Pose|Transform|EyeTransform|LookAt|Projection|Viewport|Stereo|Chain|Mesh|HalfEdge|Protocol|ServerCore|ServerAuthority|Dynamics|WorldQueries|ClientInterp|Interest|Metrics\.|Persistence\.)'
+  -R '^(Rotation|Quaternion|Pose|Transform|EyeTransform|LookAt|Projection|Viewport|Stereo|Chain|Mesh|HalfEdge|Protocol|ServerCore|ServerAuthority|Dynamics|WorldQueries|ClientInterp|Interest|Metrics\.|Persistence\.|Fuzz)'
+
+# Fuzzing: every decoder's libFuzzer target (clang, ASan + UBSan, build/fuzz) for 20 s from its
+# committed corpus; any crash, leak or timeout fails.
+bash scripts/fuzz.sh
+
+# ThreadSanitizer: the server's network thread and tick pump, the client's transport, the bots.
+bash scripts/tsan.sh
+
+# The fault test: 30 bots for 20 s through a relay with 20 % loss, 100 ms delay, reordering and
+# duplication; every bot must stay joined, with snapshot rate and pose age within bounds.
+bash scripts/fault-test.sh build/ci
 
 # The load test: vwserver on the default world and 100 bots for 20 s at 60 Hz on loopback;
 # every bot must join and none may be dropped.

@@ -395,6 +395,18 @@ Result<QuantisedPose> read_pose_delta(BitReader& r, const PoseCodecConfig& cfg,
       if (q.v[i] > rot_max) return fail("pose delta: rotation code 2^B - 1 is never written");
     }
   }
+  // The encoder flags only what changed: a flagged part equal to the baseline is never written
+  // (and re-encoding it would give the "nothing changed" record refused above; found fuzzing).
+  const auto same = [&](int from, int to) {
+    for (int i = from; i < to; ++i) {
+      if (q.v[i] != base.v[i]) return false;
+    }
+    return true;
+  };
+  if (pos && same(0, 3))
+    return fail("pose delta: position flagged as changed but equal to the baseline");
+  if (rot && same(3, 7))
+    return fail("pose delta: rotation flagged as changed but equal to the baseline");
   return q;
 }
 

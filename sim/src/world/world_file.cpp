@@ -164,7 +164,8 @@ std::string dotted(const std::string& parent, const std::string& key) {
 Result<void> object_with(const Where& w, const Json& j, const std::string& field,
                          std::initializer_list<const char*> allowed) {
   if (!j.is_object()) return w.error(field, "expected an object, got " + describe(j));
-  for (const auto& [key, value] : j.items()) {
+  for (const auto& item : j.items()) {
+    const std::string& key = item.key();  // not a structured binding: clang-14 cannot capture one
     const bool known =
         std::any_of(allowed.begin(), allowed.end(), [&](const char* a) { return key == a; });
     if (!known) {

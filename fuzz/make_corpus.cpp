@@ -1,0 +1,228 @@
+// Writes the seed corpus of every fuzz target (fuzz/corpus/<target>/) from real messages made
+// with the project's own encoders, and copies the test data's world and model files.
+//   fuzz_make_corpus fuzz/corpus tests/data     (scripts/fuzz.sh --corpus runs it)
+#include <cmath>
+#include <cstdint>
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <string>
+#include <vector>
+
+#include "fuzz_input.hpp"
+#include "vw/protocol/datagram.hpp"
+#include "vw/protocol/frames.hpp"
+#include "vw/protocol/pose_codec.hpp"
+#include "vw/protocol/snapshot.hpp"
+
+namespace {
+
+namespace fs = std::filesystem;
+using namespace vw::net;
+using Bytes = std::vector<std::uint8_t>;
+
+fs::path g_out;
+
+void write(const std::string& target, const std::string& name, const Bytes& bytes) {
+  const fs::path dir = g_out / target;
+  fs::create_directories(dir);
+  std::ofstream(dir / name, std::ios::binary)
+      .write(reinterpret_cast<const char*>(bytes.data()),
+             static_cast<std::streamsize>(bytes.size()));
+}
+
+void append_record(Bytes& out, std::uint8_t tag, const Bytes& bytes) {
+  out.push_back(tag);
+  out.push_back(static_cast<std::uint8_t>(bytes.size() & 0xff));
+  out.push_back(static_cast<std::uint8_t>(bytes.size() >> 8));
+  out.insert(out.end(), bytes.begin(), bytes.end());
+}
+
+Bytes framed(const Bytes& envelope) {
+  return *frame(envelope, kMaxMeshesFrameBytes);
+}
+
+vw::Pose pose_at(float t, std::uint32_t e) {
+  vw::Pose p;
+  p.p = {0.5f * float(e), 1.0f + 0.1f * t, -0.25f * t};
+  const float h = 0.05f * t + 0.1f * float(e);
+  p.q = {std::cos(h), 0, std::sin(h), 0};
+  return p;
+}
+
+// Three ticks of three entities from a SnapshotSender, the second and third as deltas.
+std::vector<Bytes> snapshot_parts(bool exact) {
+  SenderConfig cfg;
+  cfg.codec.exact = exact;
+  SnapshotSender sender(cfg);
+  std::vector<Bytes> out;
+  for (std::uint32_t tick = 1; tick <= 3; ++tick) {
+    std::vector<EntityPose> poses;
+    for (std::uint32_t e = 0; e < 3; ++e) poses.push_back({e, pose_at(float(tick), e)});
+    auto parts = sender.encode(tick, tick * 16'667, poses, kMaxDatagramPayload);
+    for (auto& p : *parts) out.push_back(std::move(p));
+    sender.acknowledge(tick);
+  }
+  return out;
+}
+
+std::vector<Bytes> sample_envelopes() {
+  std::vector<Bytes> out;
+  out.push_back(build_hello({.client_name = "bot-1", .auth_token = "secret"}));
+  WelcomeInfo w;
+  w.client_id = 7;
+  w.udp_port = 28778;
+  out.push_back(build_welcome(w));
+  const CatalogueEntryInfo entries[] = {{.model_id = 1, .entity = 0, .name = "floor"},
+                                        {.model_id = 2, .entity = 1, .name = "cube"}};
+  const std::uint64_t removed[] = {9};
+  out.push_back(build_catalogue(3, entries, removed));
+  const std::uint64_t hashes[] = {11, 12};
+  out.push_back(build_mesh_request(hashes));
+  out.push_back(build_ack(5));
+  out.push_back(build_input({.sequence = 1, .client_time_us = 99, .ack_tick = 4}));
+  out.push_back(build_command({.kind = vw::proto::CommandKind::Grab, .target = 3}));
+  out.push_back(build_correction({.input_sequence = 1, .reason = "into a wall"}));
+  out.push_back(build_error(vw::proto::ErrorCode::RateLimited, "too many inputs", false));
+  out.push_back(build_ping({.client_time_us = 123}));
+  out.push_back(build_pong({.client_time_us = 123, .server_time_us = 456, .server_tick = 7}));
+  out.push_back(build_bye("done"));
+  for (auto& p : snapshot_parts(false)) out.push_back(std::move(p));
+  return out;
+}
+
+// What a server sends a client: Welcome (with the fuzz key), a Catalogue, the Meshes, then
+// snapshots and a Pong sealed by the target (tag 2).
+Bytes session_script(bool tcp_only) {
+  WelcomeInfo w;
+  w.client_id = 7;
+  w.udp_port = tcp_only ? 0 : 28778;
+  w.session_key = vwfuzz::fuzz_key();
+  w.avatar_head = 10;
+  const CatalogueEntryInfo entries[] = {
+      {.model_id = 1,
+       .entity = 0,
+       .name = "floor",
+       .kind = vw::proto::ModelKind::Stationary,
+       .mesh_hash = 11},
+      {.model_id = 2, .entity = 1, .name = "cube", .mesh_hash = 11},
+      {.model_id = 10,
+       .entity = 2,
+       .name = "head",
+       .kind = vw::proto::ModelKind::Kinematic,
+       .mesh_hash = 11,
+       .streamed_only = true}};
+  const float verts[] = {0, 0, 0, 1, 0, 0, 0, 1, 0};
+  const std::uint32_t idx[] = {0, 1, 2};
+  const MeshDataInfo meshes[] = {{.hash = 11, .vertices = verts, .indices = idx}};
+  Bytes out;
+  append_record(out, 0, framed(build_welcome(w)));
+  append_record(out, 0, framed(build_catalogue(1, entries)));
+  append_record(out, 0, framed(build_meshes(meshes)));
+  for (const auto& p : snapshot_parts(false))
+    append_record(out, tcp_only ? 0 : 2, tcp_only ? framed(p) : p);
+  append_record(out, 2,
+                build_pong({.client_time_us = 1'000'000, .server_time_us = 5, .server_tick = 3}));
+  append_record(out, 0, framed(build_error(vw::proto::ErrorCode::RateLimited, "slow down", false)));
+  append_record(out, 0, framed(build_bye("server stopping")));
+  return out;
+}
+
+void frames_and_envelopes() {
+  const auto envs = sample_envelopes();
+  Bytes stream{255};  // frame limit 16 + 255 * 64 bytes, chunks of 1 + 255 % 13
+  for (std::size_t i = 0; i < envs.size(); ++i) {
+    write("envelope", "msg" + std::to_string(i), envs[i]);
+    const auto f = framed(envs[i]);
+    stream.insert(stream.end(), f.begin(), f.end());
+    Bytes one{255};
+    one.insert(one.end(), f.begin(), f.end());
+    write("frames", "one" + std::to_string(i), one);
+  }
+  write("frames", "stream", stream);
+}
+
+void datagrams() {
+  const auto key = *SessionKey::from_bytes(vwfuzz::fuzz_key());
+  const auto envs = sample_envelopes();
+  for (std::size_t i = 0; i < envs.size(); ++i) {
+    const auto dir = i % 2 ? Direction::ServerToClient : Direction::ClientToServer;
+    auto d = seal(key, dir, 7, i, envs[i]);
+    if (d) write("datagram", "sealed" + std::to_string(i), *d);
+  }
+}
+
+void snapshots() {
+  for (const bool exact : {false, true}) {
+    Bytes script;
+    for (const auto& p : snapshot_parts(exact)) append_record(script, exact ? 1 : 0, p);
+    write("snapshot", exact ? "exact" : "quantised", script);
+  }
+}
+
+void pose_codec() {
+  const PoseCodecConfig cfg;  // the default: 21 position bits, 13 rotation bits
+  for (const bool exact : {false, true}) {
+    PoseCodecConfig c = cfg;
+    c.exact = exact;
+    BitWriter w;
+    QuantisedPose base = quantise(c, pose_at(0, 0));
+    write_pose(w, c, base);
+    for (std::uint32_t i = 1; i < 4; ++i) {
+      const QuantisedPose q = quantise(c, pose_at(float(i), 0));
+      w.write_bool(true);
+      write_pose_delta(w, c, base, q);
+      base = q;
+    }
+    Bytes in{static_cast<std::uint8_t>(c.position_bits - 1),
+             static_cast<std::uint8_t>(c.rotation_bits - 4), static_cast<std::uint8_t>(exact)};
+    in.insert(in.end(), w.bytes().begin(), w.bytes().end());
+    write("pose_codec", exact ? "exact" : "default", in);
+  }
+}
+
+void http_requests() {
+  const char* requests[] = {"GET /metrics HTTP/1.1\r\nHost: 127.0.0.1:9100\r\nAccept: */*\r\n\r\n",
+                            "GET /healthz HTTP/1.0\n\n",
+                            "\r\nPOST /healthz?probe=1 HTTP/1.1\r\nUser-Agent: probe/1\r\n\r\n",
+                            "GET /other HTTP/1.1\r\nX-Tab:\ta\tb\r\n\r\n"};
+  int i = 0;
+  for (const char* r : requests)
+    write("http", "req" + std::to_string(i++), Bytes(r, r + std::strlen(r)));
+}
+
+void copy_files(const fs::path& data) {
+  const auto copy = [&](const std::string& target, const fs::path& file) {
+    fs::create_directories(g_out / target);
+    fs::copy_file(file, g_out / target / file.filename(), fs::copy_options::overwrite_existing);
+  };
+  for (const auto& e : fs::recursive_directory_iterator(data)) {
+    if (!e.is_regular_file()) continue;
+    const auto ext = e.path().extension();
+    if (ext == ".obj") copy("obj", e.path());
+    if (ext == ".gltf") copy("gltf", e.path());
+    if (ext == ".json") copy("world_file", e.path());
+  }
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  if (argc != 3) {
+    std::fprintf(stderr,
+                 "usage: fuzz_make_corpus OUT_DIR TEST_DATA_DIR (e.g. fuzz/corpus tests/data)\n");
+    return 2;
+  }
+  g_out = argv[1];
+  frames_and_envelopes();
+  datagrams();
+  snapshots();
+  pose_codec();
+  http_requests();
+  write("client_session", "udp", session_script(false));
+  write("client_session", "tcp_only", session_script(true));
+  copy_files(argv[2]);
+  std::printf("fuzz_make_corpus: wrote %s\n", g_out.c_str());
+  return 0;
+}

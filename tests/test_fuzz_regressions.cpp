@@ -1,0 +1,147 @@
+// The fuzz targets' committed inputs, replayed through the decoders in the test suite (and so
+// under ASan + UBSan in CI): the seed corpus (fuzz/corpus/, real messages and files, which must
+// decode) and every input that once crashed a target (fuzz/regressions/<target>/, which must
+// now be handled).
+#include <algorithm>
+#include <filesystem>
+#include <fstream>
+#include <iterator>
+#include <string>
+#include <vector>
+
+#include <gtest/gtest.h>
+
+#include "../fuzz/pose_script.hpp"
+#include "../fuzz/session_script.hpp"
+#include "vw/protocol/datagram.hpp"
+#include "vw/protocol/frames.hpp"
+#include "vw/protocol/snapshot.hpp"
+#include "vw/server/http.hpp"
+
+namespace {
+
+namespace fs = std::filesystem;
+using Bytes = std::vector<std::uint8_t>;
+
+Bytes read_bytes(const fs::path& p) {
+  std::ifstream in(p, std::ios::binary);
+  return Bytes(std::istreambuf_iterator<char>(in), {});
+}
+
+// Every file of fuzz/<kind>/<target>/, sorted (empty when the folder does not exist).
+std::vector<fs::path> inputs(const std::string& kind, const std::string& target) {
+  std::vector<fs::path> out;
+  const fs::path dir = fs::path(VW_FUZZ_DIR) / kind / target;
+  if (!fs::is_directory(dir)) return out;
+  for (const auto& e : fs::directory_iterator(dir)) {
+    if (e.is_regular_file()) out.push_back(e.path());
+  }
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+std::vector<Bytes> frames_of(std::span<const std::uint8_t> stream) {
+  vw::net::FrameReader reader(16 + std::size_t{stream[0]} * 64);  // fuzz_frames.cpp's layout
+  std::vector<Bytes> out;
+  if (!reader.feed(stream.subspan(1))) return out;
+  while (auto p = reader.pop()) out.emplace_back(p->begin(), p->end());
+  return out;
+}
+
+TEST(FuzzCorpus, EnvelopeAndFrameSeedsOpenAndCheck) {
+  const auto envs = inputs("corpus", "envelope");
+  ASSERT_GE(envs.size(), 10u) << "regenerate with bash scripts/fuzz.sh --corpus";
+  for (const auto& p : envs) {
+    const Bytes b = read_bytes(p);
+    auto env = vw::net::open_message(b);
+    EXPECT_TRUE(env.has_value()) << p << ": " << env.error().message;
+  }
+  const auto streams = inputs("corpus", "frames");
+  ASSERT_FALSE(streams.empty());
+  for (const auto& p : streams) {
+    const auto payloads = frames_of(read_bytes(p));
+    EXPECT_FALSE(payloads.empty()) << p;
+    for (const auto& e : payloads) EXPECT_TRUE(vw::net::open_message(e).has_value()) << p;
+  }
+}
+
+TEST(FuzzCorpus, DatagramSeedsOpenWithTheFuzzKey) {
+  const auto key = *vw::net::SessionKey::from_bytes(vwfuzz::fuzz_key());
+  const auto seeds = inputs("corpus", "datagram");
+  ASSERT_FALSE(seeds.empty());
+  for (const auto& p : seeds) {
+    const Bytes b = read_bytes(p);
+    const bool opened = vw::net::open(key, vw::net::Direction::ClientToServer, b).has_value() ||
+                        vw::net::open(key, vw::net::Direction::ServerToClient, b).has_value();
+    EXPECT_TRUE(opened) << p;
+  }
+}
+
+TEST(FuzzCorpus, SnapshotSeedsCompleteEveryTick) {
+  const auto seeds = inputs("corpus", "snapshot");
+  ASSERT_EQ(seeds.size(), 2u);
+  for (const auto& p : seeds) {
+    const Bytes b = read_bytes(p);
+    vwfuzz::Records records(b);
+    std::optional<vw::net::SnapshotReceiver> receiver;
+    while (auto rec = records.next()) {
+      if (!receiver) {
+        vw::net::ReceiverConfig rc;
+        rc.codec.exact = (rec->tag & 1) != 0;  // fuzz_snapshot.cpp's layout
+        receiver.emplace(rc);
+      }
+      const Bytes envelope(rec->bytes.begin(), rec->bytes.end());  // aligned, as received
+      EXPECT_EQ(receiver->apply_envelope(envelope), vw::net::PartStatus::Completed)
+          << p << ": " << receiver->last_error();
+    }
+    ASSERT_TRUE(receiver);
+    EXPECT_EQ(receiver->latest_complete_tick(), 3u) << p;
+  }
+}
+
+TEST(FuzzCorpus, SessionSeedsStreamAndCompleteTicks) {
+  const auto seeds = inputs("corpus", "client_session");
+  ASSERT_EQ(seeds.size(), 2u);
+  for (const auto& p : seeds) {
+    const auto run = vwfuzz::run_session_script(read_bytes(p));
+    EXPECT_TRUE(run.streamed) << p;
+    EXPECT_EQ(run.ticks_completed, 3u) << p;
+    EXPECT_EQ(run.state, vw::client::SessionState::Closed) << p << ": the seed ends with Bye";
+  }
+}
+
+TEST(FuzzCorpus, HttpSeedsParseComplete) {
+  const auto seeds = inputs("corpus", "http");
+  ASSERT_FALSE(seeds.empty());
+  for (const auto& p : seeds) {
+    const Bytes b = read_bytes(p);
+    const auto parsed = vw::server::http::parse_request(
+        std::string_view(reinterpret_cast<const char*>(b.data()), b.size()));
+    EXPECT_EQ(parsed.status, vw::server::http::Parse::Complete) << p;
+  }
+}
+
+// A frame whose length is not a multiple of 8 (a valid Welcome with a trailing byte) put the
+// next payload (a Catalogue) at an odd address, and the client session read it in place with
+// FlatBuffers: misaligned loads, which UBSan (the asan preset) reports. Now read from a copy.
+TEST(FuzzRegressions, ClientReadsAPayloadAfterAnOddLengthFrame) {
+  const auto input = inputs("regressions", "client_session");
+  ASSERT_EQ(input.size(), 1u);
+  const auto run = vwfuzz::run_session_script(read_bytes(input.front()));
+  EXPECT_TRUE(run.streamed) << "the Catalogue after the odd-length Welcome was read";
+}
+
+// A delta record flagging the position as changed, with every axis delta zero, was accepted;
+// re-encoded (nothing changed) it gave the record the reader refuses. Now refused too.
+TEST(FuzzRegressions, FlaggedButUnchangedPoseDeltaIsRefused) {
+  const auto input = inputs("regressions", "pose_codec");
+  ASSERT_EQ(input.size(), 1u);
+  const Bytes b = read_bytes(input.front());
+  EXPECT_TRUE(vwfuzz::pose_records_hold(b.data(), b.size()));
+  for (const auto& p : inputs("corpus", "pose_codec")) {
+    const Bytes seed = read_bytes(p);
+    EXPECT_TRUE(vwfuzz::pose_records_hold(seed.data(), seed.size())) << p;
+  }
+}
+
+}  // namespace
