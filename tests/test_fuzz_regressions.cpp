@@ -121,14 +121,17 @@ TEST(FuzzCorpus, HttpSeedsParseComplete) {
   }
 }
 
-// A frame whose length is not a multiple of 8 (a valid Welcome with a trailing byte) put the
+// A frame whose length is not a multiple of 4 (a valid Welcome with a trailing byte) put the
 // next payload (a Catalogue) at an odd address, and the client session read it in place with
-// FlatBuffers: misaligned loads, which UBSan (the asan preset) reports. Now read from a copy.
-TEST(FuzzRegressions, ClientReadsAPayloadAfterAnOddLengthFrame) {
+// FlatBuffers; and any payload sits at 4 mod 8 after its frame header, so a 64-bit field in it
+// was a misaligned load. UBSan (the asan preset) reported both; the session now reads such a
+// payload from a copy.
+TEST(FuzzRegressions, ClientReadsMisalignedPayloadsFromACopy) {
   const auto input = inputs("regressions", "client_session");
-  ASSERT_EQ(input.size(), 1u);
-  const auto run = vwfuzz::run_session_script(read_bytes(input.front()));
-  EXPECT_TRUE(run.streamed) << "the Catalogue after the odd-length Welcome was read";
+  ASSERT_EQ(input.size(), 2u);
+  for (const auto& p : input) (void)vwfuzz::run_session_script(read_bytes(p));
+  const auto odd = vwfuzz::run_session_script(read_bytes(input.front()));
+  EXPECT_TRUE(odd.streamed) << "the Catalogue after the odd-length Welcome was read";
 }
 
 // A delta record flagging the position as changed, with every axis delta zero, was accepted;

@@ -232,10 +232,10 @@ void ClientSession::on_tcp_bytes(std::span<const std::uint8_t> bytes, std::int64
   }
   while (auto payload = reader_.pop()) {
     ++stats_.frames_in;
-    // FlatBuffers reads its offsets in place: a payload after a frame whose length is not a
-    // multiple of 4 (honest servers send none) is read from an aligned copy, not at an odd
-    // address (undefined behaviour; fuzz/regressions/client_session/).
-    if (reinterpret_cast<std::uintptr_t>(payload->data()) % 4 != 0) {
+    // FlatBuffers reads scalars in place, and a payload sits at 4 mod 8 after its frame header
+    // (anywhere after an odd-length frame): unless 8-aligned it is read from a copy, as its
+    // 64-bit fields would be misaligned loads (UB; fuzz/regressions/client_session/).
+    if (reinterpret_cast<std::uintptr_t>(payload->data()) % 8 != 0) {
       on_envelope(std::vector<std::uint8_t>(payload->begin(), payload->end()), false, now_us);
     } else {
       on_envelope(*payload, false, now_us);
