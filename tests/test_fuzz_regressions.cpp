@@ -121,14 +121,14 @@ TEST(FuzzCorpus, HttpSeedsParseComplete) {
   }
 }
 
-// A frame whose length is not a multiple of 4 (a valid Welcome with a trailing byte) put the
-// next payload (a Catalogue) at an odd address, and the client session read it in place with
-// FlatBuffers; and any payload sits at 4 mod 8 after its frame header, so a 64-bit field in it
-// was a misaligned load. UBSan (the asan preset) reported both; the session now reads such a
-// payload from a copy.
-TEST(FuzzRegressions, ClientReadsMisalignedPayloadsFromACopy) {
+// Inputs that crashed the client session under UBSan (the asan preset reports them): a payload
+// after an odd-length frame at an odd address, and one at 4 mod 8 after its frame header (read
+// in place by FlatBuffers; now from an aligned copy); a Catalogue whose `removed` vector of
+// 64-bit ids sits at 4 mod 8 (the Verifier checks 4-byte alignment only; now read bytewise); a
+// Welcome without its optional spawn pose (dereferenced; now the origin).
+TEST(FuzzRegressions, ClientSessionCrashInputsAreHandled) {
   const auto input = inputs("regressions", "client_session");
-  ASSERT_EQ(input.size(), 2u);
+  ASSERT_EQ(input.size(), 4u);
   for (const auto& p : input) (void)vwfuzz::run_session_script(read_bytes(p));
   const auto odd = vwfuzz::run_session_script(read_bytes(input.front()));
   EXPECT_TRUE(odd.streamed) << "the Catalogue after the odd-length Welcome was read";

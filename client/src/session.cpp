@@ -4,6 +4,7 @@
 #include <cinttypes>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 
@@ -171,6 +172,14 @@ double AgeHistogram::percentile(double p) const {
 // ---- ClientSession ----------------------------------------------------------------------------
 
 namespace {
+
+// Element i of a vector of 64-bit values, read bytewise: the FlatBuffers Verifier checks only
+// 4-byte alignment there, so a hostile peer can put the elements at 4 mod 8 (found fuzzing).
+std::uint64_t u64_at(const flatbuffers::Vector<std::uint64_t>& v, flatbuffers::uoffset_t i) {
+  std::uint64_t x = 0;
+  std::memcpy(&x, v.Data() + std::size_t{8} * i, sizeof x);
+  return flatbuffers::EndianScalar(x);
+}
 
 Rgba8 colour_of(std::uint32_t rgba) {
   return {static_cast<std::uint8_t>(rgba >> 24), static_cast<std::uint8_t>(rgba >> 16),
@@ -399,7 +408,8 @@ void ClientSession::on_welcome(const proto::Welcome& m, std::int64_t now_us) {
   }
   tick_rate_ = std::max<std::uint16_t>(1, m.tick_rate());
   avatar_ = {m.avatar_head(), m.avatar_left_hand(), m.avatar_right_hand()};
-  spawn_ = net::from_proto(*m.spawn());
+  // spawn is optional on the wire (check_welcome): without it, the origin (found fuzzing).
+  spawn_ = m.spawn() ? net::from_proto(*m.spawn()) : Pose{};
   own_ = spawn_avatar(spawn_);
   net::ReceiverConfig rc;
   rc.codec = codec_;
@@ -415,8 +425,9 @@ void ClientSession::on_welcome(const proto::Welcome& m, std::int64_t now_us) {
 
 void ClientSession::on_catalogue(const proto::Catalogue& m) {
   catalogue_seen_ = true;
-  if (m.removed()) {
-    for (std::uint64_t id : *m.removed()) {
+  if (const auto* removed = m.removed()) {
+    for (flatbuffers::uoffset_t i = 0; i < removed->size(); ++i) {
+      const std::uint64_t id = u64_at(*removed, i);
       auto it = models_.find(id);
       if (it == models_.end()) continue;
       const std::uint32_t e = it->second.entity;
