@@ -268,3 +268,19 @@ TEST(ClientInterp, ServerTimeFromLocalAppliesTheOffset) {
   EXPECT_EQ(vw::client::server_time_from_local(1'000'000, -250'000), 750'000);
   EXPECT_EQ(vw::client::server_time_from_local(5, 7), 12);
 }
+
+namespace {
+
+// Found fuzzing (fuzz/regressions/client_session/render_time_overflow): a forged Pong put the
+// server clock near the ends of int64; the render clock subtracted them and overflowed (UBSan).
+TEST(ClientInterp, RenderTimeAtTheEndsOfTheClockDoesNotOverflow) {
+  vw::client::InterpolationBuffer buf;
+  const std::int64_t lo = std::numeric_limits<std::int64_t>::min() + 3;
+  const std::int64_t hi = std::numeric_limits<std::int64_t>::max() - 3;
+  (void)buf.render_time(lo);
+  const std::int64_t r = buf.render_time(hi);
+  EXPECT_LE(r, hi);
+  EXPECT_EQ(buf.render_time(lo), std::numeric_limits<std::int64_t>::min());
+}
+
+}  // namespace

@@ -1,6 +1,7 @@
 #include "vw/client/interpolation.hpp"
 
 #include <algorithm>
+#include <limits>
 #include <cmath>
 
 #include "vw/geometry/quaternion.hpp"
@@ -85,8 +86,9 @@ std::int64_t InterpolationBuffer::render_time(std::int64_t server_now_us) {
     clock_started_ = true;
     last_server_now_us_ = server_now_us;
   }
-  const double elapsed =
-      static_cast<double>(std::max<std::int64_t>(0, server_now_us - last_server_now_us_));
+  // In double: a clock offset from a bad Pong may put the two times far apart (no overflow).
+  const double elapsed = std::max(
+      0.0, static_cast<double>(server_now_us) - static_cast<double>(last_server_now_us_));
   last_server_now_us_ = std::max(last_server_now_us_, server_now_us);
   const double target = static_cast<double>(target_delay_us());
   if (target > delay_us_) {
@@ -94,7 +96,11 @@ std::int64_t InterpolationBuffer::render_time(std::int64_t server_now_us) {
   } else {
     delay_us_ = std::max(target, delay_us_ - config_.delay_shrink_rate * elapsed);
   }
-  return server_now_us - static_cast<std::int64_t>(delay_us_);
+  std::int64_t t = 0;
+  if (__builtin_sub_overflow(server_now_us, static_cast<std::int64_t>(delay_us_), &t)) {
+    return std::numeric_limits<std::int64_t>::min();  // the clock is nonsense: render the oldest
+  }
+  return t;
 }
 
 Pose InterpolationBuffer::evaluate(const Track& tr, std::int64_t t, SampleKind& kind) const {

@@ -6,6 +6,7 @@
 #include <cinttypes>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 
@@ -174,6 +175,14 @@ double AgeHistogram::percentile(double p) const {
 
 namespace {
 
+// Element i of a vector of 64-bit values, read bytewise: the FlatBuffers Verifier checks only
+// 4-byte alignment there, so a hostile peer can put the elements at 4 mod 8 (found fuzzing).
+std::uint64_t u64_at(const flatbuffers::Vector<std::uint64_t>& v, flatbuffers::uoffset_t i) {
+  std::uint64_t x = 0;
+  std::memcpy(&x, v.Data() + std::size_t{8} * i, sizeof x);
+  return flatbuffers::EndianScalar(x);
+}
+
 Rgba8 colour_of(std::uint32_t rgba) {
   return {static_cast<std::uint8_t>(rgba >> 24), static_cast<std::uint8_t>(rgba >> 16),
           static_cast<std::uint8_t>(rgba >> 8), static_cast<std::uint8_t>(rgba)};
@@ -243,10 +252,16 @@ void ClientSession::on_tcp_bytes(std::span<const std::uint8_t> bytes, std::int64
   while (auto payload = reader_.pop()) {
     ++stats_.frames_in;
     if (sealed_) {
+      // Opened into a vector of its own: aligned for FlatBuffers' in-place reads.
       auto plain = frames_in_.open(*payload);
       if (!plain)
         return finish(proto::ErrorCode::Malformed, "from the server: " + plain.error().message);
       on_envelope(*plain, false, now_us);
+    } else if (reinterpret_cast<std::uintptr_t>(payload->data()) % 8 != 0) {
+      // FlatBuffers reads scalars in place, and a payload sits at 4 mod 8 after its frame header
+      // (anywhere after an odd-length frame): unless 8-aligned it is read from a copy, as its
+      // 64-bit fields would be misaligned loads (UB; fuzz/regressions/client_session/).
+      on_envelope(std::vector<std::uint8_t>(payload->begin(), payload->end()), false, now_us);
     } else {
       on_envelope(*payload, false, now_us);
     }
@@ -437,7 +452,8 @@ void ClientSession::on_welcome(const proto::Welcome& m, std::int64_t now_us) {
   udp_port_ = tcp_only_ ? 0 : m.udp_port();
   tick_rate_ = std::max<std::uint16_t>(1, m.tick_rate());
   avatar_ = {m.avatar_head(), m.avatar_left_hand(), m.avatar_right_hand()};
-  spawn_ = net::from_proto(*m.spawn());
+  // spawn is optional on the wire (check_welcome): without it, the origin (found fuzzing).
+  spawn_ = m.spawn() ? net::from_proto(*m.spawn()) : Pose{};
   own_ = spawn_avatar(spawn_);
   net::ReceiverConfig rc;
   rc.codec = codec_;
@@ -453,8 +469,9 @@ void ClientSession::on_welcome(const proto::Welcome& m, std::int64_t now_us) {
 
 void ClientSession::on_catalogue(const proto::Catalogue& m) {
   catalogue_seen_ = true;
-  if (m.removed()) {
-    for (std::uint64_t id : *m.removed()) {
+  if (const auto* removed = m.removed()) {
+    for (flatbuffers::uoffset_t i = 0; i < removed->size(); ++i) {
+      const std::uint64_t id = u64_at(*removed, i);
       auto it = models_.find(id);
       if (it == models_.end()) continue;
       const std::uint32_t e = it->second.entity;

@@ -1,0 +1,31 @@
+// Sealed TCP frames (channel.hpp): the input as a stream of frame payloads opened in order must
+// never open (it was not sealed with the key), and the input as an envelope must seal and open
+// back to itself, once.
+#include <cstdint>
+#include <span>
+#include <vector>
+
+#include "fuzz_input.hpp"
+#include "vw/protocol/channel.hpp"
+
+extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
+  using namespace vw::net;
+  const auto key = *SessionKey::from_bytes(vwfuzz::fuzz_key());
+  const std::span<const std::uint8_t> bytes(data, size);
+  FrameReader reader(kMaxClientFrameBytes);
+  FrameOpener in(key, Direction::ClientToServer);
+  if (reader.feed(bytes)) {
+    while (auto p = reader.pop()) {
+      if (in.open(*p)) __builtin_trap();  // forged: no key, no frame
+    }
+  }
+  FrameSealer out(key, Direction::ServerToClient);
+  auto sealed = out.seal(bytes, kMaxFrameBytes);
+  if (size == 0) return sealed ? (__builtin_trap(), 0) : 0;
+  if (!sealed) __builtin_trap();
+  FrameOpener back(key, Direction::ServerToClient);
+  auto plain = back.open(std::span(*sealed).subspan(kFrameHeaderBytes));
+  if (!plain || *plain != std::vector<std::uint8_t>(bytes.begin(), bytes.end())) __builtin_trap();
+  if (back.open(std::span(*sealed).subspan(kFrameHeaderBytes))) __builtin_trap();  // replayed
+  return 0;
+}
