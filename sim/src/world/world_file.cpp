@@ -722,7 +722,9 @@ Result<WorldFile::Solver> read_solver(const Where& file, const Json& j) {
   for_each_solver_key(
       [&](const auto& k) { allowed += (allowed.empty() ? "" : ", ") + std::string(k.key); });
   WorldFile::Solver out;
-  for (const auto& [key, value] : j.items()) {
+  for (const auto& item : j.items()) {  // no structured binding: clang-14 cannot capture one
+    const std::string& key = item.key();
+    const auto& value = item.value();
     const std::string field = "solver." + key;
     bool known = false;
     Result<void> ok;
