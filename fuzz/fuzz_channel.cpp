@@ -1,6 +1,7 @@
-// Sealed TCP frames (channel.hpp): the input as a stream of frame payloads opened in order must
-// never open (it was not sealed with the key), and the input as an envelope must seal and open
-// back to itself, once.
+// Sealed TCP frames (channel.hpp): the input as a stream of frames opened in order (a frame that
+// opens is exactly the sealing of what it opened to; after a failure nothing opens), and the
+// input as an envelope must seal and open back to itself, once.
+#include <algorithm>
 #include <cstdint>
 #include <span>
 #include <vector>
@@ -14,9 +15,21 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   const std::span<const std::uint8_t> bytes(data, size);
   FrameReader reader(kMaxClientFrameBytes);
   FrameOpener in(key, Direction::ClientToServer);
+  FrameSealer again(key, Direction::ClientToServer);
+  bool failed = false;
   if (reader.feed(bytes)) {
     while (auto p = reader.pop()) {
-      if (in.open(*p)) __builtin_trap();  // forged: no key, no frame
+      auto plain = in.open(*p);
+      if (failed && plain) __builtin_trap();  // a stream that failed stays failed
+      if (!plain) {
+        failed = true;
+        continue;
+      }
+      // What opened is exactly what sealing it as that frame gives (so nothing else opens).
+      auto f = again.seal(*plain, kMaxClientFrameBytes);
+      if (!f || f->size() != p->size() + kFrameHeaderBytes ||
+          !std::equal(p->begin(), p->end(), f->begin() + kFrameHeaderBytes))
+        __builtin_trap();
     }
   }
   FrameSealer out(key, Direction::ServerToClient);

@@ -21,7 +21,9 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     }
   }
   if (size <= kMaxDatagramPayload) {
-    const std::uint64_t seq = size > 8 ? data[0] | (std::uint64_t{data[1]} << 40) : size;
+    // Any number a fresh window takes (at most ReplayWindow::kMaxJump past 0).
+    const std::uint64_t seq =
+        (size > 8 ? data[0] | (std::uint64_t{data[1]} << 8) : size) % (ReplayWindow::kMaxJump + 1);
     auto sealed = seal(key, Direction::ServerToClient, 7, seq, bytes);
     if (!sealed) __builtin_trap();
     ReplayWindow window;

@@ -47,7 +47,7 @@ for t in "${TARGETS[@]}"; do
     status=$?
   execs=$(awk '/stat::number_of_executed_units:/ {print $2}' "$log")
   rate=$(awk '/stat::average_exec_per_sec:/ {print $2}' "$log")
-  cov=$(grep -Eo 'cov: [0-9]+' "$log" | tail -1 | awk '{print $2}')
+  cov=$( (grep -Eo 'cov: [0-9]+' "$log" || true) | tail -1 | awk '{print $2}')
   if ((status != 0)); then
     failed+=("$t")
     echo "fuzz: $t FAILED (exit $status); the end of its log:" >&2

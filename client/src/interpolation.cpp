@@ -1,8 +1,8 @@
 #include "vw/client/interpolation.hpp"
 
 #include <algorithm>
-#include <limits>
 #include <cmath>
+#include <limits>
 
 #include "vw/geometry/quaternion.hpp"
 
@@ -87,8 +87,8 @@ std::int64_t InterpolationBuffer::render_time(std::int64_t server_now_us) {
     last_server_now_us_ = server_now_us;
   }
   // In double: a clock offset from a bad Pong may put the two times far apart (no overflow).
-  const double elapsed = std::max(
-      0.0, static_cast<double>(server_now_us) - static_cast<double>(last_server_now_us_));
+  const double elapsed =
+      std::max(0.0, static_cast<double>(server_now_us) - static_cast<double>(last_server_now_us_));
   last_server_now_us_ = std::max(last_server_now_us_, server_now_us);
   const double target = static_cast<double>(target_delay_us());
   if (target > delay_us_) {
