@@ -319,8 +319,10 @@ TEST(ServerSecurity, AnObserverLearnsNoKeyAndTamperingEndsOnlyTheTamperedSession
   frame[frame.size() - 3] ^= 0x10;
   d.send_bytes(frame);
   EXPECT_TRUE(d.wait_closed(3s));
-  c.poll(200ms);
+  c.poll(300ms);
   EXPECT_FALSE(c.closed());
+  ASSERT_TRUE(c.pose(head));
+  EXPECT_LT(glm::length(c.pose(head)->p - before.p), 1e-3f) << "another client's avatar moved";
   EXPECT_GE(s.stats().core.frames_unauthentic, 1u);
   // Replaying a sealed frame ends the connection too.
   TestClient e(s.tcp_port());
