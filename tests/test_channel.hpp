@@ -55,10 +55,9 @@ class ClientChannel {
   // A sealed frame's payload (what the server's FrameReader pops), or the envelope as it is
   // before Accept.
   std::vector<std::uint8_t> payload(std::span<const std::uint8_t> envelope) {
-    if (!sealed_) return {envelope.begin(), envelope.end()};
-    auto f = out_.seal(envelope, vw::net::kMaxMeshesFrameBytes);
-    return f ? std::vector<std::uint8_t>(f->begin() + vw::net::kFrameHeaderBytes, f->end())
-             : std::vector<std::uint8_t>{};
+    auto f = frame(envelope);
+    if (f.size() < vw::net::kFrameHeaderBytes) return {};
+    return {f.begin() + vw::net::kFrameHeaderBytes, f.end()};
   }
   // The same with its length prefix, for a socket.
   std::vector<std::uint8_t> frame(std::span<const std::uint8_t> envelope) {

@@ -121,7 +121,6 @@ struct ServerCore::Session {
   bool needs_catalogue = false;
   double connected_at = 0, last_heard = 0;
 
-  UdpEndpoint peer;                         // the TCP peer's address (port 0 when unknown)
   std::optional<net::DisplayInfo> display;  // Hello.display: the view-cone priority uses it
   net::SessionKeys keys;                    // tx: server -> client, rx: client -> server
   bool sealed = false;                      // after Accept every frame both ways is sealed
@@ -211,7 +210,8 @@ Result<void> ServerCore::index_world() {
     const net::MeshDataInfo info{e.hash, vertices, indices};
     auto envelope = net::build_meshes({&info, 1});
     if (envelope.size() + net::kFrameTagBytes <= net::kMaxMeshesFrameBytes) {
-      largest_mesh_frame_ = std::max(largest_mesh_frame_, envelope.size() + 32);
+      largest_mesh_frame_ = std::max(
+          largest_mesh_frame_, envelope.size() + net::kFrameHeaderBytes + net::kFrameTagBytes);
       e.envelope = std::move(envelope);
     } else {
       e.error =
@@ -262,7 +262,6 @@ void ServerCore::handle(NetEvent&& e, double now) {
     s->conn = e.conn;
     s->connected_at = s->last_heard = now;
     s->backlog = std::move(e.backlog);
-    s->peer = e.from;
     sessions_[e.conn] = std::move(s);
     return;
   }
@@ -440,12 +439,17 @@ void ServerCore::on_challenge_response(Session& s, const proto::ChallengeRespons
   ++counters_.addresses_validated;
 }
 
+// A newer tick was acknowledged within kAckGrace (or the stream has just started).
+bool ServerCore::acking(const Session& s, double now) {
+  return now - s.acked_at <= kAckGrace;
+}
+
 // Whether a UDP stream may carry a snapshot now: a client that stops acking (or whose acks no
 // longer arrive) falls to the floor rate, within 3x the bytes it sends, then times out.
 bool ServerCore::udp_stream_open(Session& s, double now) {
   if (s.tcp_only) return true;
   if (!s.udp) return false;
-  if (now - s.acked_at <= kAckGrace) return true;
+  if (acking(s, now)) return true;
   if (s.limited_sent_at >= 0 && now - s.limited_sent_at < kUnackedSnapshotInterval) return false;
   s.limited_sent_at = now;
   return true;
@@ -714,7 +718,7 @@ void ServerCore::send(Session& s, std::span<const std::uint8_t> envelope,
 
 void ServerCore::send_udp(Session& s, std::span<const std::uint8_t> envelope) {
   if (!s.udp) return;
-  const bool limited = now_ - s.acked_at > kAckGrace;
+  const bool limited = !acking(s, now_);
   const double size = double(envelope.size() + net::kDatagramHeaderBytes + net::kDatagramTagBytes);
   if (limited && s.udp_credit < size) {
     ++counters_.amplification_limited;  // not acking: at most 3x what it sends us

@@ -344,22 +344,26 @@ class AsioNetwork final : public Network, public Transport {
   void loop_done(const ConnectionPtr& c) {
     if (--c->loops > 0) return;
     leave_handshake_pool(*c);
-    forget_address(*c);
+    uncount(connections_by_address_, c->address);
     connections_.erase(c->id);
     --connection_count_;
   }
 
-  void forget_address(Connection& c) {
-    auto it = connections_by_address_.find(c.address);
-    if (it != connections_by_address_.end() && --it->second == 0) connections_by_address_.erase(it);
+  using AddressCounts = std::map<std::array<std::uint8_t, 16>, std::size_t>;
+  static std::size_t count(const AddressCounts& counts, const std::array<std::uint8_t, 16>& a) {
+    auto it = counts.find(a);
+    return it == counts.end() ? 0 : it->second;
+  }
+  static void uncount(AddressCounts& counts, const std::array<std::uint8_t, 16>& address) {
+    auto it = counts.find(address);
+    if (it != counts.end() && --it->second == 0) counts.erase(it);
   }
 
   void leave_handshake_pool(Connection& c) {
     if (c.admitted) return;
     c.admitted = true;
     --handshakes_;
-    auto it = handshakes_by_address_.find(c.address);
-    if (it != handshakes_by_address_.end() && --it->second == 0) handshakes_by_address_.erase(it);
+    uncount(handshakes_by_address_, c.address);
   }
 
   // Handshakes (connections before an accepted Hello) have their own pool, so that half-open or
@@ -370,15 +374,12 @@ class AsioNetwork final : public Network, public Transport {
       return "too many connections";
     if (handshakes_ >= static_cast<std::size_t>(config_.max_handshakes))
       return "too many handshakes in progress; retry shortly";
-    if (config_.max_connections_per_address > 0) {
-      auto n = connections_by_address_.find(address);
-      if (n != connections_by_address_.end() &&
-          n->second >= static_cast<std::size_t>(config_.max_connections_per_address))
-        return "too many connections from your address";
-    }
-    auto it = handshakes_by_address_.find(address);
-    if (it != handshakes_by_address_.end() &&
-        it->second >= static_cast<std::size_t>(config_.max_handshakes_per_address))
+    if (config_.max_connections_per_address > 0 &&
+        count(connections_by_address_, address) >=
+            static_cast<std::size_t>(config_.max_connections_per_address))
+      return "too many connections from your address";
+    if (count(handshakes_by_address_, address) >=
+        static_cast<std::size_t>(config_.max_handshakes_per_address))
       return "too many handshakes in progress from your address; retry shortly";
     return nullptr;
   }
@@ -419,7 +420,6 @@ class AsioNetwork final : public Network, public Transport {
       NetEvent e;
       e.kind = NetEvent::Kind::Connected;
       e.conn = c->id;
-      e.from = peer_address;
       e.backlog = c->backlog;
       inbox_.push(std::move(e));
       asio::co_spawn(io_, read_loop(c), asio::detached);
@@ -699,8 +699,7 @@ class AsioNetwork final : public Network, public Transport {
   // io thread only
   std::map<ConnId, ConnectionPtr> connections_;
   std::size_t handshakes_ = 0;
-  std::map<std::array<std::uint8_t, 16>, std::size_t> handshakes_by_address_;
-  std::map<std::array<std::uint8_t, 16>, std::size_t> connections_by_address_;
+  AddressCounts handshakes_by_address_, connections_by_address_;
   ConnId next_id_ = 1;
   bool stopping_ = false;
   std::atomic<std::size_t> connection_count_{0};

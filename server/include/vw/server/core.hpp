@@ -137,6 +137,7 @@ class ServerCore {
   void on_challenge_response(Session& s, const proto::ChallengeResponse& m, const UdpEndpoint& from,
                              double now);
   bool udp_stream_open(Session& s, double now);
+  static bool acking(const Session& s, double now);
   void send_udp(Session& s, std::span<const std::uint8_t> envelope);
   // Error to the client, then close and forget it; the avatar leaves the world.
   void drop(Session& s, proto::ErrorCode code, std::string reason);

@@ -41,7 +41,7 @@ struct NetEvent {
   };
   Kind kind = Kind::Frame;
   ConnId conn = 0;
-  UdpEndpoint from;  // Datagram: its source; Connected: the TCP peer
+  UdpEndpoint from;  // Datagram: its source
   std::vector<std::uint8_t> bytes;
   proto::ErrorCode code = proto::ErrorCode::None;
   std::string reason;
