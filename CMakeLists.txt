@@ -60,6 +60,7 @@ find_package(spdlog CONFIG REQUIRED)
 
 add_subdirectory(schema)
 add_subdirectory(sim)
+add_subdirectory(net)
 add_subdirectory(server)
 add_subdirectory(client)
 

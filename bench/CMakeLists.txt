@@ -5,7 +5,7 @@ find_package(Bullet REQUIRED)  # BulletConfig.cmake: BULLET_ROOT_DIR, BULLET_INC
 
 file(GLOB VW_BENCH_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bench_*.cpp)
 add_executable(vw_bench ${VW_BENCH_SOURCES})
-target_link_libraries(vw_bench PRIVATE vw_world vw_geometry vw_meshio $<TARGET_NAME_IF_EXISTS:vw_protocol>
+target_link_libraries(vw_bench PRIVATE vw_world vw_geometry vw_meshio $<TARGET_NAME_IF_EXISTS:vw_net>
   $<TARGET_NAME_IF_EXISTS:vw_server> vw_options benchmark::benchmark_main
   embree ${BULLET_LIBRARIES})
 # BULLET_INCLUDE_DIRS is relative to BULLET_ROOT_DIR; SYSTEM keeps Bullet's own warnings out of -Werror.

@@ -11,7 +11,7 @@
 #include <benchmark/benchmark.h>
 #include <spdlog/spdlog.h>
 
-#include "vw/protocol/frames.hpp"
+#include "vw/net/frames.hpp"
 #include "vw/server/core.hpp"
 #include "vw/world/scenes.hpp"
 

@@ -8,7 +8,7 @@ file(GLOB VW_CLIENT_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.
 add_library(vw_client STATIC ${VW_CLIENT_SOURCES})
 target_include_directories(vw_client PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_include_directories(vw_client SYSTEM PUBLIC ${VW_STB_INCLUDE_DIR})
-target_link_libraries(vw_client PUBLIC vw_geometry vw_protocol vw_schema Threads::Threads
+target_link_libraries(vw_client PUBLIC vw_geometry vw_net vw_schema Threads::Threads
   PRIVATE nlohmann_json::nlohmann_json vw_options)
 # Standalone Asio (header-only), in src/connection.cpp only.
 target_compile_definitions(vw_client PRIVATE ASIO_STANDALONE ASIO_NO_DEPRECATED)

@@ -10,13 +10,13 @@ function(vw_fuzz_target name)
   set(VW_FUZZ_TARGETS ${VW_FUZZ_TARGETS} fuzz_${name} PARENT_SCOPE)
 endfunction()
 
-vw_fuzz_target(frames vw_protocol)
-vw_fuzz_target(envelope vw_protocol)
-vw_fuzz_target(datagram vw_protocol)
-vw_fuzz_target(snapshot vw_protocol)
-vw_fuzz_target(pose_codec vw_protocol)
-vw_fuzz_target(token vw_protocol)
-vw_fuzz_target(channel vw_protocol)
+vw_fuzz_target(frames vw_net)
+vw_fuzz_target(envelope vw_net)
+vw_fuzz_target(datagram vw_net)
+vw_fuzz_target(snapshot vw_net)
+vw_fuzz_target(pose_codec vw_net)
+vw_fuzz_target(token vw_net)
+vw_fuzz_target(channel vw_net)
 vw_fuzz_target(client_session vw_client)
 vw_fuzz_target(world_file vw_world)
 vw_fuzz_target(obj vw_meshio)
@@ -28,6 +28,6 @@ target_include_directories(fuzz_http PRIVATE ${PROJECT_SOURCE_DIR}/server/includ
 
 # The seed corpus writer (an ordinary program: fuzz/corpus/ is committed, this regenerates it).
 add_executable(fuzz_make_corpus ${CMAKE_CURRENT_SOURCE_DIR}/make_corpus.cpp)
-target_link_libraries(fuzz_make_corpus PRIVATE vw_protocol vw_options)
+target_link_libraries(fuzz_make_corpus PRIVATE vw_net vw_options)
 
 add_custom_target(vw_fuzz DEPENDS ${VW_FUZZ_TARGETS} fuzz_make_corpus)

@@ -4,7 +4,7 @@
 #include <span>
 
 #include "fuzz_input.hpp"
-#include "vw/protocol/datagram.hpp"
+#include "vw/net/datagram.hpp"
 
 extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
   using namespace vw::net;

@@ -4,7 +4,7 @@
 #include <cstdint>
 #include <vector>
 
-#include "vw/protocol/frames.hpp"
+#include "vw/net/frames.hpp"
 
 namespace {
 

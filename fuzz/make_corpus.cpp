@@ -11,12 +11,12 @@
 #include <vector>
 
 #include "fuzz_input.hpp"
-#include "vw/protocol/channel.hpp"
-#include "vw/protocol/datagram.hpp"
-#include "vw/protocol/frames.hpp"
-#include "vw/protocol/pose_codec.hpp"
-#include "vw/protocol/snapshot.hpp"
-#include "vw/protocol/token.hpp"
+#include "vw/net/channel.hpp"
+#include "vw/net/datagram.hpp"
+#include "vw/net/frames.hpp"
+#include "vw/net/pose_codec.hpp"
+#include "vw/net/snapshot.hpp"
+#include "vw/net/token.hpp"
 
 namespace {
 

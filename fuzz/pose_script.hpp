@@ -11,7 +11,7 @@
 #include <optional>
 #include <span>
 
-#include "vw/protocol/pose_codec.hpp"
+#include "vw/net/pose_codec.hpp"
 
 namespace vwfuzz {
 

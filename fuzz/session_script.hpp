@@ -11,9 +11,9 @@
 
 #include "fuzz_input.hpp"
 #include "vw/client/session.hpp"
-#include "vw/protocol/channel.hpp"
-#include "vw/protocol/datagram.hpp"
-#include "vw/protocol/token.hpp"
+#include "vw/net/channel.hpp"
+#include "vw/net/datagram.hpp"
+#include "vw/net/token.hpp"
 
 namespace vwfuzz {
 

@@ -19,14 +19,3 @@ add_library(vw_schema INTERFACE)
 add_dependencies(vw_schema vw_schema_gen)
 target_include_directories(vw_schema INTERFACE ${CMAKE_CURRENT_BINARY_DIR}/generated)
 target_link_libraries(vw_schema INTERFACE flatbuffers::flatbuffers)
-
-# vw_protocol: the protocol core, pure bytes and time (no sockets, no clocks): framing,
-# verification, sealed datagrams, the pose encoding, snapshot deltas. Shared by server and client.
-find_package(PkgConfig REQUIRED)
-pkg_check_modules(SODIUM REQUIRED IMPORTED_TARGET libsodium)
-file(GLOB VW_PROTOCOL_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/protocol/*.cpp)
-if(VW_PROTOCOL_SOURCES)
-  add_library(vw_protocol STATIC ${VW_PROTOCOL_SOURCES})
-  target_include_directories(vw_protocol PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
-  target_link_libraries(vw_protocol PUBLIC vw_schema vw_geometry PRIVATE PkgConfig::SODIUM vw_options)
-endif()

@@ -5,7 +5,7 @@ find_package(SQLite3 REQUIRED)  # persistence.cpp (CMake's FindSQLite3)
 file(GLOB VW_SERVER_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)
 add_library(vw_server STATIC ${VW_SERVER_SOURCES})
 target_include_directories(vw_server PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
-target_link_libraries(vw_server PUBLIC vw_world vw_protocol spdlog::spdlog Threads::Threads
+target_link_libraries(vw_server PUBLIC vw_world vw_net spdlog::spdlog Threads::Threads
   PRIVATE CLI11::CLI11 SQLite::SQLite3 vw_options)
 # Standalone Asio (header-only), in network.cpp only.
 target_compile_definitions(vw_server PRIVATE ASIO_STANDALONE ASIO_NO_DEPRECATED)
@@ -16,4 +16,4 @@ target_link_libraries(vwserver PRIVATE vw_server vw_options)
 
 # vwtoken: a backend's part on the command line (keys and connect tokens); protocol core only.
 add_executable(vwtoken ${CMAKE_CURRENT_SOURCE_DIR}/tools/vwtoken.cpp)
-target_link_libraries(vwtoken PRIVATE vw_protocol CLI11::CLI11 vw_options)
+target_link_libraries(vwtoken PRIVATE vw_net CLI11::CLI11 vw_options)

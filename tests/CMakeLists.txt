@@ -3,7 +3,7 @@ include(GoogleTest)
 
 file(GLOB VW_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
 add_executable(vw_tests ${VW_TEST_SOURCES})
-target_link_libraries(vw_tests PRIVATE vw_world vw_geometry vw_meshio vw_schema $<TARGET_NAME_IF_EXISTS:vw_protocol> $<TARGET_NAME_IF_EXISTS:vw_client> vw_server vw_options nlohmann_json::nlohmann_json
+target_link_libraries(vw_tests PRIVATE vw_world vw_geometry vw_meshio vw_schema $<TARGET_NAME_IF_EXISTS:vw_net> $<TARGET_NAME_IF_EXISTS:vw_client> vw_server vw_options nlohmann_json::nlohmann_json
   GTest::gtest_main
   GTest::gmock)
 target_compile_definitions(vw_tests PRIVATE

@@ -16,9 +16,9 @@
 #include "test_channel.hpp"
 
 #include "vw/geometry/pose.hpp"
-#include "vw/protocol/datagram.hpp"
-#include "vw/protocol/frames.hpp"
-#include "vw/protocol/snapshot.hpp"
+#include "vw/net/datagram.hpp"
+#include "vw/net/frames.hpp"
+#include "vw/net/snapshot.hpp"
 
 namespace vwtest {
 

@@ -18,9 +18,9 @@
 #include "test_server_world.hpp"
 
 #include "server_harness.hpp"
-#include "vw/protocol/channel.hpp"
-#include "vw/protocol/datagram.hpp"
-#include "vw/protocol/token.hpp"
+#include "vw/net/channel.hpp"
+#include "vw/net/datagram.hpp"
+#include "vw/net/token.hpp"
 #include "vw/server/server.hpp"
 
 namespace {

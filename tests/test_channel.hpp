@@ -6,9 +6,9 @@
 #include <string>
 #include <vector>
 
-#include "vw/protocol/channel.hpp"
-#include "vw/protocol/frames.hpp"
-#include "vw/protocol/token.hpp"
+#include "vw/net/channel.hpp"
+#include "vw/net/frames.hpp"
+#include "vw/net/token.hpp"
 
 namespace vwtest {
 

@@ -16,7 +16,7 @@
 #include "vw/client/connection.hpp"
 #include "vw/client/render.hpp"
 #include "vw/geometry/primitives.hpp"
-#include "vw/protocol/frames.hpp"
+#include "vw/net/frames.hpp"
 #include "vw/server/server.hpp"
 
 #include <spdlog/spdlog.h>

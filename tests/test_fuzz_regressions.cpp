@@ -13,9 +13,9 @@
 
 #include "../fuzz/pose_script.hpp"
 #include "../fuzz/session_script.hpp"
-#include "vw/protocol/datagram.hpp"
-#include "vw/protocol/frames.hpp"
-#include "vw/protocol/snapshot.hpp"
+#include "vw/net/datagram.hpp"
+#include "vw/net/frames.hpp"
+#include "vw/net/snapshot.hpp"
 #include "vw/server/http.hpp"
 
 namespace {

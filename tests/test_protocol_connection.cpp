@@ -5,7 +5,7 @@
 #include <gtest/gtest.h>
 
 #include "netsim.hpp"
-#include "vw/protocol/connection.hpp"
+#include "vw/net/connection.hpp"
 
 namespace {
 

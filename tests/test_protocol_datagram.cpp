@@ -5,8 +5,8 @@
 
 #include <gtest/gtest.h>
 
-#include "vw/protocol/datagram.hpp"
-#include "vw/protocol/frames.hpp"
+#include "vw/net/datagram.hpp"
+#include "vw/net/frames.hpp"
 
 namespace {
 

@@ -7,7 +7,7 @@
 
 #include <gtest/gtest.h>
 
-#include "vw/protocol/frames.hpp"
+#include "vw/net/frames.hpp"
 
 namespace {
 

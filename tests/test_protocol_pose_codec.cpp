@@ -9,7 +9,7 @@
 #include <gtest/gtest.h>
 
 #include "test_helpers.hpp"
-#include "vw/protocol/pose_codec.hpp"
+#include "vw/net/pose_codec.hpp"
 
 namespace {
 

@@ -10,9 +10,9 @@
 #include <gtest/gtest.h>
 
 #include "netsim.hpp"
-#include "vw/protocol/datagram.hpp"
-#include "vw/protocol/frames.hpp"
-#include "vw/protocol/snapshot.hpp"
+#include "vw/net/datagram.hpp"
+#include "vw/net/frames.hpp"
+#include "vw/net/snapshot.hpp"
 
 namespace {
 

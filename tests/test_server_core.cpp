@@ -14,9 +14,9 @@
 #include "test_server_world.hpp"
 
 #include "vw/geometry/primitives.hpp"
-#include "vw/protocol/datagram.hpp"
-#include "vw/protocol/frames.hpp"
-#include "vw/protocol/snapshot.hpp"
+#include "vw/net/datagram.hpp"
+#include "vw/net/frames.hpp"
+#include "vw/net/snapshot.hpp"
 #include "vw/server/core.hpp"
 #include "vw/server/metrics.hpp"
 #include "vw/server/server.hpp"

@@ -26,7 +26,7 @@
 #include "vw/client/connection.hpp"
 #include "vw/client/motion.hpp"
 #include "vw/geometry/quaternion.hpp"
-#include "vw/protocol/token.hpp"
+#include "vw/net/token.hpp"
 
 namespace {
 

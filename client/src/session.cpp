@@ -1,6 +1,6 @@
 #include "vw/client/session.hpp"
 
-#include "vw/protocol/token.hpp"
+#include "vw/net/token.hpp"
 
 #include <algorithm>
 #include <cinttypes>

@@ -11,8 +11,8 @@
 
 #include <spdlog/spdlog.h>
 
-#include "vw/protocol/channel.hpp"
-#include "vw/protocol/pose_codec.hpp"
+#include "vw/net/channel.hpp"
+#include "vw/net/pose_codec.hpp"
 #include "vw/server/log_escape.hpp"
 
 namespace vw::server {

@@ -5,7 +5,7 @@
 #include <cmath>
 #include <string_view>
 
-#include "vw/protocol/datagram.hpp"
+#include "vw/net/datagram.hpp"
 #include "vw/server/server.hpp"
 
 namespace vw::server {

@@ -19,8 +19,8 @@
 #include <asio.hpp>
 #include <asio/experimental/as_tuple.hpp>
 
-#include "vw/protocol/datagram.hpp"
-#include "vw/protocol/frames.hpp"
+#include "vw/net/datagram.hpp"
+#include "vw/net/frames.hpp"
 #include "vw/server/budget.hpp"
 
 namespace vw::server {

@@ -9,7 +9,7 @@
 
 #include <CLI/CLI.hpp>
 
-#include "vw/protocol/token.hpp"
+#include "vw/net/token.hpp"
 
 int main(int argc, char** argv) {
   CLI::App app{"vwtoken: makes a server key and mints connect tokens (a backend's job)", "vwtoken"};

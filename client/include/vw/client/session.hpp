@@ -35,11 +35,11 @@
 #include "vw/client/view.hpp"
 #include "vw/geometry/mesh.hpp"
 #include "vw/geometry/pose.hpp"
-#include "vw/protocol/channel.hpp"
-#include "vw/protocol/connection.hpp"
-#include "vw/protocol/datagram.hpp"
-#include "vw/protocol/frames.hpp"
-#include "vw/protocol/snapshot.hpp"
+#include "vw/net/channel.hpp"
+#include "vw/net/connection.hpp"
+#include "vw/net/datagram.hpp"
+#include "vw/net/frames.hpp"
+#include "vw/net/snapshot.hpp"
 
 namespace vw::client {
 

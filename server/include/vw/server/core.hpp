@@ -12,11 +12,11 @@
 #include <unordered_map>
 #include <vector>
 
-#include "vw/protocol/connection.hpp"
-#include "vw/protocol/datagram.hpp"
-#include "vw/protocol/frames.hpp"
-#include "vw/protocol/snapshot.hpp"
-#include "vw/protocol/token.hpp"
+#include "vw/net/connection.hpp"
+#include "vw/net/datagram.hpp"
+#include "vw/net/frames.hpp"
+#include "vw/net/snapshot.hpp"
+#include "vw/net/token.hpp"
 #include "vw/server/authority.hpp"
 #include "vw/server/config.hpp"
 #include "vw/server/events.hpp"

@@ -26,7 +26,7 @@
 
 #include "vw/geometry/pose.hpp"
 #include "vw/geometry/types.hpp"
-#include "vw/protocol/snapshot.hpp"
+#include "vw/net/snapshot.hpp"
 
 namespace vw {
 class World;

@@ -23,8 +23,8 @@
 #include <vector>
 
 #include "vw/geometry/types.hpp"
-#include "vw/protocol/datagram.hpp"
-#include "vw/protocol/frames.hpp"
+#include "vw/net/datagram.hpp"
+#include "vw/net/frames.hpp"
 
 namespace vw::net {
 

@@ -1,11 +1,11 @@
 // Snapshot deltas against the newest acknowledged baseline (docs/PROTOCOL.md, "Snapshots").
-#include "vw/protocol/snapshot.hpp"
+#include "vw/net/snapshot.hpp"
 
 #include <algorithm>
 #include <bit>
 #include <string>
 
-#include "vw/protocol/frames.hpp"
+#include "vw/net/frames.hpp"
 
 namespace vw::net {
 

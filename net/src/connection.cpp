@@ -1,5 +1,5 @@
 // Round-trip time, clock offset and rate limits: arithmetic on times the caller passes in.
-#include "vw/protocol/connection.hpp"
+#include "vw/net/connection.hpp"
 
 #include <algorithm>
 #include <cmath>

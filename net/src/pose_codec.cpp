@@ -1,5 +1,5 @@
 // Bit packing and the pose encoding (docs/PROTOCOL.md, "Pose encoding").
-#include "vw/protocol/pose_codec.hpp"
+#include "vw/net/pose_codec.hpp"
 
 #include <algorithm>
 #include <bit>

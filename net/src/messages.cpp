@@ -3,7 +3,7 @@
 #include <cstdio>
 #include <string>
 
-#include "vw/protocol/frames.hpp"
+#include "vw/net/frames.hpp"
 
 namespace vw::net {
 

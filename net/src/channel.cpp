@@ -1,12 +1,12 @@
 // Session keys by X25519 agreement, and sealed TCP frames (ChaCha20-Poly1305 IETF).
-#include "vw/protocol/channel.hpp"
+#include "vw/net/channel.hpp"
 
 #include <sodium.h>
 
 #include <cstring>
 
 #include "sodium_init.hpp"
-#include "vw/protocol/frames.hpp"
+#include "vw/net/frames.hpp"
 
 namespace vw::net {
 

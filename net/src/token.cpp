@@ -1,5 +1,5 @@
 // Connect tokens: claims sealed with the backend's key by XChaCha20-Poly1305 (libsodium).
-#include "vw/protocol/token.hpp"
+#include "vw/net/token.hpp"
 
 #include <fcntl.h>
 #include <sodium.h>

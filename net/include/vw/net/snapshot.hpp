@@ -30,9 +30,9 @@
 
 #include "vw/geometry/pose.hpp"
 #include "vw/geometry/types.hpp"
-#include "vw/protocol/datagram.hpp"
-#include "vw/protocol/frames.hpp"
-#include "vw/protocol/pose_codec.hpp"
+#include "vw/net/datagram.hpp"
+#include "vw/net/frames.hpp"
+#include "vw/net/pose_codec.hpp"
 #include "vw/schema/vw_generated.h"
 
 namespace vw::net {

@@ -1,5 +1,5 @@
 // TCP framing and envelope opening (the FlatBuffers Verifier with explicit limits).
-#include "vw/protocol/frames.hpp"
+#include "vw/net/frames.hpp"
 
 #include <cstring>
 #include <string>

@@ -1,5 +1,5 @@
 // Sealed datagrams: ChaCha20-Poly1305 IETF over the envelope, the header as associated data.
-#include "vw/protocol/datagram.hpp"
+#include "vw/net/datagram.hpp"
 
 #include <sodium.h>
 

@@ -23,7 +23,7 @@
 #include <vector>
 
 #include "vw/geometry/types.hpp"
-#include "vw/protocol/channel.hpp"
+#include "vw/net/channel.hpp"
 
 namespace vw::net {
 
