@@ -1,8 +1,11 @@
 #pragma once
 // Small helpers shared by the analytic-physics tests (test_physics_*.cpp).
+#include <algorithm>
+#include <cmath>
 #include <string>
 
 #include <gtest/gtest.h>
+#include <glm/geometric.hpp>
 
 #include "vw/geometry/primitives.hpp"
 #include "vw/world/world.hpp"
@@ -28,6 +31,12 @@ inline ModelId add_model(World& w, const std::string& name, MeshId mesh, const P
   auto id = w.add_model(d);
   EXPECT_TRUE(id.has_value()) << (id ? "" : id.error().message);
   return id ? *id : ModelId{};
+}
+
+// The angle between two directions, degrees.
+inline float degrees_between(Vec3 a, Vec3 b) {
+  const float c = glm::dot(glm::normalize(a), glm::normalize(b));
+  return std::acos(std::clamp(c, -1.0f, 1.0f)) * 180.0f / 3.14159265f;
 }
 
 // A stationary box of half extent `half` centred at `centre`.

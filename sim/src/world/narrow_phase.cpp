@@ -119,6 +119,222 @@ bool closest_on(RTCScene scene, ClosestQuery& q, float radius) {
   return q.found;
 }
 
+// Closest points c1 on segment p1 q1 and c2 on p2 q2 (Ericson, Real-Time Collision Detection,
+// 5.1.9).
+void closest_between_segments(const Vec3& p1, const Vec3& q1, const Vec3& p2, const Vec3& q2,
+                              Vec3& c1, Vec3& c2) {
+  constexpr float kEps = 1e-12f;
+  const Vec3 d1 = q1 - p1, d2 = q2 - p2, r = p1 - p2;
+  const float a = glm::dot(d1, d1), e = glm::dot(d2, d2), f = glm::dot(d2, r);
+  float s = 0, t = 0;
+  if (a > kEps && e <= kEps) {
+    s = std::clamp(-glm::dot(d1, r) / a, 0.0f, 1.0f);
+  } else if (a <= kEps && e > kEps) {
+    t = std::clamp(f / e, 0.0f, 1.0f);
+  } else if (a > kEps) {
+    const float b = glm::dot(d1, d2), c = glm::dot(d1, r), denom = a * e - b * b;
+    s = denom > 0 ? std::clamp((b * f - c * e) / denom, 0.0f, 1.0f) : 0.0f;
+    t = (b * s + f) / e;
+    if (t < 0) {
+      t = 0;
+      s = std::clamp(-c / a, 0.0f, 1.0f);
+    } else if (t > 1) {
+      t = 1;
+      s = std::clamp((b - c) / a, 0.0f, 1.0f);
+    }
+  }
+  c1 = p1 + d1 * s;
+  c2 = p2 + d2 * t;
+}
+
+// Edge-edge axes: more than this many direction pairs (round hulls) are left to the face axes.
+constexpr std::size_t kMaxEdgeAxes = 256;
+// An edge axis must beat the best face axis by this much: a face manifold (several points) is
+// the stabler answer when the two are about equal (a box landing flat).
+constexpr float kEdgeTolerance = 0.1f * kLinearSlop;
+// Feature ids of edge contacts, apart from the point indices of vertex contacts.
+constexpr std::uint32_t kEdgeFeature = 0x40000000u;
+
+// A convex hull's extent along u (its frame).
+void extent(const MeshData& m, const Vec3& u, float& lo, float& hi) {
+  lo = 1e30f, hi = -1e30f;
+  for (const Vec3& v : m.mesh.vertices) {
+    const float d = glm::dot(u, v);
+    lo = std::min(lo, d);
+    hi = std::max(hi, d);
+  }
+}
+
+// The hull's edge with direction `dir` that lies farthest along u (its frame).
+const std::array<std::uint32_t, 3>* supporting_edge(const MeshData& m, std::uint32_t dir,
+                                                    const Vec3& u) {
+  const std::array<std::uint32_t, 3>* best = nullptr;
+  float most = -1e30f;
+  for (const auto& e : m.edges) {
+    if (e[2] != dir) continue;
+    const float d = glm::dot(u, m.mesh.vertices[e[0]] + m.mesh.vertices[e[1]]);
+    if (d > most) most = d, best = &e;
+  }
+  return best;
+}
+
+// The best edge-edge axis so far.
+struct EdgeAxis {
+  bool found = false;
+  float sep = -1e30f;
+  Vec3 u{0.0f};  // A's frame, unit, from A to the other
+  std::uint32_t dir_a = 0, dir_b = 0;
+};
+
+// Separation along u (A's frame) of A's extent [a_lo, a_hi] and the other's [b_lo, b_hi], with
+// whichever sign of u separates more (u flipped to match): kept in `best` if it is the greatest.
+void try_axis(EdgeAxis& best, Vec3 u, float a_lo, float a_hi, float b_lo, float b_hi,
+              std::uint32_t dir_a, std::uint32_t dir_b) {
+  float sep = b_lo - a_hi;
+  if (a_lo - b_hi > sep) sep = a_lo - b_hi, u = -u;
+  if (sep > best.sep) best = {true, sep, u, dir_a, dir_b};
+}
+
+// Convex hull A against convex hull B: the edge-edge axis of greatest separation.
+EdgeAxis edge_separation(const MeshData& a, const MeshData& b, const Pose& b_in_a) {
+  EdgeAxis best;
+  if (a.edge_dirs.size() * b.edge_dirs.size() > kMaxEdgeAxes) return best;
+  const Quat to_b = conjugate(b_in_a.q);
+  for (std::uint32_t j = 0; j < b.edge_dirs.size(); ++j) {
+    const Vec3 db = b_in_a.apply_direction(b.edge_dirs[j]);
+    for (std::uint32_t i = 0; i < a.edge_dirs.size(); ++i) {
+      Vec3 u = glm::cross(a.edge_dirs[i], db);
+      const float len = glm::length(u);
+      if (len < 1e-3f) continue;  // parallel edges: a face axis covers them
+      u /= len;
+      float a_lo, a_hi, b_lo, b_hi;
+      extent(a, u, a_lo, a_hi);
+      extent(b, rotate(to_b, u), b_lo, b_hi);
+      const float off = glm::dot(u, b_in_a.p);
+      try_axis(best, u, a_lo, a_hi, b_lo + off, b_hi + off, i, j);
+    }
+  }
+  return best;
+}
+
+// The part [t0, t1] of the segment p q (hull frame) over face `face` of a convex hull: inside
+// (within a slop) every other plane but the opposite one. False: none of it.
+bool clip_to_face(const std::vector<Vec4>& planes, std::size_t face, const Vec3& p, const Vec3& q,
+                  float& t0, float& t1) {
+  const Vec3 n(planes[face]);
+  for (std::size_t k = 0; k < planes.size() && t0 <= t1; ++k) {
+    const Vec3 side(planes[k]);
+    if (k == face || glm::dot(side, n) < -0.999f) continue;
+    const float fp = glm::dot(side, p) + planes[k].w - kLinearSlop;
+    const float fq = glm::dot(side, q) + planes[k].w - kLinearSlop;
+    if (fp > 0 && fq > 0) return false;
+    if (fp > 0) t0 = std::max(t0, fp / (fp - fq));
+    if (fq > 0) t1 = std::min(t1, fp / (fp - fq));
+  }
+  return t0 <= t1;
+}
+
+// Points of contact between a convex body (A, pose `pose`) and a segment of the stationary
+// geometry (B, world): SAT over the body's face normals and its edges crossed with the segment.
+// A face axis gives the part of the segment over that face (up to two points), an edge axis the
+// closest points of the two edges (one). Returns how many went into `out`.
+int segment_against_convex(const MeshData& m, const Pose& pose, const Vec3& p_world,
+                           const Vec3& q_world, float limit, RawPoint out[2]) {
+  const Vec3 p = pose.to_local(p_world), q = pose.to_local(q_world), e = q - p;
+  std::size_t face = 0;
+  float face_sep = -1e30f;
+  for (std::size_t k = 0; k < m.planes.size(); ++k) {
+    const Vec3 n(m.planes[k]);
+    const float s = std::min(glm::dot(n, p), glm::dot(n, q)) + m.planes[k].w;
+    if (s > face_sep) face_sep = s, face = k;
+  }
+  if (face_sep > limit) return 0;
+  EdgeAxis edge;
+  const float e_len = glm::length(e);
+  if (m.edge_dirs.size() <= kMaxEdgeAxes && e_len > 1e-6f) {
+    for (std::uint32_t i = 0; i < m.edge_dirs.size(); ++i) {
+      Vec3 u = glm::cross(m.edge_dirs[i], e / e_len);
+      const float len = glm::length(u);
+      if (len < 1e-3f) continue;
+      u /= len;
+      float lo, hi;
+      extent(m, u, lo, hi);
+      const float sp = glm::dot(u, p), sq = glm::dot(u, q);
+      try_axis(edge, u, lo, hi, std::min(sp, sq), std::max(sp, sq), i, 0);
+    }
+  }
+  if (edge.found && edge.sep > limit) return 0;
+  if (edge.found && edge.sep > face_sep + kEdgeTolerance) {
+    const auto* be = supporting_edge(m, edge.dir_a, edge.u);
+    if (!be) return 0;
+    Vec3 on_body, on_seg;
+    closest_between_segments(m.mesh.vertices[(*be)[0]], m.mesh.vertices[(*be)[1]], p, q, on_body,
+                             on_seg);
+    const float s = glm::dot(on_seg - on_body, edge.u);
+    if (s > limit) return 0;
+    out[0] = {pose.apply(on_body), pose.apply(on_seg), s, 0, pose.apply_direction(edge.u)};
+    return 1;
+  }
+  // The part of the segment over the face.
+  const Vec3 n(m.planes[face]);
+  float t0 = 0, t1 = 1;
+  if (!clip_to_face(m.planes, face, p, q, t0, t1)) return 0;
+  int count = 0;
+  for (const float t : {t0, t1}) {
+    if (count == 1 && t1 - t0 < 1e-4f) break;
+    const Vec3 x = p + e * t;
+    const float d = glm::dot(n, x) + m.planes[face].w;
+    if (d > limit) continue;
+    out[count] = {pose.apply(x - d * n), pose.apply(x), d, static_cast<std::uint32_t>(count),
+                  pose.apply_direction(n)};
+    ++count;
+  }
+  return count;
+}
+
+// The stationary triangles' convex edges near a convex body (a ridge, a step's edge, a
+// corner) against the body: its own points only find the faces, so an edge poking into the
+// body's face or crossing its edge would be missed. An edge shared by two gathered triangles is
+// tested once, and only where they meet at a convex crease (a flat floor's diagonals and inside
+// corners are left to the points). Sorted by feature: the gather's order does not matter.
+void mesh_edges_against(const World::Impl& w, const std::vector<ClosestQuery::Candidate>& tris,
+                        const MeshData& m, const Pose& pose, float limit,
+                        std::vector<std::pair<std::uint32_t, RawPoint>>& found) {
+  const Vec3 centre = pose.apply(m.com);
+  const std::size_t first = found.size();
+  for (const auto& t : tris) {
+    const Vec3 v[3] = {t.a, t.b, t.c};
+    for (std::uint32_t k = 0; k < 3; ++k) {
+      const Vec3 p = v[k], q = v[(k + 1) % 3];
+      Vec3 near_centre, unused;
+      closest_between_segments(p, q, centre, centre, near_centre, unused);
+      if (glm::distance(near_centre, centre) > m.radius + limit) continue;
+      bool convex = true, mine = true;
+      for (const auto& o : tris) {
+        if (o.geom != t.geom || o.prim == t.prim) continue;
+        const Vec3 ov[3] = {o.a, o.b, o.c};
+        for (std::uint32_t j = 0; j < 3; ++j) {
+          if (ov[j] != q || ov[(j + 1) % 3] != p) continue;
+          const Vec3 r = ov[(j + 2) % 3];
+          convex = glm::dot(t.n, o.n) < 0.9999f && glm::dot(t.n, r - p) < 0;
+          mine = t.prim < o.prim;
+        }
+      }
+      if (!convex || !mine) continue;
+      RawPoint pts[2];
+      const int n = segment_against_convex(m, pose, p, q, limit, pts);
+      for (int i = 0; i < n; ++i) {
+        pts[i].feature = kEdgeFeature | (((t.prim * 3 + k) * 2 + pts[i].feature) & 0x3fffffffu);
+        found.emplace_back(w.static_geom_to_slot[t.geom], pts[i]);
+      }
+    }
+  }
+  std::sort(found.begin() + static_cast<std::ptrdiff_t>(first), found.end(),
+            [](const auto& x, const auto& y) {
+              return x.first != y.first ? x.first < y.first : x.second.feature < y.second.feature;
+            });
+}
+
 }  // namespace
 
 // --- shape tests: each appends RawPoints with normals from A to B -------------------------
@@ -233,6 +449,31 @@ void Step::convex_convex(const MeshData& ma, const Pose& pa, const MeshData& mb,
   if (sep_b > limit) return;
   const float sep_a = face_separation(ma, pa, mb, pb, plane_a);
   if (sep_a > limit) return;
+  // Crossed edges (a box edge-down across another's edge): the closest points of the two
+  // edges, with their cross product as the normal, when that axis separates clearly most.
+  const Pose b_in_a = pa.inverse() * pb;
+  const EdgeAxis edge = edge_separation(ma, mb, b_in_a);
+  if (edge.found && edge.sep > limit) return;
+  // An edge axis along the best face's normal (parallel edges in that face) is that face.
+  const Vec3 face_n =
+      sep_b >= sep_a ? b_in_a.apply_direction(Vec3(mb.planes[plane_b])) : Vec3(ma.planes[plane_a]);
+  const bool same_axis = std::fabs(glm::dot(edge.u, face_n)) > 0.999f;
+  if (edge.found && !same_axis && edge.sep > std::max(sep_a, sep_b) + kEdgeTolerance) {
+    const auto* ea = supporting_edge(ma, edge.dir_a, edge.u);
+    const auto* eb = supporting_edge(mb, edge.dir_b, rotate(conjugate(b_in_a.q), -edge.u));
+    if (!ea || !eb) return;
+    Vec3 on_a, on_b;
+    closest_between_segments(ma.mesh.vertices[(*ea)[0]], ma.mesh.vertices[(*ea)[1]],
+                             b_in_a.apply(mb.mesh.vertices[(*eb)[0]]),
+                             b_in_a.apply(mb.mesh.vertices[(*eb)[1]]), on_a, on_b);
+    const float s = glm::dot(on_b - on_a, edge.u);
+    if (s > limit) return;
+    const auto ia = static_cast<std::uint32_t>(ea - ma.edges.data());
+    const auto ib = static_cast<std::uint32_t>(eb - mb.edges.data());
+    raw.push_back({pa.apply(on_a), pa.apply(on_b), s, kEdgeFeature | (ia << 12) | (ib & 0xfffu),
+                   pa.apply_direction(edge.u)});
+    return;
+  }
   const bool ref_is_b = sep_b >= sep_a - 0.1f * kLinearSlop;
   const MeshData& ref = ref_is_b ? mb : ma;
   const MeshData& inc = ref_is_b ? ma : mb;
@@ -264,6 +505,30 @@ void Step::convex_convex(const MeshData& ma, const Pose& pa, const MeshData& mb,
       raw.push_back({on_inc, on_ref, d, inc_side | i, n});
     } else {
       raw.push_back({on_ref, on_inc, d, inc_side | i, n});
+    }
+  }
+  // Incident edges that cross the reference face with neither end over it (a box lying across
+  // another's edge): the ends of the part over the face.
+  const std::size_t ref_plane = ref_is_b ? plane_b : plane_a;
+  for (std::uint32_t i = 0; i < inc.edges.size(); ++i) {
+    const Vec3 p = inc_to_ref.apply(inc.mesh.vertices[inc.edges[i][0]]);
+    const Vec3 q = inc_to_ref.apply(inc.mesh.vertices[inc.edges[i][1]]);
+    float t0 = 0, t1 = 1;
+    if (!clip_to_face(ref.planes, ref_plane, p, q, t0, t1)) continue;
+    for (int end = 0; end < 2; ++end) {
+      const float t = end == 0 ? t0 : t1;
+      if (t <= 0.01f || t >= 0.99f) continue;  // an end or the midpoint: a point already
+      if (std::fabs(t - 0.5f) < 0.01f) continue;
+      const Vec3 x = p + (q - p) * t;
+      const float d = glm::dot(n_ref_local, x) + rplane.w;
+      if (d > limit) continue;
+      const Vec3 on_inc = rp.apply(x), on_ref = rp.apply(x - d * n_ref_local);
+      const std::uint32_t feature = kEdgeFeature | inc_side | (i * 2 + end);
+      if (ref_is_b) {
+        raw.push_back({on_inc, on_ref, d, feature, n});
+      } else {
+        raw.push_back({on_ref, on_inc, d, feature, n});
+      }
     }
   }
   // Reference points near the incident body's most opposed face.
@@ -476,6 +741,22 @@ void Step::static_contacts(std::uint32_t a) {
     if (!raw.empty()) found.emplace_back(w.static_geom_to_slot[q.geom], raw.back());
   }
   raw.clear();
+  if (ma.shape == ShapeKind::Convex && use_gathered) {
+    const std::size_t points_end = found.size();
+    mesh_edges_against(w, gathered, ma, pa, limit, found);
+    // A body point at a stationary edge would take the normal of one face beside it (the
+    // crease has none): where the edge test found that contact, its answer stands.
+    std::size_t kept = 0;
+    for (std::size_t i = 0; i < found.size(); ++i) {
+      bool covered = false;
+      for (std::size_t k = points_end; i < points_end && k < found.size() && !covered; ++k) {
+        covered = found[k].first == found[i].first &&
+                  glm::distance(found[k].second.pa, found[i].second.pa) < 2 * kLinearSlop;
+      }
+      if (!covered) found[kept++] = found[i];
+    }
+    found.resize(kept);
+  }
   std::stable_sort(found.begin(), found.end(),
                    [](const auto& x, const auto& y) { return x.first < y.first; });
   for (std::size_t i = 0; i < found.size();) {

@@ -91,11 +91,10 @@ std::vector<Vec4> convex_planes(const Mesh& m, float size) {
   return planes;
 }
 
-// Contact points of a convex shape: its vertices and the midpoints of its edges, so that an edge
-// resting across a face still finds support.
-std::vector<Vec3> convex_points(const Mesh& m, const std::vector<Vec4>& planes) {
-  std::vector<Vec3> pts = m.vertices;
-  if (m.vertices.size() > 64) return pts;
+// The true edges of a convex hull (a diagonal of a face lies on one plane only), each with its
+// direction's index in `dirs` (parallel edges share one).
+void convex_edges(const Mesh& m, const std::vector<Vec4>& planes,
+                  std::vector<std::array<std::uint32_t, 3>>& out, std::vector<Vec3>& dirs) {
   std::vector<std::pair<std::uint32_t, std::uint32_t>> edges;
   for (const Triangle& t : m.triangles) {
     for (int k = 0; k < 3; ++k) {
@@ -108,13 +107,27 @@ std::vector<Vec3> convex_points(const Mesh& m, const std::vector<Vec4>& planes) 
   edges.erase(std::unique(edges.begin(), edges.end()), edges.end());
   for (auto [a, b] : edges) {
     const Vec3 mid = 0.5f * (m.vertices[a] + m.vertices[b]);
-    // Only true edges of the hull: a diagonal of a face lies on one plane only.
     int on = 0;
     for (const Vec4& p : planes) {
       if (std::fabs(glm::dot(Vec3(p), mid) + p.w) < 1e-4f) ++on;
     }
-    if (on >= 2) pts.push_back(mid);
+    const Vec3 d = m.vertices[b] - m.vertices[a];
+    if (on < 2 || glm::length(d) < 1e-9f) continue;
+    const Vec3 u = glm::normalize(d);
+    std::uint32_t k = 0;
+    while (k < dirs.size() && std::fabs(glm::dot(dirs[k], u)) < 0.9999f) ++k;
+    if (k == dirs.size()) dirs.push_back(u);
+    out.push_back({a, b, k});
   }
+}
+
+// Contact points of a convex shape: its vertices and the midpoints of its edges, so that an edge
+// resting across a face still finds support.
+std::vector<Vec3> convex_points(const Mesh& m,
+                                const std::vector<std::array<std::uint32_t, 3>>& edges) {
+  std::vector<Vec3> pts = m.vertices;
+  if (m.vertices.size() > 64) return pts;
+  for (const auto& e : edges) pts.push_back(0.5f * (m.vertices[e[0]] + m.vertices[e[1]]));
   return pts;
 }
 
@@ -189,7 +202,10 @@ Result<MeshId> World::add_mesh(std::string name, Mesh mesh, ShapeKind shape) {
     for (const Vec3& v : mesh.vertices) sum += glm::length(v - m.com);
     m.radius = static_cast<float>(sum / static_cast<double>(mesh.vertices.size()));
   }
-  m.points = m.shape == ShapeKind::Convex ? convex_points(mesh, m.planes) : mesh.vertices;
+  if (m.shape == ShapeKind::Convex && mesh.vertices.size() <= 64) {  // edge axes cost E_a * E_b
+    convex_edges(mesh, m.planes, m.edges, m.edge_dirs);
+  }
+  m.points = m.shape == ShapeKind::Convex ? convex_points(mesh, m.edges) : mesh.vertices;
   m.mesh = std::move(mesh);
 
   if (auto ok = w.embree_build_mesh(m); !ok) {

@@ -4,6 +4,7 @@
 
 #include <embree3/rtcore.h>
 
+#include <array>
 #include <atomic>
 #include <cstdint>
 #include <memory>
@@ -35,6 +36,10 @@ struct MeshData {
   std::vector<Vec4> planes;             // Convex: outward faces n.x + w <= 0 inside (mesh frame)
   std::vector<Vec3> points;             // contact points (hull or mesh vertices, mesh frame)
   Vec3 aabb_min{0.0f}, aabb_max{0.0f};  // mesh frame
+  // Convex: the hull's edges (vertex indices), each with the index of its direction in
+  // edge_dirs (unit, mesh frame, one per set of parallel edges): the edge-edge axes of SAT.
+  std::vector<std::array<std::uint32_t, 3>> edges;
+  std::vector<Vec3> edge_dirs;
 
   RTCScene blas = nullptr;  // the mesh alone, in its own frame, committed once
 };
