@@ -76,11 +76,22 @@ class CrossedEdges : public ::testing::TestWithParam<CrossedParam> {};
 
 // The upper cube rests on the lower one's ridge, edge across edge, at the height the geometry
 // gives (the edges touch at one point under its centre of mass): it neither sinks, nor jitters,
-// nor turns, whether the lower cube is stationary or a (motionless) kinematic body.
+// nor turns, whether the lower cube is stationary, a (motionless) kinematic body, or dynamic and
+// held in a V groove.
 TEST_P(CrossedEdges, UpperCubeRestsOnTheCrossingAtTheAnalyticHeight) {
   const auto [kind, crossing, hz] = GetParam();
   World w;
   const MeshId cube = box_mesh(w, Vec3(kCube), "cube");
+  if (kind == ModelKind::Dynamic) {
+    // A dynamic lower cube sits in a stationary V groove, its two lower faces on the groove's.
+    const MeshId side = box_mesh(w, {0.5f, 0.05f, 0.5f}, "side");
+    for (float sx : {-1.0f, 1.0f}) {
+      const Vec3 out = Vec3(sx, -1, 0) / kRoot2;  // the cube's lower face normal on this side
+      add_model(w, sx < 0 ? "left" : "right", side,
+                Pose{turn({0, 0, 1}, 45 * sx), Vec3(0, 1, 0) + (kCube + 0.05f) * out},
+                ModelKind::Stationary);
+    }
+  }
   add_model(w, "lower", cube, Pose{lower_turn(), Vec3(0, 1, 0)}, kind);
   const float rest = 1 + 2 * kRoot2 * kCube;
   const Quat q0 = upper_turn(crossing);
@@ -99,7 +110,8 @@ TEST_P(CrossedEdges, UpperCubeRestsOnTheCrossingAtTheAnalyticHeight) {
 
 INSTANTIATE_TEST_SUITE_P(Physics, CrossedEdges,
                          ::testing::Combine(::testing::Values(ModelKind::Kinematic,
-                                                              ModelKind::Stationary),
+                                                              ModelKind::Stationary,
+                                                              ModelKind::Dynamic),
                                             ::testing::Values(90.0f, 60.0f, 35.0f),
                                             ::testing::Values(30.0f, 60.0f, 90.0f)));
 
