@@ -309,14 +309,15 @@ void mesh_edges_against(const World::Impl& w, const std::vector<ClosestQuery::Ca
       Vec3 near_centre, unused;
       closest_between_segments(p, q, centre, centre, near_centre, unused);
       if (glm::distance(near_centre, centre) > m.radius + limit) continue;
-      bool convex = true, mine = true;
-      for (const auto& o : tris) {
+      bool convex = true, mine = true, neighbour = false;
+      for (std::size_t i = 0; i < tris.size() && !neighbour; ++i) {
+        const auto& o = tris[i];
         if (o.geom != t.geom || o.prim == t.prim) continue;
         const Vec3 ov[3] = {o.a, o.b, o.c};
-        for (std::uint32_t j = 0; j < 3; ++j) {
+        for (std::uint32_t j = 0; j < 3 && !neighbour; ++j) {
           if (ov[j] != q || ov[(j + 1) % 3] != p) continue;
-          const Vec3 r = ov[(j + 2) % 3];
-          convex = glm::dot(t.n, o.n) < 0.9999f && glm::dot(t.n, r - p) < 0;
+          neighbour = true;
+          convex = glm::dot(t.n, o.n) < 0.9999f && glm::dot(t.n, ov[(j + 2) % 3] - p) < 0;
           mine = t.prim < o.prim;
         }
       }
