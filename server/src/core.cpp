@@ -6,7 +6,6 @@
 #include <cstring>
 #include <deque>
 #include <numeric>
-#include <random>
 #include <unordered_set>
 
 #include <spdlog/spdlog.h>
@@ -21,15 +20,6 @@ namespace {
 
 constexpr std::size_t kCatalogueChunk = 2048;        // entries per Catalogue frame
 constexpr std::size_t kTcpSnapshotPart = 16 * 1024;  // TCP-only clients: bytes per part
-constexpr double kDatagramHz = 480, kDatagramBurst = 960;
-constexpr double kMeshRequestHz = 4, kMeshRequestBurst = 16;
-constexpr std::size_t kMaxMeshHashes = 4096;
-// Address validation and amplification (docs/PROTOCOL.md, section 5).
-constexpr double kAmplification = 3.0;            // bytes out per byte in, unvalidated or unacked
-constexpr double kMaxUdpCredit = 3.0 * 65536;     // credit saved up at most
-constexpr double kChallengeInterval = 0.1;        // s between Challenges to one session
-constexpr double kAckGrace = 1.0;                 // s without an Ack before the stream is limited
-constexpr double kUnackedSnapshotInterval = 1.0;  // s: the floor rate of a limited stream
 
 constexpr std::uint32_t kAvatarColors[] = {0xe6194bff, 0x3cb44bff, 0xffe119ff, 0x4363d8ff,
                                            0xf58231ff, 0x911eb4ff, 0x46f0f0ff, 0xf032e6ff};
@@ -60,27 +50,6 @@ proto::ModelKind to_proto(ModelKind k) {
   return proto::ModelKind::Dynamic;
 }
 
-bool is_client_message(proto::Message t) {
-  using M = proto::Message;
-  switch (t) {
-    case M::Hello:
-    case M::MeshRequest:
-    case M::Ack:
-    case M::Input:
-    case M::Command:
-    case M::Ping:
-    case M::Bye:
-    case M::ChallengeResponse:
-      return true;
-    default:
-      return false;
-  }
-}
-
-bool known_message(proto::Message t) {
-  return t >= proto::Message::MIN && t <= proto::Message::MAX;
-}
-
 }  // namespace
 
 std::uint64_t mesh_hash(const Mesh& mesh) {
@@ -103,8 +72,27 @@ std::uint64_t mesh_hash(const Mesh& mesh) {
   return h == 0 ? 1 : h;  // 0 reads as "no mesh"
 }
 
+namespace {
+
+// A session's slot writes to the transport, as this connection.
+struct TransportSink final : net::SlotSink {
+  TransportSink(Transport& t, ConnId c) : transport(t), conn(c) {}
+  void send_frame(std::vector<std::uint8_t> frame) override {
+    transport.send_frame(conn, share(std::move(frame)));
+  }
+  void send_datagram(const net::Address& to, std::vector<std::uint8_t> datagram) override {
+    transport.send_datagram(to, std::move(datagram));
+  }
+  void close() override { transport.close(conn); }
+  Transport& transport;
+  ConnId conn;
+};
+
+}  // namespace
+
+// One client: its protocol slot (handshake, keys, limits, the UDP stream) and its place in the
+// world (avatar, inputs, commands, snapshots, meshes).
 struct ServerCore::Session {
-  enum class State : std::uint8_t { AwaitHello, Active, Closed };
   struct PendingCommand {
     std::uint32_t sequence = 0;
     proto::CommandKind kind = proto::CommandKind::Grab;
@@ -113,45 +101,25 @@ struct ServerCore::Session {
     Vec3 impulse{0.0f}, release_velocity{0.0f};
   };
 
+  Session(ConnId c, Transport& transport, const net::ClientBudget& budget,
+          net::SlotCounters& counters, double now)
+      : conn(c), sink(transport, c), slot(budget, counters, sink, now) {}
+
   ConnId conn = 0;
-  State state = State::AwaitHello;
-  std::uint64_t client_id = 0;
-  std::string name;
-  bool tcp_only = false;
+  TransportSink sink;
+  net::ServerSlot slot;
+  bool joined = false;     // in the world: avatar, by_client_id_
+  bool forgotten = false;  // the slot closed and forget() ran
   bool needs_catalogue = false;
-  double connected_at = 0, last_heard = 0;
 
   std::optional<net::DisplayInfo> display;  // Hello.display: the view-cone priority uses it
-  net::SessionKeys keys;                    // tx: server -> client, rx: client -> server
-  bool sealed = false;                      // after Accept every frame both ways is sealed
-  net::FrameSealer frames_out;
-  net::FrameOpener frames_in;
-  net::ReplayWindow window;
-  std::uint64_t send_sequence = 0;
-  std::optional<UdpEndpoint> udp;  // validated: a ChallengeResponse came from it
-  // Address validation: the address being challenged, its cookie, when it was last challenged.
-  std::optional<UdpEndpoint> udp_candidate;
-  std::uint64_t cookie = 0;
-  double challenged_at = -1;
-  double udp_credit = 0;        // bytes that may go out while limited (kAmplification per byte in)
-  double acked_at = 0;          // when the newest Ack arrived (or the address was validated)
-  double limited_sent_at = -1;  // the last snapshot of a limited stream
-  std::uint32_t newest_ack = 0;
-
   AvatarIds avatar;
   AvatarPoses accepted;
   std::uint64_t judged_step = 0;  // world tick when the last input was judged
-  bool has_input = false, any_input = false;
-  std::uint32_t input_sequence = 0;
+  bool has_input = false;
   AvatarPoses proposed;
   std::vector<PendingCommand> commands;
 
-  net::RateLimiter inputs{net::kMaxInputHz, net::kMaxInputHz / 4.0};
-  double input_flood_told = -1.0;  // when the last Error{RateLimited} for inputs went (1/s)
-  net::RateLimiter command_limit{net::kMaxCommandHz, net::kMaxCommandHz};
-  net::RateLimiter pings{net::kMaxPingHz, net::kMaxPingHz};
-  net::RateLimiter datagrams{kDatagramHz, kDatagramBurst};
-  net::RateLimiter mesh_requests{kMeshRequestHz, kMeshRequestBurst};
   std::unique_ptr<net::SnapshotSender> sender;
   std::unique_ptr<ClientInterest> interest;
   std::unordered_set<std::uint64_t> meshes_sent;
@@ -166,7 +134,8 @@ ServerCore::ServerCore(World& world, scenes::SceneInfo scene, const CoreOptions&
       opt_(options),
       transport_(transport),
       tick_dt_(1.0 / std::clamp(options.config.tick_rate, 1, 1000)),
-      interest_(options.interest ? *options.interest : interest_from(options.config)) {}
+      interest_(options.interest ? *options.interest : interest_from(options.config)),
+      budget_(options.budget ? *options.budget : client_budget(options.config)) {}
 
 InterestConfig interest_from(const ServerConfig& config) {
   InterestConfig ic;
@@ -258,90 +227,31 @@ void ServerCore::handle(NetEvent&& e, double now) {
     return;
   }
   if (e.kind == NetEvent::Kind::Connected) {
-    auto s = std::make_unique<Session>();
-    s->conn = e.conn;
-    s->connected_at = s->last_heard = now;
+    auto s = std::make_unique<Session>(e.conn, transport_, budget_, counters_, now);
     s->backlog = std::move(e.backlog);
     sessions_[e.conn] = std::move(s);
     return;
   }
   auto it = sessions_.find(e.conn);
-  if (it == sessions_.end() || it->second->state == Session::State::Closed) return;
+  if (it == sessions_.end() || it->second->slot.closed()) return;
   Session& s = *it->second;
   switch (e.kind) {
-    case NetEvent::Kind::Frame:
-      on_frame(s, e.bytes, now);
+    case NetEvent::Kind::Frame: {
+      const net::SlotTime t{now, event_received_, static_cast<std::uint32_t>(world_.tick())};
+      on_message(s, s.slot.on_frame(e.bytes, t), now);
       break;
+    }
     case NetEvent::Kind::Violation:
       drop(s, e.code, e.reason);
       break;
     case NetEvent::Kind::Closed:
-      close(s, e.reason.empty() ? "connection closed" : e.reason, true);
+      s.slot.closed_by_peer(e.reason.empty() ? "connection closed" : e.reason);
+      forget(s);
       break;
     default:
       break;
   }
   remove_closed();
-}
-
-void ServerCore::on_frame(Session& s, std::span<const std::uint8_t> bytes, double now) {
-  ++counters_.frames_in;
-  std::vector<std::uint8_t> plain;
-  if (s.sealed) {
-    auto opened = s.frames_in.open(bytes);
-    if (!opened) {
-      ++counters_.frames_unauthentic;  // changed, injected or replayed on the way
-      return drop(s, proto::ErrorCode::Malformed, opened.error().message);
-    }
-    plain = std::move(*opened);
-    bytes = plain;
-  }
-  s.last_heard = now;
-  auto env = net::open_envelope(bytes, net::kMaxClientFrameBytes);
-  if (!env) return drop(s, proto::ErrorCode::Malformed, env.error().message);
-  const proto::Envelope& m = **env;
-  const proto::Message type = m.message_type();
-  if (!known_message(type)) {
-    ++counters_.unknown_messages;  // a newer client's message: receivers drop what they do not know
-    return;
-  }
-  if (!is_client_message(type)) {
-    return drop(s, proto::ErrorCode::Malformed, net::message_name(type) + " is a server message");
-  }
-  if (s.state == Session::State::AwaitHello) {
-    if (type != proto::Message::Hello) {
-      return drop(s, proto::ErrorCode::Malformed,
-                  "the first message must be Hello, not " + net::message_name(type));
-    }
-    return on_hello(s, *m.message_as_Hello(), now);
-  }
-  // Input poses are judged by the authority (a bad one is corrected, not a protocol error).
-  if (type != proto::Message::Input) {
-    if (auto ok = net::check_envelope(m); !ok) {
-      return drop(s, proto::ErrorCode::Malformed, ok.error().message);
-    }
-  }
-  switch (type) {
-    case proto::Message::Hello:
-      return drop(s, proto::ErrorCode::Malformed, "Hello sent twice");
-    case proto::Message::Input:
-      return on_input(s, *m.message_as_Input());
-    case proto::Message::Command:
-      return on_command(s, *m.message_as_Command(), now);
-    case proto::Message::MeshRequest:
-      return on_mesh_request(s, *m.message_as_MeshRequest(), now);
-    case proto::Message::Ack:
-      return on_ack(s, m.message_as_Ack()->tick());
-    case proto::Message::Ping:
-      return on_ping(s, *m.message_as_Ping(), false, now);
-    case proto::Message::Bye: {
-      const auto* reason = m.message_as_Bye()->reason();
-      return close(s, reason ? "Bye: " + reason->str() : "Bye", true);
-    }
-    default:
-      ++counters_.wrong_channel;  // ChallengeResponse travels by UDP only: ignored
-      return;
-  }
 }
 
 void ServerCore::on_datagram(const NetEvent& e, double now) {
@@ -358,169 +268,51 @@ void ServerCore::on_datagram(const NetEvent& e, double now) {
     return;
   }
   Session& s = *sessions_.at(route->second);
-  auto opened = net::open(s.keys.rx, net::Direction::ClientToServer, e.bytes, &s.window);
-  if (!opened) {
-    // Anyone can forge a header: a failed datagram says nothing about the session.
-    ++counters_.datagram_faults[std::size_t(opened.error().fault)];
-    return;
-  }
-  if (!s.datagrams.allow(micros(now))) {
-    return drop(s, proto::ErrorCode::RateLimited,
-                "more than " + std::to_string(int(kDatagramHz)) + " datagrams per second");
-  }
-  s.last_heard = now;
-  if (s.udp && *s.udp == e.from) {
-    s.udp_credit = std::min(kMaxUdpCredit, s.udp_credit + kAmplification * double(e.bytes.size()));
-  } else {
-    // A new address (the first, or NAT rebinding, or someone spoofing this client's source):
-    // it is streamed to only once it answers a Challenge, which costs less than 3x this datagram.
-    challenge(s, e.from, e.bytes.size(), now);
-  }
-  auto env = net::open_envelope(opened->payload, net::kMaxDatagramPayload);
-  if (!env) return drop(s, proto::ErrorCode::Malformed, "datagram: " + env.error().message);
-  const proto::Envelope& m = **env;
-  const proto::Message type = m.message_type();
-  if (!known_message(type)) {
-    ++counters_.unknown_messages;
-    return;
-  }
-  if (type != proto::Message::Input) {
-    if (auto ok = net::check_envelope(m); !ok) {
-      return drop(s, proto::ErrorCode::Malformed, "datagram: " + ok.error().message);
+  const net::SlotTime t{now, event_received_, static_cast<std::uint32_t>(world_.tick())};
+  on_message(s, s.slot.on_datagram(e.bytes, e.from, t), now);
+}
+
+void ServerCore::on_message(Session& s, const net::SlotMessage& m, double now) {
+  if (m.ack != 0 && s.sender) s.sender->acknowledge(m.ack);
+  if (m) {
+    switch (m.type) {
+      case proto::Message::Hello:
+        on_hello(s, *m.envelope->message_as_Hello(), now);
+        break;
+      case proto::Message::Input:
+        on_input(s, *m.envelope->message_as_Input());
+        break;
+      case proto::Message::Command:
+        on_command(s, *m.envelope->message_as_Command());
+        break;
+      case proto::Message::MeshRequest:
+        on_mesh_request(s, *m.envelope->message_as_MeshRequest());
+        break;
+      default:
+        break;  // the slot passes on no other message
     }
   }
-  switch (type) {
-    case proto::Message::Input:
-      return on_input(s, *m.message_as_Input());
-    case proto::Message::Ack:
-      return on_ack(s, m.message_as_Ack()->tick());
-    case proto::Message::Ping:
-      return on_ping(s, *m.message_as_Ping(), true, now);
-    case proto::Message::Command:
-      return on_command(s, *m.message_as_Command(), now);
-    case proto::Message::ChallengeResponse:
-      return on_challenge_response(s, *m.message_as_ChallengeResponse(), e.from, now);
-    default:
-      // A TCP-only message in a datagram: dropped and counted, never fatal (it may be replayed
-      // or reflected; the TCP stream is the session).
-      ++counters_.wrong_channel;
-      return;
-  }
-}
-
-void ServerCore::challenge(Session& s, const UdpEndpoint& from, std::size_t bytes_in, double now) {
-  if (s.udp_candidate != from) {
-    s.udp_candidate = from;
-    static thread_local std::mt19937_64 rng{std::random_device{}()};
-    s.cookie = rng() | 1u;
-    s.challenged_at = -1;
-  }
-  if (s.challenged_at >= 0 && now - s.challenged_at < kChallengeInterval) return;
-  auto envelope = net::build_challenge(s.cookie);
-  auto sealed = net::seal(s.keys.tx, net::Direction::ServerToClient, s.client_id, s.send_sequence++,
-                          envelope);
-  // One Challenge per datagram received at most, and never more bytes than 3x that datagram.
-  if (!sealed || double(sealed->size()) > kAmplification * double(bytes_in)) return;
-  s.challenged_at = now;
-  ++counters_.challenges_sent;
-  transport_.send_datagram(from, std::move(*sealed));
-}
-
-void ServerCore::on_challenge_response(Session& s, const proto::ChallengeResponse& m,
-                                       const UdpEndpoint& from, double now) {
-  if (!s.udp_candidate || *s.udp_candidate != from || m.cookie() != s.cookie) {
-    ++counters_.challenges_failed;
-    return;
-  }
-  s.udp = from;
-  s.udp_candidate.reset();
-  s.acked_at = now;  // the stream starts: the client has a second to ack it
-  s.udp_credit = kAmplification * 1200;
-  ++counters_.addresses_validated;
-}
-
-// A newer tick was acknowledged within kAckGrace (or the stream has just started).
-bool ServerCore::acking(const Session& s, double now) {
-  return now - s.acked_at <= kAckGrace;
-}
-
-// Whether a UDP stream may carry a snapshot now: a client that stops acking (or whose acks no
-// longer arrive) falls to the floor rate, within 3x the bytes it sends, then times out.
-bool ServerCore::udp_stream_open(Session& s, double now) {
-  if (s.tcp_only) return true;
-  if (!s.udp) return false;
-  if (acking(s, now)) return true;
-  if (s.limited_sent_at >= 0 && now - s.limited_sent_at < kUnackedSnapshotInterval) return false;
-  s.limited_sent_at = now;
-  return true;
+  forget(s);
 }
 
 void ServerCore::on_hello(Session& s, const proto::Hello& m, double now) {
-  if (m.protocol_version() != net::kProtocolVersion) {
-    return drop(s, proto::ErrorCode::BadVersion,
-                "protocol version " + std::to_string(m.protocol_version()) +
-                    " is not supported; this server speaks version " +
-                    std::to_string(net::kProtocolVersion));
-  }
-  if (auto ok = net::check_hello(m); !ok) {
-    return drop(s, proto::ErrorCode::Malformed, ok.error().message);
-  }
   if (client_count() >= static_cast<std::size_t>(opt_.config.max_clients)) {
     return drop(s, proto::ErrorCode::ServerFull,
                 "the server is full (" + std::to_string(opt_.config.max_clients) + " clients)");
   }
-  s.name = m.client_name() && m.client_name()->size() > 0 ? m.client_name()->str() : "client";
   if (const auto* d = m.display()) {
     s.display = net::DisplayInfo{d->width(),  d->height(),   d->fov_left(), d->fov_right(),
                                  d->fov_up(), d->fov_down(), d->ipd()};
   }
-  if (opt_.auth_key) {
-    // A closed server: the connect token says who this is and holds the session's keys.
-    const std::string_view token =
-        m.auth_token() ? m.auth_token()->string_view() : std::string_view{};
-    const std::uint64_t wall = opt_.wall_clock ? opt_.wall_clock() : 0;
-    auto claims = net::open_token(*opt_.auth_key, token, wall, opt_.server_names);
-    if (!claims) {
-      ++counters_.tokens_refused[std::size_t(claims.error().fault)];
-      return drop(s, proto::ErrorCode::Unauthorised, claims.error().message);
-    }
-    const std::string id(claims->token_id.begin(), claims->token_id.end());
-    if (used_tokens_.contains(id)) {
-      ++counters_.tokens_refused[std::size_t(net::TokenFault::Replayed)];
-      return drop(s, proto::ErrorCode::Unauthorised,
-                  "the connect token was already used; ask the backend for a new one");
-    }
-    if (by_client_id_.contains(claims->client_id)) {
-      ++counters_.tokens_refused[std::size_t(net::TokenFault::Replayed)];
-      return drop(s, proto::ErrorCode::Unauthorised, "this client id is already connected");
-    }
-    used_tokens_.emplace(id, claims->expires_unix);
-    s.client_id = claims->client_id;
-    s.name = claims->user;
-    s.keys = {claims->server_to_client, claims->client_to_server};
-    send(s, net::build_accept({}));
-  } else {
-    // An open server: anyone may join, but the keys come from an X25519 agreement, never the wire.
-    if (!m.key_exchange()) {
-      return drop(s, proto::ErrorCode::Unauthorised,
-                  "this server is open: Hello.key_exchange (a 32-byte X25519 public key) is "
-                  "required; it admits no connect tokens");
-    }
-    const auto kx = net::KeyExchange::generate();
-    auto keys = kx.server_keys({m.key_exchange()->data(), m.key_exchange()->size()});
-    if (!keys) return drop(s, proto::ErrorCode::Malformed, keys.error().message);
-    static thread_local std::mt19937_64 rng{std::random_device{}()};
-    do {
-      s.client_id = rng();
-    } while (s.client_id == 0 || by_client_id_.contains(s.client_id));
-    s.keys = *keys;
-    send(s, net::build_accept(kx.public_key()));
-  }
-  s.frames_out = net::FrameSealer(s.keys.tx, net::Direction::ServerToClient);
-  s.frames_in = net::FrameOpener(s.keys.rx, net::Direction::ClientToServer);
-  s.sealed = true;
+  net::SlotHandshake h;
+  h.auth_key = opt_.auth_key ? &*opt_.auth_key : nullptr;
+  h.server_names = opt_.server_names;
+  h.wall_unix = opt_.wall_clock ? opt_.wall_clock() : 0;
+  h.used_tokens = &used_tokens_;
+  h.id_taken = [this](std::uint64_t id) { return by_client_id_.contains(id); };
+  h.udp = !opt_.config.tcp_only && opt_.udp_port != 0;
+  if (!s.slot.accept(m, h)) return;
   transport_.admit(s.conn);
-  s.tcp_only = opt_.config.tcp_only || opt_.udp_port == 0 || m.tcp_only();
 
   const std::size_t n = counters_.joined;
   Pose spawn{Quat::identity(), Vec3{0.0f, scenes::kEyeHeight, 0.0f}};
@@ -546,11 +338,11 @@ void ServerCore::on_hello(Session& s, const proto::Hello& m, double now) {
   s.sender = std::make_unique<net::SnapshotSender>(sc);
 
   net::WelcomeInfo w;
-  w.client_id = s.client_id;
+  w.client_id = s.slot.client_id();
   w.tick_rate = static_cast<std::uint16_t>(opt_.config.tick_rate);
   w.server_tick = static_cast<std::uint32_t>(world_.tick());
   w.server_time_us = micros(now);
-  w.udp_port = s.tcp_only ? 0 : opt_.udp_port;
+  w.udp_port = s.slot.tcp_only() ? 0 : opt_.udp_port;
   w.avatar_head = s.avatar.head.pack();
   w.avatar_left_hand = s.avatar.left.pack();
   w.avatar_right_hand = s.avatar.right.pack();
@@ -561,46 +353,23 @@ void ServerCore::on_hello(Session& s, const proto::Hello& m, double now) {
   w.codec.rotation_bits = sc.codec.rotation_bits;
   w.codec.exact_poses = sc.codec.exact;
   send(s, net::build_welcome(w));
-  s.state = Session::State::Active;
+  s.slot.activate();
+  s.joined = true;
   s.needs_catalogue = true;  // after this tick's joins and leaves, in tick()
-  by_client_id_[s.client_id] = s.conn;
+  by_client_id_[s.slot.client_id()] = s.conn;
   ++counters_.joined;
-  spdlog::info("client {} '{}' joined (conn {}, {}, avatar head {})", s.client_id,
-               log_escape(s.name), s.conn, s.tcp_only ? "TCP only" : "UDP snapshots",
+  spdlog::info("client {} '{}' joined (conn {}, {}, avatar head {})", s.slot.client_id(),
+               log_escape(s.slot.name()), s.conn, s.slot.tcp_only() ? "TCP only" : "UDP snapshots",
                s.avatar.head.pack());
 }
 
 void ServerCore::on_input(Session& s, const proto::Input& m) {
-  ++counters_.inputs;
-  if (!m.head() || !m.left_hand() || !m.right_hand()) {
-    return drop(s, proto::ErrorCode::Malformed, "Input needs head, left_hand and right_hand");
-  }
-  if (!s.inputs.allow(micros(now_))) {
-    ++counters_.inputs_rate_limited;  // over kMaxInputHz: the newest of the rest will do
-    if (s.input_flood_told < 0 || now_ - s.input_flood_told >= 1.0) {  // one small frame a second
-      s.input_flood_told = now_;
-      ++counters_.input_flood_errors;
-      send(s, net::build_error(proto::ErrorCode::RateLimited, "Input over 120 Hz: dropped", false));
-    }
-    return;
-  }
-  if (m.ack_tick() != 0) on_ack(s, m.ack_tick());
-  if (s.any_input && m.sequence() <= s.input_sequence) {
-    ++counters_.inputs_stale;  // reordered or duplicated: a newer one is in force
-    return;
-  }
-  s.any_input = s.has_input = true;
-  s.input_sequence = m.sequence();
+  s.has_input = true;
   s.proposed = {net::from_proto(*m.head()), net::from_proto(*m.left_hand()),
                 net::from_proto(*m.right_hand())};
 }
 
-void ServerCore::on_command(Session& s, const proto::Command& m, double now) {
-  ++counters_.commands;
-  if (!s.command_limit.allow(micros(now))) {
-    return drop(s, proto::ErrorCode::RateLimited,
-                "more than " + std::to_string(net::kMaxCommandHz) + " commands per second");
-  }
+void ServerCore::on_command(Session& s, const proto::Command& m) {
   if (s.commands.size() >= opt_.max_commands_per_tick) {
     ++counters_.commands_rejected;
     send(s, net::build_error(proto::ErrorCode::RateLimited,
@@ -618,15 +387,7 @@ void ServerCore::on_command(Session& s, const proto::Command& m, double now) {
   s.commands.push_back(c);
 }
 
-void ServerCore::on_mesh_request(Session& s, const proto::MeshRequest& m, double now) {
-  if (!s.mesh_requests.allow(micros(now))) {
-    return drop(s, proto::ErrorCode::RateLimited, "too many MeshRequests");
-  }
-  if (m.hashes()->size() > kMaxMeshHashes) {
-    return drop(s, proto::ErrorCode::TooLarge,
-                "MeshRequest asks for " + std::to_string(m.hashes()->size()) + " meshes; at most " +
-                    std::to_string(kMaxMeshHashes) + " at once");
-  }
+void ServerCore::on_mesh_request(Session& s, const proto::MeshRequest& m) {
   std::size_t unknown = 0;
   std::uint64_t first_unknown = 0;
   for (std::uint64_t hash : *m.hashes()) {
@@ -660,7 +421,7 @@ void ServerCore::on_mesh_request(Session& s, const proto::MeshRequest& m, double
 void ServerCore::send_meshes() {
   for (auto& [conn, sp] : sessions_) {
     Session& s = *sp;
-    if (s.state != Session::State::Active) continue;
+    if (!s.slot.active()) continue;
     std::size_t queued = s.backlog ? s.backlog->load() : 0;
     while (!s.meshes_pending.empty() && queued < opt_.mesh_backlog) {
       const MeshEntry& e = meshes_[s.meshes_pending.front()];
@@ -671,84 +432,36 @@ void ServerCore::send_meshes() {
   }
 }
 
-void ServerCore::on_ping(Session& s, const proto::Ping& m, bool udp, double now) {
-  if (!s.pings.allow(micros(now))) return;  // over kMaxPingHz: not answered
-  net::PongInfo p;
-  p.client_time_us = m.client_time_us();
-  p.server_time_us = micros(now);
-  p.server_tick = static_cast<std::uint32_t>(world_.tick());
-  // The Ping waited in the inbox for this pump: say how long, so that the client can take it
-  // out of its round trip and clock offset (docs/PROTOCOL.md, "Clock and RTT").
-  p.server_hold_us =
-      static_cast<std::uint32_t>(std::clamp((now - event_received_) * 1e6, 0.0, 1e6));
-  auto pong = net::build_pong(p);
-  if (udp) {
-    send_udp(s, pong);
-  } else {
-    send(s, std::move(pong));
-  }
-}
-
-void ServerCore::on_ack(Session& s, std::uint32_t tick) {
-  if (tick > s.newest_ack) {
-    s.newest_ack = tick;
-    s.acked_at = now_;
-  }
-  if (s.sender) s.sender->acknowledge(tick);
-}
-
 // ---- Sending and closing ----------------------------------------------------------------------
-
-Result<std::vector<std::uint8_t>> ServerCore::framed(Session& s,
-                                                     std::span<const std::uint8_t> envelope,
-                                                     std::size_t max_frame_bytes) {
-  return s.sealed ? s.frames_out.seal(envelope, max_frame_bytes)
-                  : net::frame(envelope, max_frame_bytes);
-}
 
 void ServerCore::send(Session& s, std::span<const std::uint8_t> envelope,
                       std::size_t max_frame_bytes) {
-  auto f = framed(s, envelope, max_frame_bytes);
-  if (!f) {
-    spdlog::error("client {}: cannot frame a message: {}", s.client_id, f.error().message);
-    return;
+  if (auto r = s.slot.send(envelope, max_frame_bytes); !r) {
+    spdlog::error("client {}: cannot frame a message: {}", s.slot.client_id(), r.error().message);
   }
-  transport_.send_frame(s.conn, share(std::move(*f)));
 }
 
 void ServerCore::send_udp(Session& s, std::span<const std::uint8_t> envelope) {
-  if (!s.udp) return;
-  const bool limited = !acking(s, now_);
-  const double size = double(envelope.size() + net::kDatagramHeaderBytes + net::kDatagramTagBytes);
-  if (limited && s.udp_credit < size) {
-    ++counters_.amplification_limited;  // not acking: at most 3x what it sends us
-    return;
+  if (auto r = s.slot.send_datagram(envelope, now_); !r) {
+    spdlog::error("client {}: cannot seal a datagram: {}", s.slot.client_id(), r.error().message);
   }
-  if (limited) s.udp_credit -= size;
-  auto sealed = net::seal(s.keys.tx, net::Direction::ServerToClient, s.client_id, s.send_sequence++,
-                          envelope);
-  if (!sealed) {
-    spdlog::error("client {}: cannot seal a datagram: {}", s.client_id, sealed.error().message);
-    return;
-  }
-  transport_.send_datagram(*s.udp, std::move(*sealed));
 }
 
 void ServerCore::drop(Session& s, proto::ErrorCode code, std::string reason) {
-  if (s.state == Session::State::Closed) return;
-  spdlog::warn("conn {} (client {} '{}') dropped: {} ({})", s.conn, s.client_id, log_escape(s.name),
-               log_escape(reason, kMaxLoggedReason), proto::EnumNameErrorCode(code));
-  send(s, net::build_error(code, clip(reason), true));
-  ++counters_.dropped;
-  if (static_cast<std::size_t>(code) < counters_.dropped_by_code.size()) {
-    ++counters_.dropped_by_code[static_cast<std::size_t>(code)];
-  }
-  close(s, reason, false);
+  s.slot.refuse(code, std::move(reason));
+  forget(s);
 }
 
-void ServerCore::close(Session& s, std::string_view why, bool by_peer) {
-  if (s.state == Session::State::Closed) return;
-  if (s.state == Session::State::Active) {
+void ServerCore::forget(Session& s) {
+  if (!s.slot.closed() || s.forgotten) return;
+  s.forgotten = true;
+  const net::SlotClose& why = s.slot.close_reason();
+  if (why.code != proto::ErrorCode::None) {
+    spdlog::warn("conn {} (client {} '{}') dropped: {} ({})", s.conn, s.slot.client_id(),
+                 log_escape(s.slot.name()), log_escape(why.reason, kMaxLoggedReason),
+                 proto::EnumNameErrorCode(why.code));
+  }
+  if (s.joined) {
     remove_avatar(world_, s.avatar);
     for (ModelId id : s.avatar.all()) {
       std::erase(movable_, id);
@@ -756,15 +469,13 @@ void ServerCore::close(Session& s, std::string_view why, bool by_peer) {
       catalogue_removed_.push_back(id.pack());
     }
     world_changed_ = true;
-    by_client_id_.erase(s.client_id);
-    if (by_peer) {
+    by_client_id_.erase(s.slot.client_id());
+    if (why.by_peer) {
       ++counters_.left;
-      spdlog::info("client {} '{}' left: {}", s.client_id, log_escape(s.name),
-                   log_escape(why, kMaxLoggedReason));
+      spdlog::info("client {} '{}' left: {}", s.slot.client_id(), log_escape(s.slot.name()),
+                   log_escape(why.reason, kMaxLoggedReason));
     }
   }
-  transport_.close(s.conn);
-  s.state = Session::State::Closed;
   closing_.push_back(s.conn);
 }
 
@@ -775,9 +486,8 @@ void ServerCore::remove_closed() {
 
 void ServerCore::shutdown(std::string_view reason) {
   for (auto& [conn, s] : sessions_) {
-    if (s->state == Session::State::Closed) continue;
-    send(*s, net::build_bye(clip(std::string(reason))));
-    close(*s, reason, false);
+    s->slot.bye(reason);
+    forget(*s);
   }
   remove_closed();
 }
@@ -827,7 +537,7 @@ void ServerCore::broadcast_catalogue_changes() {
   std::vector<std::uint8_t> delta;
   if (changes) delta = net::build_catalogue(tick, added, catalogue_removed_);
   for (auto& [conn, s] : sessions_) {
-    if (s->state != Session::State::Active) continue;
+    if (!s->slot.active()) continue;
     if (s->needs_catalogue) {
       send_catalogue(*s);
       s->needs_catalogue = false;
@@ -843,7 +553,7 @@ void ServerCore::apply_inputs() {
   const float dt = static_cast<float>(tick_dt_);
   for (auto& [conn, sp] : sessions_) {
     Session& s = *sp;
-    if (s.state != Session::State::Active || !s.has_input) continue;
+    if (!s.slot.active() || !s.has_input) continue;
     s.has_input = false;
     const std::uint64_t steps = std::max<std::uint64_t>(1, world_.tick() - s.judged_step);
     s.judged_step = world_.tick();
@@ -855,9 +565,10 @@ void ServerCore::apply_inputs() {
     (void)world_.set_kinematic_target(s.avatar.right, s.accepted.right);
     if (!v.ok()) {
       ++counters_.corrections;
-      spdlog::debug("client {}: input {} corrected: {}", s.client_id, s.input_sequence, v.reason);
+      spdlog::debug("client {}: input {} corrected: {}", s.slot.client_id(),
+                    s.slot.input_sequence(), v.reason);
       net::CorrectionInfo c;
-      c.input_sequence = s.input_sequence;
+      c.input_sequence = s.slot.input_sequence();
       c.reason = clip(v.reason);
       c.head = s.accepted.head;
       c.left_hand = s.accepted.left;
@@ -870,7 +581,7 @@ void ServerCore::apply_inputs() {
 void ServerCore::apply_commands() {
   for (auto& [conn, sp] : sessions_) {
     Session& s = *sp;
-    if (s.state != Session::State::Active) continue;
+    if (!s.slot.active()) continue;
     for (const Session::PendingCommand& c : s.commands) {
       CommandVerdict v;
       switch (c.kind) {
@@ -899,17 +610,17 @@ void ServerCore::send_parts(Session& s, std::uint32_t tick,
                             Result<std::vector<std::vector<std::uint8_t>>>& parts) {
   if (!parts) {
     ++counters_.snapshots_failed;
-    spdlog::error("client {}: snapshot {}: {}", s.client_id, tick, parts.error().message);
+    spdlog::error("client {}: snapshot {}: {}", s.slot.client_id(), tick, parts.error().message);
     return;
   }
   const std::size_t sent = s.sender->last_stats().sent;
   counters_.bodies_sent += sent;
   counters_.last_tick_bodies_sent += sent;
   ++counters_.last_tick_clients_sent;
-  if (s.tcp_only) {
+  if (s.slot.tcp_only()) {
     std::vector<std::uint8_t> all;
     for (const auto& p : *parts) {
-      if (auto f = framed(s, p, net::kMaxFrameBytes)) {
+      if (auto f = s.slot.frame(p)) {
         all.insert(all.end(), f->begin(), f->end());
         ++counters_.snapshot_parts;
         counters_.snapshot_bytes += p.size();
@@ -967,11 +678,11 @@ void ServerCore::send_snapshots_interest(double now) {
   if (unit_of_entity_.size() < max_entity) unit_of_entity_.resize(max_entity, 0);
   for (auto& [conn, sp] : sessions_) {
     Session& s = *sp;
-    if (s.state != Session::State::Active || s.avatar.head.is_null()) continue;
+    if (!s.slot.active() || s.avatar.head.is_null()) continue;
     const auto unit = static_cast<std::uint32_t>(im_units_.size());
     im_units_.push_back({.center = s.accepted.head.p,
                          .radius = opt_.limits.hand_reach + 0.3f,
-                         .owner = s.client_id,
+                         .owner = s.slot.client_id(),
                          .cullable = interest_.cull_avatars,
                          .key = s.avatar.head.slot() + 1});
     for (ModelId part : s.avatar.all()) {
@@ -1022,7 +733,7 @@ void ServerCore::send_snapshots_interest(double now) {
   double im_seconds = clock_or_zero(opt_.clock) - t_start;
   for (auto& [conn, sp] : sessions_) {
     Session& s = *sp;
-    if (s.state != Session::State::Active || !udp_stream_open(s, now)) continue;
+    if (!s.slot.active() || !s.slot.stream_open(now)) continue;
     const bool exact = s.sender->config().codec.exact;
     if (exact && !have_exact) {
       codes_exact = net::quantise_all(s.sender->config().codec, poses);
@@ -1036,7 +747,7 @@ void ServerCore::send_snapshots_interest(double now) {
                     : std::span<const net::EntityCode>(codes);
     t.index = exact ? &im_index_exact_ : &im_index_;
     if (!s.interest) {
-      s.interest = std::make_unique<ClientInterest>(interest_, s.client_id);
+      s.interest = std::make_unique<ClientInterest>(interest_, s.slot.client_id());
       if (s.display) {
         s.interest->set_view(s.display->fov_left, s.display->fov_right, s.display->fov_up,
                              s.display->fov_down);
@@ -1050,11 +761,11 @@ void ServerCore::send_snapshots_interest(double now) {
     net::SnapshotLimits limits;
     limits.max_bytes = im_selection_.max_bytes;
     auto parts = s.sender->encode(tick, micros(now), im_selection_.send,
-                                  s.tcp_only ? kTcpSnapshotPart : net::kMaxDatagramPayload, limits,
-                                  im_selection_.removed);
+                                  s.slot.tcp_only() ? kTcpSnapshotPart : net::kMaxDatagramPayload,
+                                  limits, im_selection_.removed);
     if (parts) {
       s.interest->sent(t, *s.sender,
-                       s.tcp_only ? 4 : net::kDatagramHeaderBytes + net::kDatagramTagBytes);
+                       s.slot.tcp_only() ? 4 : net::kDatagramHeaderBytes + net::kDatagramTagBytes);
     }
     send_parts(s, tick, parts);
   }
@@ -1084,7 +795,7 @@ void ServerCore::send_snapshots(double now) {
   std::vector<net::EntityCode> ordered;
   for (auto& [conn, sp] : sessions_) {
     Session& s = *sp;
-    if (s.state != Session::State::Active || !udp_stream_open(s, now)) continue;
+    if (!s.slot.active() || !s.slot.stream_open(now)) continue;
     const bool exact = s.sender->config().codec.exact;
     std::vector<net::EntityCode>& codes = exact ? quantised_exact : quantised;
     bool& have = exact ? have_exact : have_quantised;
@@ -1106,26 +817,17 @@ void ServerCore::send_snapshots(double now) {
       for (std::uint32_t i : by_distance) ordered.push_back(codes[i]);
       view = ordered;
     }
-    auto parts = s.sender->encode(tick, micros(now), view,
-                                  s.tcp_only ? kTcpSnapshotPart : net::kMaxDatagramPayload, limits);
+    auto parts =
+        s.sender->encode(tick, micros(now), view,
+                         s.slot.tcp_only() ? kTcpSnapshotPart : net::kMaxDatagramPayload, limits);
     send_parts(s, tick, parts);
   }
 }
 
 void ServerCore::check_timeouts(double now) {
   for (auto& [conn, sp] : sessions_) {
-    Session& s = *sp;
-    if (s.state == Session::State::AwaitHello && now - s.connected_at > opt_.config.hello_timeout) {
-      drop(s, proto::ErrorCode::Timeout,
-           fmt::format("no Hello within {:g} s", opt_.config.hello_timeout));
-    } else if (s.state == Session::State::Active && now - s.last_heard > opt_.config.timeout) {
-      drop(s, proto::ErrorCode::Timeout,
-           fmt::format("nothing received for {:g} s", opt_.config.timeout));
-    } else if (s.state == Session::State::Active && s.udp && !s.tcp_only &&
-               now - s.acked_at > opt_.config.timeout) {
-      drop(s, proto::ErrorCode::Timeout,
-           fmt::format("no snapshot acknowledged for {:g} s", opt_.config.timeout));
-    }
+    sp->slot.advance(now);
+    forget(*sp);
   }
   if (opt_.wall_clock && !used_tokens_.empty() && now - tokens_purged_at_ >= 1.0) {
     tokens_purged_at_ = now;

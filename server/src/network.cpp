@@ -21,7 +21,6 @@
 
 #include "vw/net/datagram.hpp"
 #include "vw/net/frames.hpp"
-#include "vw/server/budget.hpp"
 
 namespace vw::server {
 namespace {
@@ -59,11 +58,12 @@ udp::endpoint from_endpoint(const UdpEndpoint& e) {
 }
 
 struct Connection {
-  Connection(tcp::socket s, ConnId conn_id, const ClientBudget& b)
+  Connection(tcp::socket s, ConnId conn_id, const net::ClientBudget& b)
       : socket(std::move(s)),
         wake(socket.get_executor()),
         linger(socket.get_executor()),
         id(conn_id),
+        reader(b.max_frame_bytes),
         frames(b.frames_per_second, b.frame_burst),
         bytes(b.bytes_per_second, b.byte_burst) {
     wake.expires_at(asio::steady_timer::time_point::max());
@@ -74,8 +74,8 @@ struct Connection {
   ConnId id;
   std::array<std::uint8_t, 16> address{};  // the peer's IP (IPv6 or IPv4-mapped)
   bool admitted = false;                   // its Hello was accepted: out of the handshake pool
-  net::FrameReader reader{net::kMaxClientFrameBytes};
-  TokenBucket frames, bytes;
+  net::FrameReader reader;
+  net::TokenBucket frames, bytes;
   std::deque<SharedBytes> queue;
   std::size_t queued_bytes = 0;
   std::shared_ptr<std::atomic<std::size_t>> backlog = std::make_shared<std::atomic<std::size_t>>(0);
@@ -102,6 +102,7 @@ class AsioNetwork final : public Network, public Transport {
  public:
   AsioNetwork(const ServerConfig& config, Inbox& inbox, std::function<void(int)> on_signal)
       : config_(config),
+        budget_(client_budget(config)),
         inbox_(inbox),
         on_signal_(std::move(on_signal)),
         io_(1),
@@ -677,7 +678,7 @@ class AsioNetwork final : public Network, public Transport {
   }
 
   ServerConfig config_;
-  ClientBudget budget_;
+  net::ClientBudget budget_;
   Inbox& inbox_;
   std::function<void(int)> on_signal_;
   asio::io_context io_;

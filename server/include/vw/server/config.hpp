@@ -7,6 +7,8 @@
 #include <variant>
 #include <vector>
 
+#include "vw/net/budget.hpp"
+
 namespace vw::server {
 
 struct ServerConfig {
@@ -60,5 +62,13 @@ std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const c
 // (worlds/room.json -> worlds/room.state.db); for a built-in scene, "vworld-<scene>.state.db" in
 // the working directory.
 std::string default_db_path(const ServerConfig& config);
+
+// Every client's budget (the network layer's and the slots'): the defaults, and the timeouts.
+inline net::ClientBudget client_budget(const ServerConfig& config) {
+  net::ClientBudget b;
+  b.hello_timeout = config.hello_timeout;
+  b.timeout = config.timeout;
+  return b;
+}
 
 }  // namespace vw::server

@@ -1,6 +1,8 @@
 #pragma once
-// The server's tick-side logic, pure (no sockets, no clocks, no threads): sessions from Hello to
-// Bye, authority over inputs and commands, World::step, per-client snapshots. The network layer
+// The server's tick-side logic, pure (no sockets, no clocks, no threads): one net::ServerSlot per
+// client (handshake, keys, limits, the UDP stream) passes it validated messages; it keeps the
+// world logic: avatars, authority over inputs and commands, World::step, catalogue, meshes and
+// per-client snapshots (sent through the slot). The network layer
 // feeds it NetEvents and carries out what it writes to the Transport; the tick pump calls
 // handle() for each event, then tick() once per fixed step, passing the time in.
 
@@ -15,6 +17,7 @@
 #include "vw/net/connection.hpp"
 #include "vw/net/datagram.hpp"
 #include "vw/net/frames.hpp"
+#include "vw/net/slot.hpp"
 #include "vw/net/snapshot.hpp"
 #include "vw/net/token.hpp"
 #include "vw/server/authority.hpp"
@@ -26,34 +29,18 @@
 
 namespace vw::server {
 
-struct CoreCounters {
+// The slots' counters (frames, datagrams, refusals by code, tokens, challenges...) and the world's.
+struct CoreCounters : net::SlotCounters {
   std::uint64_t steps = 0;
-  std::uint64_t frames_in = 0;
-  std::uint64_t datagrams_in = 0;
-  std::array<std::uint64_t, net::kDatagramFaultCount> datagram_faults{};  // by DatagramFault
   std::uint64_t datagrams_unknown_client = 0;  // no session with that client id
   std::uint64_t datagrams_unroutable = 0;      // not even a header
-  std::uint64_t inputs = 0;
-  std::uint64_t inputs_stale = 0;         // older sequence than one already seen
-  std::uint64_t inputs_rate_limited = 0;  // over kMaxInputHz: dropped
-  std::uint64_t input_flood_errors = 0;  // Error{RateLimited} sent for them, 1/s per client at most
   std::uint64_t corrections = 0;
-  std::uint64_t commands = 0;
   std::uint64_t commands_rejected = 0;
   std::uint64_t joined = 0;
-  std::uint64_t left = 0;     // Bye or the peer closed
-  std::uint64_t dropped = 0;  // by the server, with an Error
-  std::array<std::uint64_t, std::size_t(proto::ErrorCode::MAX) + 1>
-      dropped_by_code{};  // by proto::ErrorCode
+  std::uint64_t left = 0;  // Bye or the peer closed
   std::uint64_t snapshot_parts = 0;
   std::uint64_t snapshot_bytes = 0;
   std::uint64_t snapshots_failed = 0;
-  std::uint64_t unknown_messages = 0;    // newer message types, ignored
-  std::uint64_t wrong_channel = 0;       // a TCP-only message by UDP (or the reverse): ignored
-  std::uint64_t frames_unauthentic = 0;  // sealed frames that failed to open: dropped
-  std::array<std::uint64_t, 6> tokens_refused{};  // by net::TokenFault
-  std::uint64_t challenges_sent = 0, challenges_failed = 0, addresses_validated = 0;
-  std::uint64_t amplification_limited = 0;   // datagrams not sent: a limited stream's credit
   std::uint64_t bodies_sent = 0;             // pose records in snapshots, all clients
   std::uint64_t last_tick_bodies_sent = 0;   // the same, in the last tick that sent
   std::uint64_t last_tick_clients_sent = 0;  // clients sent to in that tick
@@ -75,6 +62,8 @@ struct CoreOptions {
   std::size_t mesh_backlog = 4u << 20;  // meshes wait while more than this is queued to a client
   // Interest management; built from `config` by default (interest_from()).
   std::optional<InterestConfig> interest;
+  // Every slot's rates, bounds and timeouts; built from `config` by default (client_budget()).
+  std::optional<net::ClientBudget> budget;
   CoreClock clock = nullptr;
   // Closed server: only connect tokens sealed with this key, for one of `server_names`
   // ("HOST:PORT"), get in. Without a key the server is open (X25519 key agreement).
@@ -118,30 +107,22 @@ class ServerCore {
              Transport& transport);
   Result<void> index_world();
 
-  void on_frame(Session& s, std::span<const std::uint8_t> bytes, double now);
   void on_datagram(const NetEvent& e, double now);
+  // What the slot passed on (TCP and UDP alike), then forget(s) if the slot closed.
+  void on_message(Session& s, const net::SlotMessage& m, double now);
   void on_hello(Session& s, const proto::Hello& m, double now);
   void on_input(Session& s, const proto::Input& m);
-  void on_command(Session& s, const proto::Command& m, double now);
-  void on_mesh_request(Session& s, const proto::MeshRequest& m, double now);
-  void on_ping(Session& s, const proto::Ping& m, bool udp, double now);
-  void on_ack(Session& s, std::uint32_t tick);
+  void on_command(Session& s, const proto::Command& m);
+  void on_mesh_request(Session& s, const proto::MeshRequest& m);
   void send_meshes();
 
-  // A frame for `s`: sealed once the session has keys.
-  Result<std::vector<std::uint8_t>> framed(Session& s, std::span<const std::uint8_t> envelope,
-                                           std::size_t max_frame_bytes);
   void send(Session& s, std::span<const std::uint8_t> envelope,
             std::size_t max_frame_bytes = net::kMaxFrameBytes);
-  void challenge(Session& s, const UdpEndpoint& from, std::size_t bytes_in, double now);
-  void on_challenge_response(Session& s, const proto::ChallengeResponse& m, const UdpEndpoint& from,
-                             double now);
-  bool udp_stream_open(Session& s, double now);
-  static bool acking(const Session& s, double now);
   void send_udp(Session& s, std::span<const std::uint8_t> envelope);
   // Error to the client, then close and forget it; the avatar leaves the world.
   void drop(Session& s, proto::ErrorCode code, std::string reason);
-  void close(Session& s, std::string_view why, bool by_peer);
+  // Once its slot closed: the avatar leaves the world, the session is removed after the event.
+  void forget(Session& s);
   void remove_closed();
 
   net::CatalogueEntryInfo entry(ModelId id) const;
@@ -189,6 +170,7 @@ class ServerCore {
   TickPhases phases_;
 
   InterestConfig interest_;
+  net::ClientBudget budget_;
   std::unordered_map<std::uint32_t, float> mesh_radius_;  // by MeshId index
   // Interest management's per-tick scratch.
   std::vector<net::QuantisedPose> prev_codes_;  // by entity: the previous tick's code

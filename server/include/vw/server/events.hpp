@@ -14,6 +14,7 @@
 #include <string>
 #include <vector>
 
+#include "vw/net/address.hpp"
 #include "vw/schema/vw_generated.h"
 
 namespace vw::server {
@@ -25,11 +26,7 @@ inline SharedBytes share(std::vector<std::uint8_t> bytes) {
   return std::make_shared<const std::vector<std::uint8_t>>(std::move(bytes));
 }
 
-struct UdpEndpoint {
-  std::array<std::uint8_t, 16> address{};  // IPv6, or IPv4-mapped
-  std::uint16_t port = 0;
-  bool operator==(const UdpEndpoint&) const = default;
-};
+using UdpEndpoint = net::Address;
 
 struct NetEvent {
   enum class Kind : std::uint8_t {
