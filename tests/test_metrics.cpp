@@ -484,7 +484,8 @@ TEST(MetricsHttp, RespondsWithTheRightStatus) {
   namespace http = server::http;
   bool healthy = false;
   http::Handlers h{.metrics = [] { return std::string("# TYPE vw_x gauge\nvw_x 1\n"); },
-                   .healthy = [&] { return healthy; }};
+                   .healthy = [&] { return healthy; },
+                   .file = {}};
   auto status = [&](std::string_view req) {
     const std::string r = http::respond(http::parse_request(req), h);
     return r.substr(0, r.find("\r\n"));

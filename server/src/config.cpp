@@ -95,6 +95,11 @@ std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const c
                  "not move it)")
       ->capture_default_str()
       ->needs(http);
+  app.add_option("--web-root", c.web_root,
+                 "Directory of the web client (index.html and its bundle), served on the HTTP "
+                 "port with its WebSocket at /ws; default: `web` beside the vwserver binary")
+      ->check(CLI::ExistingDirectory)
+      ->needs(http);
   // Persistence.
   bool no_db = false;
   auto* db = app.add_option("--db", c.db_path,

@@ -2,6 +2,9 @@
 // listener is in network.cpp).
 #include "vw/server/http.hpp"
 
+#include <algorithm>
+
+#include "vw/net/websocket.hpp"
 #include "vw/server/metrics.hpp"
 
 namespace vw::server::http {
@@ -63,10 +66,14 @@ const char* reason_phrase(int status) {
       return "OK";
     case 400:
       return "Bad Request";
+    case 101:
+      return "Switching Protocols";
     case 404:
       return "Not Found";
     case 405:
       return "Method Not Allowed";
+    case 426:
+      return "Upgrade Required";
     case 431:
       return "Request Header Fields Too Large";
     case 500:
@@ -96,10 +103,35 @@ bool parse_request_line(std::string_view line, Request& r) {
   return true;
 }
 
-bool parse_header_line(std::string_view line) {
+std::string_view trim(std::string_view s) {
+  while (!s.empty() && (s.front() == ' ' || s.front() == '\t')) s.remove_prefix(1);
+  while (!s.empty() && (s.back() == ' ' || s.back() == '\t')) s.remove_suffix(1);
+  return s;
+}
+
+bool iequals(std::string_view a, std::string_view b) {
+  auto lower = [](char c) { return c >= 'A' && c <= 'Z' ? static_cast<char>(c + 32) : c; };
+  return a.size() == b.size() && std::equal(a.begin(), a.end(), b.begin(),
+                                            [&](char x, char y) { return lower(x) == lower(y); });
+}
+
+// A comma-separated header value holds this token (case-insensitive), e.g. Connection: Upgrade.
+bool has_token(std::string_view value, std::string_view token) {
+  while (!value.empty()) {
+    const auto comma = value.find(',');
+    if (iequals(trim(value.substr(0, comma)), token)) return true;
+    if (comma == std::string_view::npos) break;
+    value.remove_prefix(comma + 1);
+  }
+  return false;
+}
+
+bool parse_header_line(std::string_view line, Request& r) {
   const auto colon = line.find(':');
   if (colon == std::string_view::npos) return false;
-  return is_token(line.substr(0, colon)) && is_field_value(line.substr(colon + 1));
+  if (!is_token(line.substr(0, colon)) || !is_field_value(line.substr(colon + 1))) return false;
+  r.headers.emplace_back(line.substr(0, colon), trim(line.substr(colon + 1)));
+  return true;
 }
 
 }  // namespace
@@ -145,9 +177,10 @@ ParseResult parse_request(std::string_view received) {
     }
     if (line.empty()) {
       out.status = Parse::Complete;
+      out.head_bytes = pos;
       return out;
     }
-    if (!parse_header_line(line)) {
+    if (!parse_header_line(line, out.request)) {
       out.status = Parse::Bad;
       return out;
     }
@@ -178,15 +211,58 @@ std::string respond(const ParseResult& parsed, const Handlers& handlers) {
       break;
   }
   const Request& r = parsed.request;
-  const bool known = r.path == "/metrics" || r.path == "/healthz";
+  const StaticFile* file = handlers.file ? handlers.file(r.path) : nullptr;
+  const bool known = r.path == "/metrics" || r.path == "/healthz" || file;
   if (!known) return response(404, kText, "not found\n");
   if (r.method != "GET") return response(405, kText, "method not allowed\n", "Allow: GET\r\n");
+  if (file) return response(200, file->content_type, file->body, "Cache-Control: no-cache\r\n");
   if (r.path == "/healthz") {
     const bool ok = handlers.healthy && handlers.healthy();
     return ok ? response(200, kText, "ok\n") : response(503, kText, "unavailable\n");
   }
   if (!handlers.metrics) return response(503, kText, "unavailable\n");
   return response(200, kMetricsContentType, handlers.metrics());
+}
+
+std::optional<std::string_view> Request::header(std::string_view name) const {
+  for (const auto& [n, v] : headers) {
+    if (iequals(n, name)) return std::string_view(v);
+  }
+  return std::nullopt;
+}
+
+bool is_websocket_request(const Request& r) {
+  const auto upgrade = r.header("Upgrade");
+  return r.path == kWebSocketPath && upgrade && has_token(*upgrade, "websocket");
+}
+
+Handshake websocket_handshake(const Request& r) {
+  constexpr std::string_view kText = "text/plain; charset=utf-8";
+  auto refuse = [&](std::string why) {
+    return Handshake{false, response(400, kText, "WebSocket handshake: " + why + "\n")};
+  };
+  if (r.method != "GET") return refuse("the method must be GET");
+  if (!r.header("Host")) return refuse("no Host header");
+  const auto connection = r.header("Connection");
+  if (!connection || !has_token(*connection, "upgrade")) {
+    return refuse("Connection must include Upgrade");
+  }
+  const auto version = r.header("Sec-WebSocket-Version");
+  if (!version || trim(*version) != "13") {
+    return Handshake{false,
+                     response(426, kText, "WebSocket handshake: Sec-WebSocket-Version must be 13\n",
+                              "Sec-WebSocket-Version: 13\r\n")};
+  }
+  const auto key = r.header("Sec-WebSocket-Key");
+  if (!key || !net::valid_websocket_key(*key)) {
+    return refuse("Sec-WebSocket-Key must be base64 of 16 bytes");
+  }
+  std::string out =
+      "HTTP/1.1 101 Switching Protocols\r\nUpgrade: websocket\r\n"
+      "Connection: Upgrade\r\nSec-WebSocket-Accept: ";
+  out += net::websocket_accept(*key);
+  out += "\r\n\r\n";
+  return Handshake{true, std::move(out)};
 }
 
 }  // namespace vw::server::http

@@ -21,6 +21,7 @@
 
 #include "vw/net/datagram.hpp"
 #include "vw/net/frames.hpp"
+#include "vw/net/websocket.hpp"
 #include "vw/server/budget.hpp"
 
 namespace vw::server {
@@ -86,6 +87,11 @@ struct Connection {
   bool writing = false;
   Clock::time_point write_started{};
   int loops = 2;  // reader and writer; the connection is forgotten when both end
+  // A browser's connection, upgraded on the HTTP listener's /ws: the same session, its bytes in
+  // binary WebSocket messages (one TCP frame each). The pong answers the newest ping; the
+  // goodbye is the Close frame written after the last frame.
+  std::optional<net::WsReader> ws;
+  std::vector<std::uint8_t> ws_pong, ws_goodbye;
 };
 using ConnectionPtr = std::shared_ptr<Connection>;
 
@@ -408,23 +414,32 @@ class AsioNetwork final : public Network, public Transport {
         socket.close(ignored);
         continue;
       }
-      socket.set_option(tcp::no_delay(true), ignored);
-      ++counters_.accepted;
-      auto c = std::make_shared<Connection>(std::move(socket), next_id_++, budget_);
-      c->address = peer_address.address;
-      ++handshakes_;
-      ++handshakes_by_address_[c->address];
-      ++connections_by_address_[c->address];
-      connections_[c->id] = c;
-      ++connection_count_;
-      NetEvent e;
-      e.kind = NetEvent::Kind::Connected;
-      e.conn = c->id;
-      e.backlog = c->backlog;
-      inbox_.push(std::move(e));
-      asio::co_spawn(io_, read_loop(c), asio::detached);
-      asio::co_spawn(io_, write_loop(c), asio::detached);
+      adopt(std::move(socket), peer_address.address, std::nullopt, {});
     }
+  }
+
+  // A new session's connection (TCP, or a WebSocket with the bytes that followed its handshake).
+  void adopt(tcp::socket socket, const std::array<std::uint8_t, 16>& address,
+             std::optional<net::WsReader> ws, std::span<const std::uint8_t> early) {
+    asio::error_code ignored;
+    socket.set_option(tcp::no_delay(true), ignored);
+    ++counters_.accepted;
+    auto c = std::make_shared<Connection>(std::move(socket), next_id_++, budget_);
+    c->address = address;
+    c->ws = std::move(ws);
+    ++handshakes_;
+    ++handshakes_by_address_[c->address];
+    ++connections_by_address_[c->address];
+    connections_[c->id] = c;
+    ++connection_count_;
+    NetEvent e;
+    e.kind = NetEvent::Kind::Connected;
+    e.conn = c->id;
+    e.backlog = c->backlog;
+    inbox_.push(std::move(e));
+    if (!early.empty()) received(*c, early);
+    asio::co_spawn(io_, read_loop(c), asio::detached);
+    asio::co_spawn(io_, write_loop(c), asio::detached);
   }
 
   asio::awaitable<void> read_loop(ConnectionPtr c) {
@@ -435,44 +450,94 @@ class AsioNetwork final : public Network, public Transport {
         kill(*c, ec == asio::error::eof ? "the peer closed the connection" : ec.message());
         break;
       }
-      counters_.bytes_in += n;
-      if (c->discarding) continue;  // until the peer closes or the linger timer does
-      const double now = seconds_now();
-      if (!c->bytes.take(now, static_cast<double>(n))) {
-        violation(*c, proto::ErrorCode::RateLimited,
-                  "more than " + std::to_string(int(budget_.bytes_per_second / 1024)) +
-                      " KiB per second");
-        continue;
-      }
-      if (auto fed = c->reader.feed(std::span<const std::uint8_t>(buf.data(), n)); !fed) {
-        const bool empty = fed.error().message.find("empty") != std::string::npos;
-        violation(*c, empty ? proto::ErrorCode::Malformed : proto::ErrorCode::TooLarge,
-                  fed.error().message);
-        continue;
-      }
-      while (auto payload = c->reader.pop()) {
-        if (!c->frames.take(now)) {
-          violation(
-              *c, proto::ErrorCode::RateLimited,
-              "more than " + std::to_string(int(budget_.frames_per_second)) + " frames per second");
-          break;
-        }
-        NetEvent e;
-        e.kind = NetEvent::Kind::Frame;
-        e.conn = c->id;
-        e.received_at = arrival_seconds();
-        e.bytes.assign(payload->begin(), payload->end());
-        inbox_.push(std::move(e));
-      }
+      received(*c, std::span<const std::uint8_t>(buf.data(), n));
     }
     loop_done(c);
+  }
+
+  // Bytes from the socket: budgets, then (WebSocket) messages, then frames to the tick.
+  void received(Connection& c, std::span<const std::uint8_t> bytes) {
+    counters_.bytes_in += bytes.size();
+    if (c.discarding) return;  // until the peer closes or the linger timer does
+    const double now = seconds_now();
+    if (!c.bytes.take(now, static_cast<double>(bytes.size()))) {
+      violation(
+          c, proto::ErrorCode::RateLimited,
+          "more than " + std::to_string(int(budget_.bytes_per_second / 1024)) + " KiB per second");
+      return;
+    }
+    if (!c.ws) return frames_received(c, bytes, now);
+    if (auto fed = c.ws->feed(bytes); !fed) {
+      c.ws_goodbye = net::ws_close(fed.error().code, fed.error().message);
+      violation(c,
+                fed.error().code == net::WsClose::TooBig ? proto::ErrorCode::TooLarge
+                                                         : proto::ErrorCode::Malformed,
+                fed.error().message);
+      return;
+    }
+    while (auto event = c.ws->pop()) {
+      switch (event->kind) {
+        case net::WsEvent::Kind::Message:
+          frames_received(c, event->payload, now);
+          break;
+        case net::WsEvent::Kind::Ping:
+          if (!c.frames.take(now)) {
+            violation(c, proto::ErrorCode::RateLimited,
+                      "more than " + std::to_string(int(budget_.frames_per_second)) +
+                          " frames per second");
+            return;
+          }
+          c.ws_pong = net::ws_frame(net::WsOpcode::Pong, event->payload);
+          c.wake.cancel();
+          break;
+        case net::WsEvent::Kind::Pong:
+          break;
+        case net::WsEvent::Kind::Close: {
+          // As a FIN: the tick ends the session, the writer answers with our Close.
+          c.ws_goodbye = net::ws_close(net::WsClose::Normal);
+          c.discarding = true;
+          NetEvent e;
+          e.kind = NetEvent::Kind::Closed;
+          e.conn = c.id;
+          e.reason = "the peer closed the WebSocket";
+          inbox_.push(std::move(e));
+          return;
+        }
+      }
+      if (c.discarding) return;
+    }
+  }
+
+  void frames_received(Connection& c, std::span<const std::uint8_t> bytes, double now) {
+    if (auto fed = c.reader.feed(bytes); !fed) {
+      const bool empty = fed.error().message.find("empty") != std::string::npos;
+      violation(c, empty ? proto::ErrorCode::Malformed : proto::ErrorCode::TooLarge,
+                fed.error().message);
+      return;
+    }
+    while (auto payload = c.reader.pop()) {
+      if (!c.frames.take(now)) {
+        violation(
+            c, proto::ErrorCode::RateLimited,
+            "more than " + std::to_string(int(budget_.frames_per_second)) + " frames per second");
+        break;
+      }
+      NetEvent e;
+      e.kind = NetEvent::Kind::Frame;
+      e.conn = c.id;
+      e.received_at = arrival_seconds();
+      e.bytes.assign(payload->begin(), payload->end());
+      inbox_.push(std::move(e));
+    }
   }
 
   asio::awaitable<void> write_loop(ConnectionPtr c) {
     std::vector<SharedBytes> batch;
     std::vector<asio::const_buffer> buffers;
+    std::vector<std::array<std::uint8_t, net::kWsMaxHeaderBytes>> headers;
+    std::vector<std::uint8_t> pong;
     while (!c->dead) {
-      if (c->queue.empty() && !c->snapshot) {
+      if (c->queue.empty() && !c->snapshot && c->ws_pong.empty()) {
         if (c->close_requested) break;
         c->wake.expires_at(asio::steady_timer::time_point::max());
         co_await c->wake.async_wait(use_nothrow);
@@ -488,7 +553,13 @@ class AsioNetwork final : public Network, public Transport {
       c->backlog->store(c->queued_bytes);
       if (c->queue.empty() && c->snapshot) batch.push_back(std::move(c->snapshot));
       c->snapshot.reset();
-      for (const auto& b : batch) buffers.emplace_back(asio::buffer(*b));
+      if (c->ws) {
+        pong.swap(c->ws_pong);
+        c->ws_pong.clear();
+        ws_buffers(batch, pong, headers, buffers);
+      } else {
+        for (const auto& b : batch) buffers.emplace_back(asio::buffer(*b));
+      }
       c->writing = true;
       c->write_started = Clock::now();
       auto [ec, written] = co_await asio::async_write(c->socket, buffers, use_nothrow);
@@ -498,6 +569,17 @@ class AsioNetwork final : public Network, public Transport {
         kill(*c, ec.message());
         break;
       }
+    }
+    if (!c->dead && c->ws) {
+      // The WebSocket's closing handshake: our Close after the last message.
+      if (c->ws_goodbye.empty()) c->ws_goodbye = net::ws_close(net::WsClose::Normal);
+      c->writing = true;
+      c->write_started = Clock::now();
+      auto [ec, written] =
+          co_await asio::async_write(c->socket, asio::buffer(c->ws_goodbye), use_nothrow);
+      c->writing = false;
+      counters_.bytes_out += written;
+      if (ec) kill(*c, ec.message());
     }
     if (!c->dead) {
       // Graceful: our FIN after the last frame, then the reader drains until the peer's FIN
@@ -512,6 +594,37 @@ class AsioNetwork final : public Network, public Transport {
       }
     }
     loop_done(c);
+  }
+
+  // Each TCP frame of the batch as one binary WebSocket message (a buffer may hold several
+  // frames: a snapshot's parts), a pending pong first. The frames are ours: their prefixes hold.
+  static void ws_buffers(const std::vector<SharedBytes>& batch,
+                         const std::vector<std::uint8_t>& pong,
+                         std::vector<std::array<std::uint8_t, net::kWsMaxHeaderBytes>>& headers,
+                         std::vector<asio::const_buffer>& buffers) {
+    std::size_t frames = 0;
+    for (const auto& b : batch) {
+      for (std::size_t at = 0; at + net::kFrameHeaderBytes <= b->size(); ++frames) {
+        at += net::kFrameHeaderBytes + frame_length(*b, at);
+      }
+    }
+    headers.resize(frames);  // no reallocation below: buffers point into it
+    if (!pong.empty()) buffers.emplace_back(asio::buffer(pong));
+    std::size_t h = 0;
+    for (const auto& b : batch) {
+      for (std::size_t at = 0; at + net::kFrameHeaderBytes <= b->size(); ++h) {
+        const std::size_t n =
+            std::min(net::kFrameHeaderBytes + frame_length(*b, at), b->size() - at);
+        const std::size_t used = net::ws_frame_header(net::WsOpcode::Binary, n, headers[h]);
+        buffers.emplace_back(asio::buffer(headers[h].data(), used));
+        buffers.emplace_back(asio::buffer(b->data() + at, n));
+        at += n;
+      }
+    }
+  }
+  static std::size_t frame_length(const std::vector<std::uint8_t>& b, std::size_t at) {
+    return std::size_t{b[at]} | std::size_t{b[at + 1]} << 8 | std::size_t{b[at + 2]} << 16 |
+           std::size_t{b[at + 3]} << 24;
   }
 
   asio::awaitable<void> udp_loop() {
@@ -622,6 +735,12 @@ class AsioNetwork final : public Network, public Transport {
       }
     }
     http_unlist(*c);
+    if (open && !stopping_ && parsed.status == http::Parse::Complete &&
+        http::is_websocket_request(parsed.request)) {
+      arm(after(http::kTimeoutSeconds));
+      co_await websocket_upgrade(c, parsed, std::string_view(received).substr(parsed.head_bytes));
+      co_return;
+    }
     if (open && !stopping_) {
       arm(after(http::kTimeoutSeconds));
       const std::string reply = http::respond(parsed, http_handlers_);
@@ -647,6 +766,40 @@ class AsioNetwork final : public Network, public Transport {
     asio::error_code ignored;
     c->socket.close(ignored);
     if (c->counted) --http_active_;
+  }
+
+  // GET /ws with Upgrade: websocket. Refused like a TCP connection (the same pools) before the
+  // 101; after it the socket leaves the HTTP pool and is a session's connection.
+  asio::awaitable<void> websocket_upgrade(std::shared_ptr<HttpConnection> c,
+                                          const http::ParseResult& parsed, std::string_view early) {
+    asio::error_code ignored;
+    const auto peer = c->socket.remote_endpoint(ignored);
+    const auto address = to_endpoint(udp::endpoint(peer.address(), peer.port())).address;
+    auto handshake = http::websocket_handshake(parsed.request);
+    const char* why = handshake.ok ? refuse_reason(address) : nullptr;
+    if (why) {
+      ++counters_.refused;
+      handshake = {false,
+                   http::response(503, "text/plain; charset=utf-8",
+                                  std::string("WebSocket: ") + why + "\n", "Retry-After: 1\r\n")};
+    }
+    auto [ec, written] =
+        co_await asio::async_write(c->socket, asio::buffer(handshake.response), use_nothrow);
+    if (!ec && handshake.ok) ++counters_.http_requests;
+    why = handshake.ok && !ec && !stopping_ ? refuse_reason(address) : "closed";
+    c->deadline.cancel();
+    if (c->counted) {
+      c->counted = false;
+      --http_active_;
+    }
+    if (why) {
+      c->socket.shutdown(tcp::socket::shutdown_both, ignored);
+      c->socket.close(ignored);
+      co_return;
+    }
+    const auto bytes = std::span(reinterpret_cast<const std::uint8_t*>(early.data()), early.size());
+    adopt(std::move(c->socket), address,
+          net::WsReader(net::kMaxClientFrameBytes + net::kFrameHeaderBytes), bytes);
   }
 
   void wait_signal() {

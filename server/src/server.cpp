@@ -10,6 +10,7 @@
 
 #include "vw/server/network.hpp"
 #include "vw/server/persistence.hpp"
+#include "vw/server/static_files.hpp"
 #include "vw/world/world_file.hpp"
 
 namespace vw::server {
@@ -124,6 +125,17 @@ Result<std::unique_ptr<Server>> Server::create(const ServerConfig& config,
     return render_metrics(copy);
   };
   http_handlers.healthy = [raw] { return raw->serving.load(); };
+  if (config.http_port) {
+    const std::filesystem::path root =
+        config.web_root.empty() ? default_web_root() : std::filesystem::path(config.web_root);
+    if (!root.empty()) {
+      auto files = StaticFiles::load(root);
+      if (!files) return std::unexpected(files.error());
+      spdlog::info("vwserver: the web client from {} ({} files)", root.string(), files->size());
+      auto shared = std::make_shared<const StaticFiles>(std::move(*files));
+      http_handlers.file = [shared](std::string_view path) { return shared->find(path); };
+    }
+  }
   impl->net->set_http_handlers(std::move(http_handlers));
   CoreOptions co;
   co.config = config;
@@ -205,8 +217,10 @@ void Server::Impl::run() {
                    ? std::string(", TCP only")
                    : ", UDP " + config.bind_address() + ":" + std::to_string(net->udp_port()));
   if (net->http_port() != 0) {
-    spdlog::info("vwserver: metrics and health on HTTP {}:{} (GET /metrics, GET /healthz)",
-                 config.http_bind, net->http_port());
+    spdlog::info(
+        "vwserver: metrics and health on HTTP {}:{} (GET /metrics, GET /healthz; "
+        "the web client's WebSocket at /ws)",
+        config.http_bind, net->http_port());
   }
   const auto period = std::chrono::duration_cast<Clock::duration>(
       std::chrono::duration<double>(1.0 / config.tick_rate));

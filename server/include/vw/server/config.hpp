@@ -39,6 +39,9 @@ struct ServerConfig {
   // nullopt: no HTTP listener; 0: an ephemeral port (tests; Server::http_port() tells which).
   std::optional<std::uint16_t> http_port;
   std::string http_bind = "127.0.0.1";  // the HTTP listener's address (--http-bind)
+  // The web client's files, served on the HTTP listener (--web-root); empty: `web` beside the
+  // binary when it is there (static_files.hpp), else no page (the /ws endpoint still answers).
+  std::string web_root;
   // Interest management (docs/PROTOCOL.md, "Interest management").
   bool interest = true;             // false: every movable model to every client
   double bandwidth_kbps = 256;      // per-client snapshot budget

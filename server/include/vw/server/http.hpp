@@ -5,8 +5,11 @@
 
 #include <cstddef>
 #include <functional>
+#include <optional>
 #include <string>
 #include <string_view>
+#include <utility>
+#include <vector>
 
 namespace vw::server::http {
 
@@ -26,26 +29,55 @@ enum class Parse {
 };
 
 struct Request {
-  std::string method, target, path;  // path: the target without its query
+  std::string method, target, path;                          // path: the target without its query
+  std::vector<std::pair<std::string, std::string>> headers;  // names as sent, values trimmed
+  // The first header of that name (case-insensitive), or nullopt.
+  std::optional<std::string_view> header(std::string_view name) const;
 };
 
 struct ParseResult {
   Parse status = Parse::Incomplete;
   Request request;
+  std::size_t head_bytes = 0;  // Complete: bytes up to and including the blank line
 };
 
 // Looks at everything received so far (the request line, then header lines, then a blank line;
 // CRLF or bare LF; leading blank lines are skipped).
 ParseResult parse_request(std::string_view received);
 
+// A file of the web client, served as it is (static_files.hpp loads them).
+struct StaticFile {
+  std::string content_type;
+  std::string body;
+};
+
 struct Handlers {
   std::function<std::string()> metrics;  // the exposition text (render_metrics)
   std::function<bool()> healthy;         // world loaded, ports open, tick loop running
+  // The web client's file for a path ("/" is "/index.html"), or nullptr: a 404.
+  std::function<const StaticFile*(std::string_view path)> file;
 };
 
+// The path of the WebSocket endpoint on the HTTP listener (docs/PROTOCOL.md, section 1a).
+inline constexpr std::string_view kWebSocketPath = "/ws";
+
+// A GET of kWebSocketPath asking to upgrade (Upgrade: websocket): the caller answers with
+// websocket_handshake() instead of respond().
+bool is_websocket_request(const Request& r);
+// The 101 Switching Protocols response to a valid opening handshake (RFC 6455 4.2.1: GET,
+// HTTP/1.1, Host, Upgrade: websocket, Connection: Upgrade, a 16-byte Sec-WebSocket-Key,
+// Sec-WebSocket-Version: 13), with ok = true; otherwise a 400 (426 for another version) naming
+// the header at fault, with ok = false.
+struct Handshake {
+  bool ok = false;
+  std::string response;
+};
+Handshake websocket_handshake(const Request& r);
+
 // The whole response (status line, headers with Content-Length and Connection: close, body) to
-// a parsed request: 200 for GET /metrics and GET /healthz (503 when not healthy), 404 for other
-// paths, 405 for other methods, 400 and 431 for Bad and TooLarge.
+// a parsed request: 200 for GET /metrics and GET /healthz (503 when not healthy) and for the
+// web client's files (Handlers::file), 404 for other paths, 405 for other methods, 400 and 431 for
+// Bad and TooLarge.
 std::string respond(const ParseResult& parsed, const Handlers& handlers);
 
 // A response with this status and a text/plain body.
