@@ -907,6 +907,10 @@ void ServerCore::send_parts(Session& s, std::uint32_t tick,
   counters_.last_tick_bodies_sent += sent;
   ++counters_.last_tick_clients_sent;
   if (s.tcp_only) {
+    // Sealed frames cannot be dropped once sealed: a reader this far behind skips the tick
+    // (deltas are against acknowledged ticks, so nothing is lost but this tick's poses).
+    constexpr std::size_t kTcpSnapshotBacklog = std::size_t{256} << 10;
+    if (s.backlog && s.backlog->load() > kTcpSnapshotBacklog) return;
     std::vector<std::uint8_t> all;
     for (const auto& p : *parts) {
       if (auto f = framed(s, p, net::kMaxFrameBytes)) {

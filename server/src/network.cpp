@@ -80,7 +80,6 @@ struct Connection {
   std::deque<SharedBytes> queue;
   std::size_t queued_bytes = 0;
   std::shared_ptr<std::atomic<std::size_t>> backlog = std::make_shared<std::atomic<std::size_t>>(0);
-  SharedBytes snapshot;          // the newest, replaced while unsent
   bool discarding = false;       // no more frames go to the tick (violation or closing)
   bool close_requested = false;  // close once the queue is written
   bool dead = false;             // socket closed
@@ -276,6 +275,10 @@ class AsioNetwork final : public Network, public Transport {
       Connection& c = *it->second;
       if (c.dead) continue;
       switch (item.kind) {
+        // A snapshot is queued like any frame: frames are sealed with consecutive numbers, so
+        // one replaced or reordered would fail to open (the tick skips snapshots instead while a
+        // TCP-only client's backlog is high).
+        case OutItem::Kind::Snapshot:
         case OutItem::Kind::Frame:
           if (c.close_requested) break;
           if (c.queued_bytes + item.bytes->size() > budget_.max_reliable_queue) {
@@ -289,18 +292,12 @@ class AsioNetwork final : public Network, public Transport {
           c.queue.push_back(std::move(item.bytes));
           c.wake.cancel();
           break;
-        case OutItem::Kind::Snapshot:
-          if (c.close_requested) break;
-          c.snapshot = std::move(item.bytes);  // a stale one is replaced, not queued
-          c.wake.cancel();
-          break;
         case OutItem::Kind::Admit:
           leave_handshake_pool(c);
           break;
         case OutItem::Kind::Close:
           c.close_requested = true;
           c.discarding = true;
-          c.snapshot.reset();
           c.wake.cancel();
           break;
         case OutItem::Kind::Datagram:
@@ -537,7 +534,7 @@ class AsioNetwork final : public Network, public Transport {
     std::vector<std::array<std::uint8_t, net::kWsMaxHeaderBytes>> headers;
     std::vector<std::uint8_t> pong;
     while (!c->dead) {
-      if (c->queue.empty() && !c->snapshot && c->ws_pong.empty()) {
+      if (c->queue.empty() && c->ws_pong.empty()) {
         if (c->close_requested) break;
         c->wake.expires_at(asio::steady_timer::time_point::max());
         co_await c->wake.async_wait(use_nothrow);
@@ -551,8 +548,6 @@ class AsioNetwork final : public Network, public Transport {
         c->queue.pop_front();
       }
       c->backlog->store(c->queued_bytes);
-      if (c->queue.empty() && c->snapshot) batch.push_back(std::move(c->snapshot));
-      c->snapshot.reset();
       if (c->ws) {
         pong.swap(c->ws_pong);
         c->ws_pong.clear();
