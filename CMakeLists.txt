@@ -68,6 +68,7 @@ if(VW_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)
 endif()
+add_subdirectory(client/web)  # after enable_testing(): it registers the `web` tests
 if(VW_BUILD_BENCH)
   add_subdirectory(bench)
 endif()

@@ -17,12 +17,14 @@ vw_fuzz_target(snapshot vw_net)
 vw_fuzz_target(pose_codec vw_net)
 vw_fuzz_target(token vw_net)
 vw_fuzz_target(channel vw_net)
+vw_fuzz_target(websocket vw_net)
 vw_fuzz_target(client_session vw_client)
 vw_fuzz_target(world_file vw_world)
 vw_fuzz_target(obj vw_meshio)
 vw_fuzz_target(gltf vw_meshio)
-# The HTTP parser is pure and has no dependencies: its one source, without the rest of vw_server.
-vw_fuzz_target(http)
+# The HTTP parser is pure: its one source, without the rest of vw_server (vw_net for the
+# WebSocket handshake's accept key).
+vw_fuzz_target(http vw_net)
 target_sources(fuzz_http PRIVATE ${PROJECT_SOURCE_DIR}/server/src/http.cpp)
 target_include_directories(fuzz_http PRIVATE ${PROJECT_SOURCE_DIR}/server/include)
 

@@ -19,7 +19,14 @@ PACKAGES=(
   clang-format iproute2 procps
   # the fuzz preset: clang++ (Debian 12's clang is 14) and libFuzzer (scripts/fuzz.sh)
   clang clang-14 libfuzzer-14-dev
+  # the web client's browser tests (ctest -L web): headless chromium with software WebGL
+  chromium
 )
+# The web client builds through npm (client/web): Debian's nodejs and npm, unless a node with npm
+# is already on PATH (a newer one from elsewhere is fine: the lockfile pins the packages).
+if ! command -v npm >/dev/null 2>&1; then
+  PACKAGES+=(nodejs npm)
+fi
 
 missing=()
 for p in "${PACKAGES[@]}"; do

@@ -35,7 +35,7 @@ bash scripts/check-format.sh
 cmake --preset asan
 cmake --build --preset asan -j "$jobs" --target vw_tests
 ctest --preset asan -j "$jobs" --timeout 900 \
-  -R '^(Rotation|Quaternion|Pose|Transform|EyeTransform|LookAt|Projection|Viewport|Stereo|Chain|Mesh|HalfEdge|Protocol|ServerCore|ServerAuthority|ServerAuth\.|ServerSecurity|LogEscape|Dynamics|PhysicsSpin|PhysicsCcd|PhysicsNormals|WorldQueries|ClientInterp|Interest|Metrics\.|Persistence\.|Fuzz)'
+  -R '^(Rotation|Quaternion|Pose|Transform|EyeTransform|LookAt|Projection|Viewport|Stereo|Chain|Mesh|HalfEdge|Protocol|ServerCore|ServerAuthority|ServerAuth\.|ServerSecurity|LogEscape|Dynamics|PhysicsSpin|PhysicsCcd|PhysicsNormals|WorldQueries|ClientInterp|Interest|Metrics\.|Persistence\.|WebSocket|Fuzz)'
 
 # Fuzzing: every decoder's libFuzzer target (clang, ASan + UBSan, build/fuzz) for 20 s from its
 # committed corpus; any crash, leak or timeout fails.
@@ -52,5 +52,6 @@ bash scripts/fault-test.sh build/ci
 # every bot must join and none may be dropped.
 bash scripts/load-test.sh build/ci
 
-# Everything, last, so that its summary closes the run.
+# Everything, last, so that its summary closes the run (with the web client's tests, label `web`:
+# node's unit tests and the page in headless chromium against a real vwserver).
 ctest --preset ci -j "$jobs" --timeout 600

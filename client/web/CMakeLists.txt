@@ -1,0 +1,58 @@
+# The web client (client/web): TypeScript bundled by esbuild through npm, FlatBuffers TypeScript
+# generated from schema/vw.fbs by the same flatc as the C++ headers. The bundle goes into `web`
+# beside vwserver (build/<preset>/server/web), where vwserver finds it (--web-root elsewhere).
+find_program(VW_NPM npm)
+find_program(VW_NODE node)
+if(VW_NPM AND VW_NODE)
+  set(VW_WEB_DEFAULT ON)
+else()
+  set(VW_WEB_DEFAULT OFF)
+endif()
+option(VW_WEB "Build the web client through npm (ON when npm and node are found)" ${VW_WEB_DEFAULT})
+if(NOT VW_WEB)
+  message(STATUS "vworld: the web client is not built (VW_WEB=OFF; needs node and npm: "
+    "scripts/install-deps.sh installs them)")
+  return()
+endif()
+if(NOT VW_NPM OR NOT VW_NODE)
+  message(FATAL_ERROR "VW_WEB=ON needs node and npm on PATH (scripts/install-deps.sh), or "
+    "configure with -DVW_WEB=OFF")
+endif()
+
+set(VW_WEB_DIR ${CMAKE_CURRENT_SOURCE_DIR})
+set(VW_WEB_OUT ${PROJECT_BINARY_DIR}/server/web)
+set(VW_WEB_STAMP ${CMAKE_CURRENT_BINARY_DIR}/npm-ci.stamp)
+# npm ci from the committed lockfile, again whenever it changes.
+add_custom_command(
+  OUTPUT ${VW_WEB_STAMP}
+  COMMAND ${VW_NPM} ci --no-audit --no-fund --loglevel=error
+  COMMAND ${CMAKE_COMMAND} -E touch ${VW_WEB_STAMP}
+  DEPENDS ${VW_WEB_DIR}/package.json ${VW_WEB_DIR}/package-lock.json
+  WORKING_DIRECTORY ${VW_WEB_DIR}
+  COMMENT "npm ci (client/web)"
+  VERBATIM)
+file(GLOB VW_WEB_SOURCES CONFIGURE_DEPENDS ${VW_WEB_DIR}/src/*.ts)
+add_custom_command(
+  OUTPUT ${VW_WEB_OUT}/vw.js ${VW_WEB_OUT}/index.html ${VW_WEB_DIR}/test/dist/lib.mjs
+  COMMAND ${CMAKE_COMMAND} -E env FLATC=$<TARGET_FILE:flatbuffers::flatc>
+          ${VW_NODE} ${VW_WEB_DIR}/build.mjs ${VW_WEB_OUT}
+  DEPENDS ${VW_WEB_STAMP} ${VW_WEB_SOURCES} ${VW_WEB_DIR}/index.html ${VW_WEB_DIR}/build.mjs
+          ${PROJECT_SOURCE_DIR}/schema/vw.fbs flatbuffers::flatc
+  WORKING_DIRECTORY ${VW_WEB_DIR}
+  COMMENT "esbuild: the web client into ${VW_WEB_OUT}"
+  VERBATIM)
+add_custom_target(vw_web ALL DEPENDS ${VW_WEB_OUT}/vw.js)
+
+if(VW_BUILD_TESTS)
+  # The C++ encoder's vectors for the decoder tests.
+  add_executable(vw_web_vectors ${VW_WEB_DIR}/test/vectors.cpp)
+  target_link_libraries(vw_web_vectors PRIVATE vw_net vw_options)
+  add_dependencies(vw_web vw_web_vectors)
+  add_test(NAME web_unit COMMAND ${VW_NODE} --test ${VW_WEB_DIR}/test/decode.test.mjs
+    ${VW_WEB_DIR}/test/view.test.mjs ${VW_WEB_DIR}/test/interpolation.test.mjs)
+  set_tests_properties(web_unit PROPERTIES LABELS web TIMEOUT 120
+    ENVIRONMENT "VW_WEB_VECTORS=$<TARGET_FILE:vw_web_vectors>;VWCLIENT=$<TARGET_FILE:vwclient>")
+  add_test(NAME web_browser COMMAND ${VW_NODE} ${VW_WEB_DIR}/test/browser.mjs)
+  set_tests_properties(web_browser PROPERTIES LABELS web TIMEOUT 180 SKIP_RETURN_CODE 77
+    ENVIRONMENT "VWSERVER=$<TARGET_FILE:vwserver>;VW_WEB_ROOT=${VW_WEB_OUT};VW_TEST_WORLD=${VW_WEB_DIR}/test/render_world.json")
+endif()

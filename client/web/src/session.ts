@@ -1,0 +1,283 @@
+// One session with a vworld server over its WebSocket (docs/PROTOCOL.md, sections 1a and 4):
+// Hello (plain) -> Accept (plain) -> sealed frames both ways; the TCP-only mode, so snapshots
+// arrive as frames and inputs leave as frames. No drawing here: the page reads the state.
+import sodium from "libsodium-wrappers";
+import { SnapshotReceiver, dequantise, defaultCodec, type CodecConfig, type Pose } from "./codec.js";
+import { InterpolationBuffer } from "./interpolation.js";
+import {
+  FrameOpener, FrameReader, FrameSealer, P, buildAck, buildBye, buildCommand, buildHello, buildInput,
+  buildMeshRequest, buildPing, frame, openEnvelope, parseToken, ready,
+} from "./protocol.js";
+
+export interface Entry {
+  modelId: bigint;
+  name: string;
+  kind: number;
+  meshHash: bigint;
+  color: number; // RGBA, R in the top byte
+  entity: number;
+  pose: Pose;
+  streamedOnly: boolean;
+}
+
+export interface Mesh {
+  hash: bigint;
+  vertices: Float32Array;
+  indices: Uint32Array;
+}
+
+export interface SessionEvents {
+  status?(text: string): void;
+  catalogue?(added: Entry[], removedModelIds: bigint[]): void;
+  mesh?(mesh: Mesh): void;
+  correction?(head: Pose): void;
+}
+
+export interface MeshStore {
+  get(hash: bigint): Promise<Mesh | undefined>;
+  put(mesh: Mesh): Promise<void>;
+}
+
+const nowUs = () => performance.now() * 1000;
+const toPose = (p: P.Pose | null): Pose =>
+  p ? { q: [p.q().a(), p.q().b(), p.q().c(), p.q().d()], p: [p.p().x(), p.p().y(), p.p().z()] }
+    : { q: [1, 0, 0, 0], p: [0, 0, 0] };
+
+export class Session {
+  connected = false;
+  closed = false;
+  error = "";
+  snapshots = 0; // complete ticks received
+  rttMs = 0;
+  bytesIn = 0;
+  tickRate = 60;
+  clientId = 0n;
+  avatar: bigint[] = [];
+  spawn: Pose = { q: [1, 0, 0, 0], p: [0, 1.6, 0] };
+  readonly entries = new Map<number, Entry>(); // by entity
+  readonly buffer = new InterpolationBuffer();
+  private receiver = new SnapshotReceiver(defaultCodec);
+  private reader = new FrameReader();
+  private sealer?: FrameSealer;
+  private opener?: FrameOpener;
+  private kx?: { publicKey: Uint8Array; privateKey: Uint8Array };
+  private token?: ReturnType<typeof parseToken>;
+  private ws?: WebSocket;
+  private offsetUs = 0; // server - local, from Pong
+  private haveOffset = false;
+  private srttUs = 0;
+  private inputSeq = 1;
+  private commandSeq = 1;
+  private requested = new Set<bigint>();
+  private timers: ReturnType<typeof setInterval>[] = [];
+
+  constructor(private readonly events: SessionEvents, private readonly meshes?: MeshStore) {}
+
+  async connect(url: string, opts: { name: string; token?: string; width: number; height: number; fovY: number }) {
+    await ready();
+    if (opts.token) this.token = parseToken(opts.token);
+    else this.kx = sodium.crypto_kx_keypair();
+    const ws = new WebSocket(url);
+    ws.binaryType = "arraybuffer";
+    this.ws = ws;
+    this.events.status?.(`connecting to ${url}`);
+    ws.onopen = () => {
+      const hello = buildHello({
+        name: opts.name, token: this.token?.privatePart, keyExchange: this.kx?.publicKey,
+        width: opts.width, height: opts.height, fovY: opts.fovY,
+      });
+      ws.send(frame(hello));
+    };
+    ws.onmessage = (m) => {
+      if (this.error) return;
+      const bytes = new Uint8Array(m.data as ArrayBuffer);
+      this.bytesIn += bytes.length;
+      try {
+        for (const f of this.reader.feed(bytes)) this.onFrame(f.prefix, f.payload);
+      } catch (e) {
+        this.fail(`${(e as Error).message}`);
+      }
+    };
+    ws.onclose = (c) => {
+      this.connected = false;
+      this.closed = true;
+      for (const t of this.timers) clearInterval(t);
+      this.events.status?.(`closed (${c.code}${c.reason ? " " + c.reason : ""})${this.error ? ": " + this.error : ""}`);
+    };
+  }
+
+  // Server time now, by the Ping/Pong offset (or the newest snapshot's time before the first Pong).
+  serverTimeUs(): number {
+    return nowUs() + this.offsetUs;
+  }
+
+  close(reason = "the page closed") {
+    if (this.sealer && this.ws?.readyState === WebSocket.OPEN) this.send(buildBye(reason));
+    this.ws?.close(1000);
+  }
+
+  sendInput(head: Pose, left: Pose, right: Pose) {
+    if (!this.connected) return;
+    this.send(buildInput(this.inputSeq++, nowUs(), head, left, right, this.receiver.latestComplete));
+  }
+
+  grab(hand: P.Hand, target: bigint) {
+    if (this.connected) this.send(buildCommand(this.commandSeq++, P.CommandKind.Grab, hand, target));
+  }
+  release(hand: P.Hand, velocity: [number, number, number]) {
+    if (this.connected) this.send(buildCommand(this.commandSeq++, P.CommandKind.Release, hand, 0n, velocity));
+  }
+
+  private send(envelope: Uint8Array) {
+    if (!this.sealer || !this.ws || this.ws.readyState !== WebSocket.OPEN) return;
+    this.ws.send(this.sealer.seal(envelope));
+  }
+
+  private fail(message: string) {
+    if (this.closed || this.error) return;
+    this.error = message;
+    console.error(`vworld: ${message}`);
+    this.events.status?.(`error: ${message}`);
+    this.ws?.close(4000, message.slice(0, 120)); // an application's code: 1002 is the browser's
+  }
+
+  private onFrame(prefix: Uint8Array, payload: Uint8Array) {
+    const env = openEnvelope(this.opener ? this.opener.open(prefix, payload) : payload);
+    switch (env.messageType()) {
+      case P.Message.Accept: {
+        const a = env.message(new P.Accept()) as P.Accept;
+        if (this.token) {
+          this.sealer = new FrameSealer(this.token.clientToServer);
+          this.opener = new FrameOpener(this.token.serverToClient);
+        } else {
+          const pk = a.keyExchangeArray();
+          if (!pk || pk.length !== 32) throw new Error("Accept.key_exchange: not 32 bytes");
+          const k = sodiumKeys(this.kx!, pk);
+          this.sealer = new FrameSealer(k.tx);
+          this.opener = new FrameOpener(k.rx);
+        }
+        break;
+      }
+      case P.Message.Welcome: {
+        const w = env.message(new P.Welcome()) as P.Welcome;
+        this.clientId = w.clientId();
+        this.tickRate = w.tickRate();
+        this.avatar = [w.avatarHead(), w.avatarLeftHand(), w.avatarRightHand()];
+        this.spawn = toPose(w.spawn());
+        const wm = w.worldMin();
+        const codec: CodecConfig = {
+          worldMin: wm ? [wm.x(), wm.y(), wm.z()] : defaultCodec.worldMin,
+          positionStep: w.positionStep(), positionBits: w.positionBits(), rotationBits: w.rotationBits(),
+          exact: w.exactPoses(),
+        };
+        this.receiver = new SnapshotReceiver(codec);
+        this.offsetUs = Number(w.serverTimeUs()) - nowUs();
+        this.connected = true;
+        this.events.status?.(`joined as client ${this.clientId}, ${this.tickRate} Hz`);
+        this.timers.push(setInterval(() => this.send(buildPing(nowUs())), 500));
+        break;
+      }
+      case P.Message.Catalogue:
+        void this.onCatalogue(env.message(new P.Catalogue()) as P.Catalogue);
+        break;
+      case P.Message.Meshes: {
+        const m = env.message(new P.Meshes()) as P.Meshes;
+        for (let i = 0; i < m.meshesLength(); ++i) {
+          const d = m.meshes(i)!;
+          const mesh = { hash: d.hash(), vertices: d.verticesArray()!.slice(), indices: d.indicesArray()!.slice() };
+          void this.meshes?.put(mesh);
+          this.events.mesh?.(mesh);
+        }
+        break;
+      }
+      case P.Message.Snapshot:
+        this.onSnapshot(env.message(new P.Snapshot()) as P.Snapshot);
+        break;
+      case P.Message.Pong: {
+        const p = env.message(new P.Pong()) as P.Pong;
+        const t0 = Number(p.clientTimeUs()), t1 = nowUs();
+        const hold = Math.min(p.serverHoldUs(), t1 - t0);
+        const rtt = t1 - t0 - hold;
+        const offset = Number(p.serverTimeUs()) - hold / 2 - (t0 + t1) / 2;
+        this.srttUs = this.srttUs === 0 ? rtt : this.srttUs + (rtt - this.srttUs) / 8;
+        this.rttMs = this.srttUs / 1000;
+        this.offsetUs = this.haveOffset ? this.offsetUs + (offset - this.offsetUs) / 8 : offset;
+        this.haveOffset = true;
+        break;
+      }
+      case P.Message.Correction: {
+        const c = env.message(new P.Correction()) as P.Correction;
+        this.events.correction?.(toPose(c.head()));
+        break;
+      }
+      case P.Message.Error: {
+        const e = env.message(new P.Error()) as P.Error;
+        const text = `${P.ErrorCode[e.code()] ?? e.code()}: ${e.reason() ?? ""}`;
+        if (e.fatal()) this.error = text;
+        this.events.status?.(`server error ${text}`);
+        break;
+      }
+      default:
+        break; // a newer server's message: dropped
+    }
+  }
+
+  private async onCatalogue(c: P.Catalogue) {
+    const added: Entry[] = [];
+    const removed: bigint[] = [];
+    for (let i = 0; i < c.removedLength(); ++i) removed.push(c.removed(i)!);
+    for (const id of removed) {
+      for (const [e, entry] of this.entries) if (entry.modelId === id) this.entries.delete(e);
+    }
+    for (let i = 0; i < c.entriesLength(); ++i) {
+      const e = c.entries(i)!;
+      const entry: Entry = {
+        modelId: e.modelId(), name: e.name() ?? "", kind: e.kind(), meshHash: e.meshHash(), color: e.color(),
+        entity: e.entity(), pose: toPose(e.pose()), streamedOnly: e.streamedOnly(),
+      };
+      this.entries.set(entry.entity, entry);
+      added.push(entry);
+    }
+    this.events.catalogue?.(added, removed);
+    const missing: bigint[] = [];
+    for (const entry of added) {
+      const h = entry.meshHash;
+      if (h === 0n || this.requested.has(h)) continue;
+      this.requested.add(h);
+      const cached = await this.meshes?.get(h);
+      if (cached) this.events.mesh?.(cached);
+      else missing.push(h);
+    }
+    for (let i = 0; i < missing.length; i += 4096) this.send(buildMeshRequest(missing.slice(i, i + 4096)));
+  }
+
+  private onSnapshot(s: P.Snapshot) {
+    const removed = s.removedArray() ?? new Uint32Array(0);
+    const result = this.receiver.apply({
+      tick: s.tick(), baselineTick: s.baselineTick(), serverTimeUs: Number(s.serverTimeUs()), part: s.part(),
+      partCount: s.partCount(), bodyCount: s.bodyCount(), data: s.dataArray() ?? new Uint8Array(0), removed,
+    });
+    if (result.status !== "completed") return;
+    ++this.snapshots;
+    const tick = s.tick();
+    const state = this.receiver.state(tick)!;
+    const cfg = this.receiver.cfg;
+    const poses: Array<[number, Pose]> = [];
+    for (const [e, q] of state) poses.push([e, dequantise(cfg, q)]);
+    this.buffer.push(tick, Number(s.serverTimeUs()), poses);
+    for (const e of removed) this.buffer.remove(e);
+    if (!this.haveOffset) this.offsetUs = Number(s.serverTimeUs()) - nowUs();
+    this.send(buildAck(tick));
+  }
+
+  // Entities whose pose the page should draw now: snapshot-carried ones, or catalogue poses.
+  isOwn(entry: Entry): boolean {
+    return this.avatar.includes(entry.modelId);
+  }
+}
+
+function sodiumKeys(kx: { publicKey: Uint8Array; privateKey: Uint8Array }, serverPk: Uint8Array) {
+  // crypto_kx as the client: rx = server -> client, tx = client -> server.
+  const k = sodium.crypto_kx_client_session_keys(kx.publicKey, kx.privateKey, serverPk);
+  return { rx: k.sharedRx, tx: k.sharedTx };
+}
