@@ -46,17 +46,19 @@ resize();
 let yaw = 0, pitch = 0;
 let headPos: [number, number, number] = [0, 1.6, 0];
 const keys = new Set<string>();
-let handTarget: [number, number, number] | null = null; // where the right hand reaches
+// Where the right hand reaches, in the head's frame (so a held body comes along as one walks).
+let handTarget: [number, number, number] | null = null;
 let rightHand: [number, number, number] = [0, 0, 0];
 let rightHandPrev: [number, number, number] = [0, 0, 0];
 let grabbing: bigint | null = null, grabPending: bigint | null = null;
 
 const head = (): Pose => ({ q: yawPitch(yaw, pitch), p: headPos });
-function restHand(side: number): [number, number, number] {
+// A point given in the head's frame, in the world.
+function fromHead(local: [number, number, number]): [number, number, number] {
   const m = poseMatrix(head());
-  const local = [0.2 * side, -0.35, -0.3];
   return [0, 1, 2].map((i) => m[4 * i] * local[0] + m[4 * i + 1] * local[1] + m[4 * i + 2] * local[2] + m[4 * i + 3]) as [number, number, number];
 }
+const restHand = (side: number) => fromHead([0.2 * side, -0.35, -0.3]);
 
 window.addEventListener("keydown", (e) => keys.add(e.code));
 window.addEventListener("keyup", (e) => keys.delete(e.code));
@@ -78,7 +80,8 @@ canvas.addEventListener("mousedown", (e) => {
   const hits = raycaster.intersectObjects([...dynamicObjects.values()], false);
   const hit = hits.find((h) => h.distance < 1.4);
   if (!hit) return;
-  handTarget = [hit.point.x, hit.point.y, hit.point.z];
+  const local = new THREE.Vector3().copy(hit.point).applyMatrix4(camera.matrixWorldInverse);
+  handTarget = [local.x, local.y, local.z];
   grabPending = hit.object.userData.modelId as bigint;
 });
 window.addEventListener("mouseup", (e) => {
@@ -101,7 +104,7 @@ function step(dt: number) {
              headPos[2] + dt * speed * (-Math.cos(yaw) * f - Math.sin(yaw) * s)];
   // The hand moves towards its target at most 8 m/s (the server allows 20).
   rightHandPrev = rightHand;
-  const goal = handTarget ?? restHand(1);
+  const goal = handTarget ? fromHead(handTarget) : restHand(1);
   const d = [0, 1, 2].map((i) => goal[i] - rightHand[i]);
   const len = Math.hypot(d[0], d[1], d[2]);
   const k = len > 8 * dt ? (8 * dt) / len : 1;
@@ -176,6 +179,7 @@ const session = new Session(
     },
     mesh: onMesh,
     correction: (h) => {
+      ++corrections;
       headPos = [h.p[0], h.p[1], h.p[2]];
     },
   },
@@ -183,6 +187,7 @@ const session = new Session(
 );
 
 let statusText = "starting";
+let corrections = 0;
 let joined = false;
 const wsUrl = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`;
 void session.connect(wsUrl, {
@@ -265,3 +270,15 @@ async function offerXr() {
 }
 void offerXr();
 window.addEventListener("beforeunload", () => session.close());
+
+// For people at the console and for tests: where a named model is drawn, and what the hand holds.
+(window as unknown as { vwWorld: object }).vwWorld = {
+  positionOf(name: string): number[] | null {
+    for (const [entity, obj] of objects) {
+      if (session.entries.get(entity)?.name === name) return [obj.matrix.elements[12], obj.matrix.elements[13], obj.matrix.elements[14]];
+    }
+    return null;
+  },
+  holding: () => (grabbing === null ? null : grabbing.toString()),
+  corrections: () => corrections,
+};

@@ -78,7 +78,7 @@ try {
   const rate = (b.snapshots - a.snapshots) / ((tb - ta) / 1000);
   console.log(`snapshots: ${rate.toFixed(1)}/s at 60 Hz ticks; stats ${JSON.stringify(b)}`);
   check(rate > 45 && rate < 70, `snapshots arrive at the tick rate (${rate.toFixed(1)}/s, 60 Hz)`);
-  check(b.bodies === 7, `7 bodies drawn (${b.bodies})`);
+  check(b.bodies === 9, `9 bodies drawn (${b.bodies})`);
   check(b.rtt_ms > 0 && b.rtt_ms < 500, `an RTT was measured (${b.rtt_ms} ms)`);
   check(b.kbps > 0, `kbit/s counted (${b.kbps})`);
 
@@ -103,6 +103,54 @@ try {
   check(floor / total > 0.95, `the floor in the lower rows (${((100 * floor) / total).toFixed(1)}% green)`);
   const sky = png.pixel(W / 2, 2);
   check(!(sky[1] > sky[0] && sky[1] > sky[2]), `the top row is not floor (${sky.slice(0, 3)})`);
+
+  // Grab and carry: turn right to the yellow ball on its plate (1, 1.151, 3), press on it (the
+  // hand reaches, the page sends Grab), walk back half a second holding it, release. The
+  // server moved it: its drawn position (from snapshots) is away from where it rested.
+  const ballAt = [1, 1.151, 3];
+  const gp = Math.atan2(ballAt[1] - 1.6, 1);
+  const page2 = await browser.newPage();
+  page2.on("pageerror", (e) => { console.log(`page error: ${e.message}`); ++failures; });
+  await page2.setViewport({ width: W, height: H });
+  await page2.goto(`http://127.0.0.1:${httpPort}/?yaw=${-Math.PI / 2}&pitch=${gp}&fov=70&name=grabber`, { waitUntil: "load" });
+  const world = (f, ...a) => page2.evaluate(f, ...a);
+  let at = null;
+  for (let i = 0; i < 100 && !at; ++i) { await sleep(100); at = await world(() => window.vwWorld.positionOf("grab_ball")); }
+  check(at && Math.hypot(at[0] - ballAt[0], at[1] - ballAt[1], at[2] - ballAt[2]) < 0.05, `the ball rests on its plate (${at})`);
+  await sleep(500);
+  const [gx, gy] = pixelOf({ q: yawPitch(-Math.PI / 2, gp), p: [0, 1.6, 3] }, fr, W, H, ballAt);
+  await page2.mouse.move(gx, gy);
+  await page2.mouse.down();
+  let held = null;
+  for (let i = 0; i < 30 && !held; ++i) { await sleep(100); held = await world(() => window.vwWorld.holding()); }
+  check(held !== null, `the page grabbed the ball (clicked at ${gx.toFixed(0)}, ${gy.toFixed(0)})`);
+  await sleep(300);
+  await page2.keyboard.down("KeyS");
+  await sleep(600);
+  await page2.keyboard.up("KeyS");
+  await sleep(500); // standing still: the hand has no speed, the ball drops where it is
+  await page2.mouse.up();
+  // Until it has settled (two readings 300 ms apart within 2 mm; at most 6 s).
+  let after = await world(() => window.vwWorld.positionOf("grab_ball"));
+  for (let i = 0; i < 20; ++i) {
+    await sleep(300);
+    const next = await world(() => window.vwWorld.positionOf("grab_ball"));
+    const step = Math.hypot(next[0] - after[0], next[1] - after[1], next[2] - after[2]);
+    after = next;
+    if (step < 0.002 && i > 2) break;
+  }
+  const moved = Math.hypot(after[0] - ballAt[0], after[1] - ballAt[1], after[2] - ballAt[2]);
+  const corrections = await world(() => window.vwWorld.corrections());
+  console.log(`grab: ball from ${ballAt} to ${after.map((x) => x.toFixed(3))}, ${moved.toFixed(2)} m; ${corrections} corrections`);
+  check(moved > 0.3, `carrying moved the ball on the server (${moved.toFixed(2)} m)`);
+  // The first page (in front again: a background tab draws no frames) sees the ball moved too:
+  // the grab went through the server to everyone.
+  await page.bringToFront();
+  await sleep(1000);
+  const seen = await page.evaluate(() => window.vwWorld.positionOf("grab_ball"));
+  const seenMoved = Math.hypot(seen[0] - ballAt[0], seen[1] - ballAt[1], seen[2] - ballAt[2]);
+  console.log(`the other page draws the ball at ${seen.map((x) => x.toFixed(3))}`);
+  check(seenMoved > 0.3, `the other page sees it moved (${seenMoved.toFixed(2)} m from its plate)`);
 } finally {
   await browser.close();
   stopServer();
