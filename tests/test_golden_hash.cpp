@@ -16,8 +16,8 @@ namespace {
 // ---- THE STORED VALUES ------------------------------------------------------------------------
 // A change to the step, the scenes or the float flags changes these. When that is intended,
 // replace them with the values the failing test prints (and say so in the commit message).
-constexpr std::uint64_t kDefaultWorldHash = 0xbc2a2daf1f51fa7cull;
-constexpr std::uint64_t kLargeWorldHash = 0x7b9f3428f1ceddecull;
+constexpr std::uint64_t kDefaultWorldHash = 0x0db6d3f294dd6e1dull;
+constexpr std::uint64_t kLargeWorldHash = 0x6da89474e3e3b395ull;
 // -----------------------------------------------------------------------------------------------
 
 constexpr int kSteps = 300;  // 5 s at 60 Hz

@@ -30,68 +30,127 @@ bool Step::is_sphere(const SolverBody& b) const {
   return w.meshes[w.slots[b.slot].mesh.slot()].shape == ShapeKind::Sphere;
 }
 
-// Each point's chord from the step's start (pose p0) to the substep's end (p1), all in the
-// frame of `scene`. A chord that enters a front face and ends more than a slop behind it
-// has gone too deep for the contact solver (which may push it out of the far side of a thin
-// wall): the earliest fraction of this substep (from pose ps) at which the point is 1 mm
-// short of that face goes into `best`, with the face's normal and the point there.
+// The first front face that the segment from a along the unit direction d enters within len:
+// its distance along d, its outward normal and (Embree) its geometry. A segment that starts
+// inside meets only back faces: no hit. Convex meshes and spheres are met analytically (their
+// planes, the true sphere that the contacts use), other meshes by an Embree ray.
 
-void Step::sweep_points(RTCScene scene, const std::vector<Vec3>& pts, const Pose& p0,
-                        const Pose& ps, const Pose& p1, Sweep& best, std::uint32_t& geom) {
+bool Step::Surface::enter(const Vec3& a, const Vec3& d, float len, float& s, Vec3& n,
+                          std::uint32_t& geom) const {
+  if (mesh && mesh->shape == ShapeKind::Sphere) {
+    const Vec3 m = a - mesh->com;
+    const float b = glm::dot(m, d), c = glm::dot(m, m) - mesh->radius * mesh->radius;
+    if (c <= 0 || b >= 0) return false;
+    const float disc = b * b - c;
+    if (disc < 0) return false;
+    s = -b - std::sqrt(disc);
+    if (s > len) return false;
+    n = (m + d * s) / mesh->radius;
+    return true;
+  }
+  if (mesh && mesh->shape == ShapeKind::Convex && !mesh->planes.empty()) {
+    float t_in = -1, t_out = len;
+    const Vec4* face = nullptr;
+    for (const Vec4& p : mesh->planes) {
+      const Vec3 pn(p);
+      const float dist = glm::dot(pn, a) + p.w, dn = glm::dot(pn, d);
+      if (dn == 0) {
+        if (dist > 0) return false;  // outside this face and parallel to it
+        continue;
+      }
+      const float t = -dist / dn;
+      if (dn < 0) {
+        if (t > t_in) t_in = t, face = &p;
+      } else if (t < t_out) {
+        t_out = t;
+      }
+      if (t_in > t_out) return false;
+    }
+    if (!face || t_in < 0) return false;  // starts inside
+    s = t_in;
+    n = Vec3(*face);
+    return true;
+  }
   RTCIntersectContext ctx;
   rtcInitIntersectContext(&ctx);
-  for (const Vec3& pt : pts) {
-    const Vec3 a = p0.apply(pt), e = p1.apply(pt);
-    const Vec3 d = e - a;
-    const float len = glm::length(d);
-    if (len < kLinearSlop) continue;
-    RTCRayHit rh;
-    rh.ray.org_x = a.x, rh.ray.org_y = a.y, rh.ray.org_z = a.z;
-    rh.ray.dir_x = d.x / len, rh.ray.dir_y = d.y / len, rh.ray.dir_z = d.z / len;
-    rh.ray.tnear = 0;
-    rh.ray.tfar = len;
-    rh.ray.time = 0;
-    rh.ray.mask = 0xffffffffu;
-    rh.ray.id = 0;
-    rh.ray.flags = 0;
-    rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
-    rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
-    rtcIntersect1(scene, &ctx, &rh);
-    if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID) continue;
-    const Vec3 ng(rh.hit.Ng_x, rh.hit.Ng_y, rh.hit.Ng_z);  // the front (CCW) side
-    const float nl = glm::length(ng);
-    if (nl < 1e-12f || glm::dot(ng, d) >= 0) continue;  // leaving, or along the face
-    const Vec3 n = ng / nl;
-    const Vec3 on_face = a + d * (rh.ray.tfar / len);
-    const Vec3 from = ps.apply(pt);
-    const float depth_end = glm::dot(on_face - e, n), depth_from = glm::dot(on_face - from, n);
-    if (depth_end <= kLinearSlop || depth_end <= depth_from) continue;
-    const float target = std::max(depth_from, -0.001f);
-    const float t = std::clamp((target - depth_from) / (depth_end - depth_from), 0.0f, 1.0f);
-    const Vec3 at = from + (e - from) * t;
-    // Points that reach the same face at about the same time (a face or an edge landing
-    // flat) share the impact: its impulse goes through their centre, not one corner.
-    if (t < best.t - kSameTime || (t < best.t + kSameTime && glm::dot(n, best.normal) < 0.99f)) {
-      best.t = t;
-      best.point = at;
-      best.normal = n;
-      best.count = 1;
-      geom = rh.hit.geomID;
-    } else if (t < best.t + kSameTime) {
-      best.t = std::min(best.t, t);
-      best.point += at;
-      ++best.count;
-    }
-  }
+  RTCRayHit rh;
+  rh.ray.org_x = a.x, rh.ray.org_y = a.y, rh.ray.org_z = a.z;
+  rh.ray.dir_x = d.x, rh.ray.dir_y = d.y, rh.ray.dir_z = d.z;
+  rh.ray.tnear = 0;
+  rh.ray.tfar = len;
+  rh.ray.time = 0;
+  rh.ray.mask = 0xffffffffu;
+  rh.ray.id = 0;
+  rh.ray.flags = 0;
+  rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+  rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+  rtcIntersect1(scene, &ctx, &rh);
+  if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID) return false;
+  const Vec3 ng(rh.hit.Ng_x, rh.hit.Ng_y, rh.hit.Ng_z);  // the front (CCW) side
+  const float nl = glm::length(ng);
+  if (nl < 1e-12f || glm::dot(ng, d) >= 0) return false;  // leaving, or along the face
+  s = rh.ray.tfar;
+  n = ng / nl;
+  geom = rh.hit.geomID;
+  return true;
 }
 
-// Both chords of each point: from the step's start (a point creeping in over several
-// substeps) and from the substep's start (a fast turn's arc, which the long chord cuts).
+namespace {
 
-void Step::sweep_chords(RTCScene scene, const std::vector<Vec3>& pts, const Pose& p0,
+// A pose as a matrix, for transforming many points.
+struct Frame {
+  Mat3 r;
+  Vec3 p;
+  explicit Frame(const Pose& pose) : r(to_matrix(pose.q)), p(pose.p) {}
+  Vec3 apply(const Vec3& x) const { return r * x + p; }
+};
+
+}  // namespace
+
+// Each point's chords to the substep's end (pose p1), all in the surface's frame: from the
+// step's start (p0: a point creeping in over several substeps) and from the substep's start
+// (ps: a fast turn's arc, which the long chord cuts; in the first substep they are one chord).
+// A chord that enters a front face and ends more than a slop deep behind it has gone too deep
+// for the contact solver (which may push it out of the far side of a thin wall): the earliest
+// fraction of this substep (from pose ps) at which the point is 1 mm short of that face goes
+// into `best`, with the face's normal and the point there.
+
+void Step::sweep_chords(const Surface& surface, const std::vector<Vec3>& pts, const Pose& p0,
                         const Pose& ps, const Pose& p1, Sweep& best, std::uint32_t& geom) {
-  sweep_points(scene, pts, p0, ps, p1, best, geom);
-  sweep_points(scene, pts, ps, ps, p1, best, geom);
+  const Frame f0(p0), fs(ps), f1(p1);
+  const bool one_chord = p0.p == ps.p && p0.q == ps.q;
+  for (const Vec3& pt : pts) {
+    const Vec3 e = f1.apply(pt), from = fs.apply(pt);
+    for (int chord = one_chord ? 1 : 0; chord < 2; ++chord) {
+      const Vec3 a = chord == 0 ? f0.apply(pt) : from;
+      const Vec3 d = e - a;
+      const float len = glm::length(d);
+      if (len < kLinearSlop) continue;
+      float s = 0;
+      Vec3 n(0.0f);
+      std::uint32_t struck = 0;
+      if (!surface.enter(a, d / len, len, s, n, struck)) continue;
+      const Vec3 on_face = a + d * (s / len);
+      const float depth_end = glm::dot(on_face - e, n), depth_from = glm::dot(on_face - from, n);
+      if (depth_end <= kLinearSlop || depth_end <= depth_from) continue;
+      const float target = std::max(depth_from, -0.001f);
+      const float t = std::clamp((target - depth_from) / (depth_end - depth_from), 0.0f, 1.0f);
+      const Vec3 at = from + (e - from) * t;
+      // Points that reach the same face at about the same time (a face or an edge landing
+      // flat) share the impact: its impulse goes through their centre, not one corner.
+      if (t < best.t - kSameTime || (t < best.t + kSameTime && glm::dot(n, best.normal) < 0.99f)) {
+        best.t = t;
+        best.point = at;
+        best.normal = n;
+        best.count = 1;
+        geom = struck;
+      } else if (t < best.t + kSameTime) {
+        best.t = std::min(best.t, t);
+        best.point += at;
+        ++best.count;
+      }
+    }
+  }
   if (best.count > 1) best.point /= static_cast<float>(best.count);
 }
 
@@ -141,8 +200,8 @@ void Step::sweep_static(SolverBody& b) {
   const MeshData& m = w.meshes[s.mesh.slot()];
   Sweep hit;
   std::uint32_t geom = 0;
-  sweep_chords(w.static_scene, m.points, pose_of(b, b.x0, b.q0), pose_of(b, b.x_sub, b.q_sub),
-               pose_of(b, b.x, b.q), hit, geom);
+  sweep_chords(Surface{w.static_scene, nullptr}, m.points, pose_of(b, b.x0, b.q0),
+               pose_of(b, b.x_sub, b.q_sub), pose_of(b, b.x, b.q), hit, geom);
   if (hit.t > 1) return;
   rewind(b, hit.t);
   const Material& other = w.slots[w.static_geom_to_slot[geom]].material;
@@ -165,12 +224,12 @@ void Step::sweep_pair(SolverBody& a, SolverBody& b) {
   // A sphere's own points are not swept (its speculative contact is exact for it): the other
   // body's points are swept through the sphere's mesh.
   if (!a.round) {
-    sweep_chords(mb.blas, ma.points, b0.inverse() * a0, bs.inverse() * as, b1.inverse() * a1, in_b,
-                 geom);
+    sweep_chords(Surface{mb.blas, &mb}, ma.points, b0.inverse() * a0, bs.inverse() * as,
+                 b1.inverse() * a1, in_b, geom);
   }
   if (!b.round) {
-    sweep_chords(ma.blas, mb.points, a0.inverse() * b0, as.inverse() * bs, a1.inverse() * b1, in_a,
-                 geom);
+    sweep_chords(Surface{ma.blas, &ma}, mb.points, a0.inverse() * b0, as.inverse() * bs,
+                 a1.inverse() * b1, in_a, geom);
   }
   const bool b_struck = in_b.t <= in_a.t;
   const Sweep& hit = b_struck ? in_b : in_a;

@@ -74,9 +74,16 @@ void Step::integrate_rotation(Quat& q, const Vec3& om, float h) {
 void Step::gyroscopic(SolverBody& b, float h) {
   b.turn_offset = Vec3(0.0f);
   if (glm::dot(b.w, b.w) < 1e-8f) return;
+  const Mat3& inertia = b.inertia_local;
+  // An isotropic body (a sphere, a cube) has I w parallel to w: no gyroscopic torque.
+  const float tol = 1e-6f * inertia[0][0];
+  if (std::fabs(inertia[1][1] - inertia[0][0]) <= tol &&
+      std::fabs(inertia[2][2] - inertia[0][0]) <= tol && std::fabs(inertia[0][1]) <= tol &&
+      std::fabs(inertia[0][2]) <= tol && std::fabs(inertia[1][2]) <= tol) {
+    return;
+  }
   const Mat3 r0 = to_matrix(b.q);
   const Vec3 w0 = glm::transpose(r0) * b.w;
-  const Mat3& inertia = b.inertia_local;
   Vec3 w1 = w0;
   for (int k = 0; k < 3; ++k) {
     const Vec3 wm = 0.5f * (w0 + w1);

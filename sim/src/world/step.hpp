@@ -258,9 +258,13 @@ struct Step {
   float travel(const SolverBody& b) const;
   bool fast(const SolverBody& b) const;
   bool is_sphere(const SolverBody& b) const;
-  static void sweep_points(RTCScene scene, const std::vector<Vec3>& pts, const Pose& p0,
-                           const Pose& ps, const Pose& p1, Sweep& best, std::uint32_t& geom);
-  static void sweep_chords(RTCScene scene, const std::vector<Vec3>& pts, const Pose& p0,
+  struct Surface {  // what hull points are swept through, in its own frame
+    RTCScene scene;
+    const MeshData* mesh;  // null: the stationary scene (Embree rays)
+    bool enter(const Vec3& a, const Vec3& d, float len, float& s, Vec3& n,
+               std::uint32_t& geom) const;
+  };
+  static void sweep_chords(const Surface& surface, const std::vector<Vec3>& pts, const Pose& p0,
                            const Pose& ps, const Pose& p1, Sweep& best, std::uint32_t& geom);
   static void rewind(SolverBody& b, float t);
   static void impact(SolverBody& a, SolverBody* b, const Vec3& p, const Vec3& n, float e,
