@@ -77,6 +77,9 @@ std::unique_ptr<BulletWorld> bullet_pile(const vw::World& ours) {
     btRigidBody::btRigidBodyConstructionInfo ci(mass, state.get(), shape.get(), inertia);
     ci.m_friction = info.material.friction;
     ci.m_restitution = info.material.restitution;
+    // Bullet's rolling friction is a length (angular over normal impulse), scaled by the other
+    // body's friction when combined; ours is a coefficient times the sphere's radius.
+    ci.m_rollingFriction = info.material.rolling_resistance * half.x;
     auto body = std::make_unique<btRigidBody>(ci);
     bw->world.addRigidBody(body.get());
     bw->shapes.push_back(std::move(shape));

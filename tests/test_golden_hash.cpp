@@ -17,7 +17,7 @@ namespace {
 // A change to the step, the scenes or the float flags changes these. When that is intended,
 // replace them with the values the failing test prints (and say so in the commit message).
 constexpr std::uint64_t kDefaultWorldHash = 0x0db6d3f294dd6e1dull;
-constexpr std::uint64_t kLargeWorldHash = 0x6da89474e3e3b395ull;
+constexpr std::uint64_t kLargeWorldHash = 0xf7328a05b06ba155ull;
 // -----------------------------------------------------------------------------------------------
 
 constexpr int kSteps = 300;  // 5 s at 60 Hz

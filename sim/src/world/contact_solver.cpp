@@ -17,6 +17,20 @@ void Step::prepare() {
     const SolverBody* B = m.b == kNone ? nullptr : &bodies[m.b];
     const float ma = A.inv_mass, mb = B ? B->inv_mass : 0.0f;
     const Mat3 ia = A.inv_inertia, ib = B ? B->inv_inertia : Mat3(0.0f);
+    // Rolling resistance of the sphere(s) in the pair (the larger of the two).
+    const Material& mat_a = w.slots[m.slot_a].material;
+    const Material& mat_b = w.slots[m.slot_b].material;
+    const float radius_a = A.round ? w.meshes[w.slots[m.slot_a].mesh.slot()].radius : 0.0f;
+    const float radius_b = B && B->round ? w.meshes[w.slots[m.slot_b].mesh.slot()].radius : 0.0f;
+    m.rolling = std::max(mat_a.rolling_resistance * radius_a, mat_b.rolling_resistance * radius_b);
+    if (m.rolling > 0 && m.count > 0) {
+      const Mat3 k = ia + ib;
+      if (glm::determinant(k) > 0) {
+        m.rolling_mass = glm::inverse(k);
+      } else {
+        m.rolling = 0;
+      }
+    }
     for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
       ContactPoint& c = points[k];
       jacobians(m, c, c.anchor_a, c.anchor_b, ma, mb, ia, ib);
@@ -161,6 +175,10 @@ void Step::warm_start() {
       const ContactPoint& c = points[k];
       apply(m, c, c.normal_impulse, c.tangent_impulse[0], c.tangent_impulse[1]);
     }
+    if (m.rolling > 0) {  // the rolling resistance's angular impulse of the last substep
+      bodies[m.a].w -= bodies[m.a].inv_inertia * m.rolling_impulse;
+      if (m.b != kNone) bodies[m.b].w += bodies[m.b].inv_inertia * m.rolling_impulse;
+    }
   }
 }
 
@@ -176,6 +194,24 @@ float Step::separation(const Manifold& m, const ContactPoint& c) const {
     pb = B.x + B.lever(c.anchor_b);
   }
   return glm::dot(pb - pa, m.n) + c.base_separation;
+}
+
+// The angular impulse against B's spin relative to A, up to the limit of rolling resistance.
+
+void Step::roll_resistance(Manifold& m) {
+  float normal = 0;
+  for (std::uint32_t k = m.first; k < m.first + m.count; ++k) normal += points[k].normal_impulse;
+  SolverBody& A = bodies[m.a];
+  SolverBody* B = m.b == kNone ? nullptr : &bodies[m.b];
+  const Vec3 spin = (B ? B->w : Vec3(0.0f)) - A.w;
+  const Vec3 before = m.rolling_impulse;
+  Vec3 next = before - m.rolling_mass * spin;
+  const float limit = m.rolling * normal, len = glm::length(next);
+  if (len > limit) next *= len > 0 ? limit / len : 0.0f;
+  m.rolling_impulse = next;
+  const Vec3 delta = next - before;
+  A.w -= A.inv_inertia * delta;
+  if (B) B->w += B->inv_inertia * delta;
 }
 
 void Step::solve(float h, bool use_bias) {
@@ -222,6 +258,7 @@ void Step::solve(float h, bool use_bias) {
       c.tangent_impulse[1] = l2;
       apply(m, c, 0, d1, d2);
     }
+    if (m.rolling > 0 && m.count > 0) roll_resistance(m);
   }
 }
 

@@ -95,6 +95,26 @@ bool Step::Surface::enter(const Vec3& a, const Vec3& d, float len, float& s, Vec
   return true;
 }
 
+bool Step::Surface::inside(const Vec3& p) const {
+  if (mesh->shape == ShapeKind::Sphere) {
+    const Vec3 d = p - mesh->com;
+    return glm::dot(d, d) < mesh->radius * mesh->radius;
+  }
+  for (const Vec4& plane : mesh->planes) {
+    if (glm::dot(Vec3(plane), p) + plane.w >= 0) return false;
+  }
+  return true;
+}
+
+// The longest chord of a point at most `reach` from the frame's origin, moved by `from` to
+// `to`: the translation plus the chord of the turn, 2 sin(angle / 2) = 2 |vector part|.
+
+float Step::chord_bound(const Pose& from, const Pose& to, float reach) {
+  const Quat turn = to.q * conjugate(from.q);
+  return glm::length(to.p - from.p) +
+         2 * std::sqrt(turn.b * turn.b + turn.c * turn.c + turn.d * turn.d) * reach;
+}
+
 namespace {
 
 // A pose as a matrix, for transforming many points.
@@ -114,13 +134,26 @@ struct Frame {
 // for the contact solver (which may push it out of the far side of a thin wall): the earliest
 // fraction of this substep (from pose ps) at which the point is 1 mm short of that face goes
 // into `best`, with the face's normal and the point there.
+// Given the points' reach from their frame's origin and a sphere or convex surface: when no
+// chord can be as long as the surface's thinnest width, a point that ends outside it has not
+// passed through it (at most cut a corner, and the contacts see it there), so only the points
+// that end inside it are swept.
 
 void Step::sweep_chords(const Surface& surface, const std::vector<Vec3>& pts, const Pose& p0,
-                        const Pose& ps, const Pose& p1, Sweep& best, std::uint32_t& geom) {
+                        const Pose& ps, const Pose& p1, Sweep& best, std::uint32_t& geom,
+                        float reach) {
   const Frame f0(p0), fs(ps), f1(p1);
   const bool one_chord = p0.p == ps.p && p0.q == ps.q;
+  const bool solid =
+      surface.mesh && (surface.mesh->shape == ShapeKind::Sphere ||
+                       (surface.mesh->shape == ShapeKind::Convex && !surface.mesh->planes.empty()));
+  const bool ends_inside_only =
+      solid && reach >= 0 &&
+      std::max(chord_bound(p0, p1, reach), chord_bound(ps, p1, reach)) < surface.mesh->min_width;
   for (const Vec3& pt : pts) {
-    const Vec3 e = f1.apply(pt), from = fs.apply(pt);
+    const Vec3 e = f1.apply(pt);
+    if (ends_inside_only && !surface.inside(e)) continue;
+    const Vec3 from = fs.apply(pt);
     for (int chord = one_chord ? 1 : 0; chord < 2; ++chord) {
       const Vec3 a = chord == 0 ? f0.apply(pt) : from;
       const Vec3 d = e - a;
@@ -225,11 +258,11 @@ void Step::sweep_pair(SolverBody& a, SolverBody& b) {
   // body's points are swept through the sphere's mesh.
   if (!a.round) {
     sweep_chords(Surface{mb.blas, &mb}, ma.points, b0.inverse() * a0, bs.inverse() * as,
-                 b1.inverse() * a1, in_b, geom);
+                 b1.inverse() * a1, in_b, geom, ma.points_reach);
   }
   if (!b.round) {
     sweep_chords(Surface{ma.blas, &ma}, mb.points, a0.inverse() * b0, as.inverse() * bs,
-                 a1.inverse() * b1, in_a, geom);
+                 a1.inverse() * b1, in_a, geom, mb.points_reach);
   }
   const bool b_struck = in_b.t <= in_a.t;
   const Sweep& hit = b_struck ? in_b : in_a;

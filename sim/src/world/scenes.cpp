@@ -450,7 +450,8 @@ Result<SceneInfo> build_pile(World& world, int bodies, std::uint32_t seed) {
     const bool is_ball = rng() % 5 < 2;  // 40 % spheres
     const std::uint32_t colour =
         is_ball ? 0x457b9du + static_cast<std::uint32_t>(rng() % 64) * 0x010000u : 0xb08d57u;
-    const Material m = movable(colour, 500, is_ball ? 0.5f : 0.2f, 0.6f);
+    Material m = movable(colour, 500, is_ball ? 0.5f : 0.2f, 0.6f);
+    if (is_ball) m.rolling_resistance = kPileRollingResistance;  // balls come to rest
     if (auto r = b.add(numbered(is_ball ? "ball" : "box", i, 5), is_ball ? *ball : *box,
                        ModelKind::Dynamic, Pose{q, p}, m);
         !r) {

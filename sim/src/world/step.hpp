@@ -106,6 +106,11 @@ struct Manifold {
   // Two spheres: the normal is the line of centres, re-evaluated every substep (radii > 0).
   float sphere_a = 0, sphere_b = 0;
   bool apart = false;  // spheres that will not meet within this substep: nothing to solve
+  // Rolling resistance: the most angular impulse per unit normal impulse (coefficient times
+  // the sphere's radius; 0: none), the accumulated angular impulse on B and its mass.
+  float rolling = 0;
+  Vec3 rolling_impulse{0.0f};
+  Mat3 rolling_mass{0.0f};
 };
 
 // Points found by the shape tests before they become solver contacts.
@@ -247,6 +252,7 @@ struct Step {
   float relative(const Manifold& m, const ContactPoint& c, int d) const;
   void apply(const Manifold& m, const ContactPoint& c, float ln, float l1, float l2);
   void warm_start();
+  void roll_resistance(Manifold& m);
   float separation(const Manifold& m, const ContactPoint& c) const;
   void solve(float h, bool use_bias);
   void restitution();
@@ -263,9 +269,12 @@ struct Step {
     const MeshData* mesh;  // null: the stationary scene (Embree rays)
     bool enter(const Vec3& a, const Vec3& d, float len, float& s, Vec3& n,
                std::uint32_t& geom) const;
+    bool inside(const Vec3& p) const;  // Sphere or Convex mesh only
   };
+  static float chord_bound(const Pose& from, const Pose& to, float reach);
   static void sweep_chords(const Surface& surface, const std::vector<Vec3>& pts, const Pose& p0,
-                           const Pose& ps, const Pose& p1, Sweep& best, std::uint32_t& geom);
+                           const Pose& ps, const Pose& p1, Sweep& best, std::uint32_t& geom,
+                           float reach = -1);
   static void rewind(SolverBody& b, float t);
   static void impact(SolverBody& a, SolverBody* b, const Vec3& p, const Vec3& n, float e,
                      float threshold);

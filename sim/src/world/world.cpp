@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <limits>
 
 #include <glm/geometric.hpp>
 #include <glm/matrix.hpp>
@@ -190,6 +191,17 @@ Result<MeshId> World::add_mesh(std::string name, Mesh mesh, ShapeKind shape) {
     m.radius = static_cast<float>(sum / static_cast<double>(mesh.vertices.size()));
   }
   m.points = m.shape == ShapeKind::Convex ? convex_points(mesh, m.planes) : mesh.vertices;
+  for (const Vec3& p : m.points) m.points_reach = std::max(m.points_reach, glm::length(p));
+  if (m.shape == ShapeKind::Sphere) {
+    m.min_width = 2 * m.radius;
+  } else if (m.shape == ShapeKind::Convex) {
+    m.min_width = std::numeric_limits<float>::max();
+    for (const Vec4& p : m.planes) {
+      float depth = 0;
+      for (const Vec3& v : mesh.vertices) depth = std::max(depth, -(glm::dot(Vec3(p), v) + p.w));
+      m.min_width = std::min(m.min_width, depth);
+    }
+  }
   m.mesh = std::move(mesh);
 
   if (auto ok = w.embree_build_mesh(m); !ok) {
@@ -225,6 +237,9 @@ Result<void> check_material(const std::string& who, const Material& m) {
     return fail(who + ": restitution must be in [0, 1]");
   }
   if (!std::isfinite(m.friction) || m.friction < 0) return fail(who + ": friction must be >= 0");
+  if (!std::isfinite(m.rolling_resistance) || m.rolling_resistance < 0) {
+    return fail(who + ": rolling_resistance must be >= 0");
+  }
   if (!std::isfinite(m.mass) || m.mass < 0) return fail(who + ": mass must be >= 0");
   if (m.mass == 0 && (!std::isfinite(m.density) || !(m.density > 0))) {
     return fail(who + ": density must be > 0 (or give a mass)");

@@ -31,9 +31,11 @@ struct MeshData {
   Mat3 inertia_unit{0.0f};  // about the centre of mass
 
   ShapeKind shape = ShapeKind::Mesh;
-  float radius = 0;                     // Sphere: its radius; otherwise the bound about `com`
-  std::vector<Vec4> planes;             // Convex: outward faces n.x + w <= 0 inside (mesh frame)
-  std::vector<Vec3> points;             // contact points (hull or mesh vertices, mesh frame)
+  float radius = 0;          // Sphere: its radius; otherwise the bound about `com`
+  std::vector<Vec4> planes;  // Convex: outward faces n.x + w <= 0 inside (mesh frame)
+  std::vector<Vec3> points;  // contact points (hull or mesh vertices, mesh frame)
+  float points_reach = 0;    // the farthest contact point from the mesh origin
+  float min_width = 0;       // Sphere: the diameter; Convex: the thinnest across parallel faces
   Vec3 aabb_min{0.0f}, aabb_max{0.0f};  // mesh frame
 
   RTCScene blas = nullptr;  // the mesh alone, in its own frame, committed once

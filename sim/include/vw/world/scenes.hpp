@@ -32,6 +32,7 @@ inline constexpr float kEyeHeight = 1.7f;        // spawn points: head height ab
 inline constexpr float kStackBoxHalf = 0.25f;    // build_stack: half extent of each box, m
 inline constexpr float kPusherCubeHalf = 0.25f;  // build_pusher_grid: half extent of a cube
 inline constexpr int kPusherGridSide = 30;       // build_pusher_grid: cubes per row
+inline constexpr float kPileRollingResistance = 0.1f;  // build_pile: its balls (Material)
 
 // The embedded default world: a 12 m x 12 m x 3 m room (floor, four walls), a table, shelves,
 // and 58 dynamic models resting on the floor, the table and the shelves (boxes, planks, balls,

@@ -34,6 +34,9 @@ struct Material {
   float density = 500.0f;             // kg/m^3, used when mass is 0
   float mass = 0.0f;                  // kg; > 0 overrides density
   std::uint32_t color = 0xb4b4b4ffu;  // RGBA, for clients
+  // A sphere's resistance to rolling (as Box2D's): the contact's torque against its spin is at
+  // most this times the sphere's radius times the normal force. 0: a ball rolls on for ever.
+  float rolling_resistance = 0.0f;
 };
 
 // How a dynamic mesh touches others. Auto: a sphere when the mesh is one (all vertices at one
