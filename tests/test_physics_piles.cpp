@@ -46,4 +46,9 @@ TEST(PhysicsPiles, TwoThousandBodiesStayAboveTheFloor) {
   run_pile(2000, 100);
 }
 
+// 20 layers: the top one lands after about 90 steps; the lower layers are struck until ~150.
+TEST(PhysicsPiles, FiveThousandBodiesStayAboveTheFloor) {
+  run_pile(5000, 150);
+}
+
 }  // namespace
