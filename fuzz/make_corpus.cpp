@@ -235,6 +235,80 @@ void tokens_and_sealed_frames() {
   write("channel", "envelope", sample_envelopes().front());
 }
 
+// The server slot's scripts (slot_script.hpp): a mode byte, then records whose tag is
+// kind | source address << 3 | 4 ms steps << 5. A real Hello first, then sealed traffic.
+std::uint8_t slot_tag(unsigned kind, unsigned from = 0, unsigned steps = 1) {
+  return static_cast<std::uint8_t>(kind | from << 3 | steps << 5);
+}
+
+Bytes slot_input(std::uint32_t sequence, std::uint32_t ack) {
+  InputInfo in;
+  in.sequence = sequence;
+  in.client_time_us = 1000u * sequence;
+  in.head = pose_at(float(sequence), 0);
+  in.ack_tick = ack;
+  return build_input(in);
+}
+
+Bytes slot_script(std::uint8_t mode) {
+  const std::string name = "seed";
+  Bytes out{mode};
+  append_record(out, slot_tag(7), Bytes(name.begin(), name.end()));
+  append_record(out, slot_tag(1), build_ping({.client_time_us = 5}));
+  append_record(out, slot_tag(3, 0), slot_input(1, 0));
+  append_record(out, slot_tag(6, 0), {});
+  append_record(out, slot_tag(5, 0, 4), build_pong({.client_time_us = 5, .server_tick = 3}));
+  append_record(out, slot_tag(3, 0), build_ack(3));
+  append_record(out, slot_tag(3, 0), build_ping({.client_time_us = 9}));
+  append_record(out, slot_tag(3, 0), slot_input(2, 4));
+  append_record(out, slot_tag(3, 0), slot_input(2, 4));     // stale
+  append_record(out, slot_tag(3, 1, 2), slot_input(3, 4));  // another address: challenged
+  append_record(out, slot_tag(6, 1), {});
+  append_record(out, slot_tag(3, 2), build_challenge_response(12345));  // a wrong cookie
+  append_record(out, slot_tag(1), build_command({.sequence = 1, .target = 2}));
+  const std::uint64_t hashes[] = {0x1234, 0x5678};
+  append_record(out, slot_tag(1), build_mesh_request(hashes));
+  append_record(out, slot_tag(1), build_ack(6));
+  append_record(out, slot_tag(3, 1), build_input({}));  // sequence 0: stale
+  append_record(out, slot_tag(4), Bytes{3});
+  append_record(out, slot_tag(5, 1), build_pong({.client_time_us = 6, .server_tick = 9}));
+  append_record(out, slot_tag(1), build_bye("seed done"));
+  append_record(out, slot_tag(5), build_bye("after close"));
+  return out;
+}
+
+// Refusals: a second Hello (sealed), then traffic the closed slot must ignore; a Hello timeout.
+Bytes slot_refusals(std::uint8_t mode) {
+  const std::string name = "again";
+  Bytes out{mode};
+  append_record(out, slot_tag(7), Bytes(name.begin(), name.end()));
+  append_record(out, slot_tag(3, 0), slot_input(1, 0));
+  append_record(out, slot_tag(1), build_hello({.client_name = "twice"}));
+  append_record(out, slot_tag(3, 0), slot_input(2, 0));
+  append_record(out, slot_tag(5), build_ping({}));
+  append_record(out, slot_tag(7), Bytes(name.begin(), name.end()));
+  return out;
+}
+
+void server_slot() {
+  for (std::uint8_t mode = 0; mode < 4; ++mode) {
+    const std::string suffix =
+        std::string(mode & 1 ? "token" : "open") + (mode & 2 ? "_tcp" : "_udp");
+    write("slot", "script_" + suffix, slot_script(mode));
+    write("slot", "refusals_" + suffix, slot_refusals(mode));
+  }
+  Bytes late{1};
+  append_record(late, slot_tag(4), Bytes{255});  // no Hello within hello_timeout
+  append_record(late, slot_tag(7), {});
+  write("slot", "hello_timeout", late);
+  Bytes idle{0};
+  append_record(idle, slot_tag(7), {});
+  append_record(idle, slot_tag(3, 3), slot_input(1, 0));
+  append_record(idle, slot_tag(6, 3), {});
+  append_record(idle, slot_tag(4), Bytes{250});  // nothing heard for the timeout
+  write("slot", "idle_timeout", idle);
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -252,6 +326,7 @@ int main(int argc, char** argv) {
   tokens_and_sealed_frames();
   write("client_session", "udp", session_script(false));
   write("client_session", "tcp_only", session_script(true));
+  server_slot();
   copy_files(argv[2]);
   std::printf("fuzz_make_corpus: wrote %s\n", g_out.c_str());
   return 0;

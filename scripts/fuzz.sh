@@ -14,7 +14,7 @@ cd "$(dirname "$0")/.."
 TIME=${FUZZ_TIME:-20}         # seconds per target
 RSS_MB=${FUZZ_RSS_MB:-2048}   # per process; more is a failure (out-of-memory)
 TIMEOUT=${FUZZ_TIMEOUT:-10}   # seconds for one input; more is a failure (a hang)
-ALL=(frames envelope datagram snapshot pose_codec token channel client_session http world_file obj gltf)
+ALL=(frames envelope datagram snapshot pose_codec token channel slot client_session http world_file obj gltf)
 jobs=$(nproc 2>/dev/null || echo 2)
 
 cmake --preset fuzz >/dev/null

@@ -13,6 +13,7 @@
 
 #include "../fuzz/pose_script.hpp"
 #include "../fuzz/session_script.hpp"
+#include "../fuzz/slot_script.hpp"
 #include "vw/net/datagram.hpp"
 #include "vw/net/frames.hpp"
 #include "vw/net/snapshot.hpp"
@@ -110,6 +111,33 @@ TEST(FuzzCorpus, SessionSeedsStreamAndCompleteTicks) {
   }
 }
 
+// The server slot's seeds (slot_script.hpp traps on a broken invariant): the scripts join,
+// validate an address when the server streams by UDP and end with Bye; the refusals end with
+// Malformed (a second Hello); the two timeouts with Timeout.
+TEST(FuzzCorpus, SlotSeedsJoinValidateAndClose) {
+  using vw::proto::ErrorCode;
+  const auto seeds = inputs("corpus", "slot");
+  ASSERT_EQ(seeds.size(), 10u) << "regenerate with bash scripts/fuzz.sh --corpus";
+  for (const auto& p : seeds) {
+    const std::string name = p.filename().string();
+    const auto run = vwfuzz::run_slot_script(read_bytes(p));
+    EXPECT_TRUE(run.closed) << name;
+    if (name.starts_with("script_")) {
+      EXPECT_TRUE(run.accepted && run.active) << name;
+      if (name.ends_with("_udp")) {
+        EXPECT_TRUE(run.validated) << name;
+      }
+      EXPECT_EQ(run.close_code, ErrorCode::None) << name << ": the script ends with Bye";
+    } else if (name.starts_with("refusals_")) {
+      EXPECT_TRUE(run.accepted) << name;
+      EXPECT_EQ(run.close_code, ErrorCode::Malformed) << name;
+    } else {
+      EXPECT_EQ(run.accepted, name == "idle_timeout") << name;
+      EXPECT_EQ(run.close_code, ErrorCode::Timeout) << name;
+    }
+  }
+}
+
 TEST(FuzzCorpus, HttpSeedsParseComplete) {
   const auto seeds = inputs("corpus", "http");
   ASSERT_FALSE(seeds.empty());
@@ -132,6 +160,17 @@ TEST(FuzzRegressions, ClientSessionCrashInputsAreHandled) {
   const auto input = inputs("regressions", "client_session");
   ASSERT_EQ(input.size(), 5u);  // and render_time_overflow: test_client_interpolation.cpp
   for (const auto& p : input) (void)vwfuzz::run_session_script(read_bytes(p));
+}
+
+// fuzz_slot: a datagram sealed with all-zero keys before the Hello was opened by a slot that
+// had no keys yet (all zero too), and answered with a Challenge to its source; now dropped.
+TEST(FuzzRegressions, SlotDropsADatagramBeforeAccept) {
+  const auto input = inputs("regressions", "slot");
+  ASSERT_EQ(input.size(), 1u);
+  const auto run = vwfuzz::run_slot_script(read_bytes(input[0]));
+  EXPECT_FALSE(run.accepted);
+  EXPECT_FALSE(run.validated);
+  EXPECT_FALSE(run.closed);  // a datagram says nothing about the slot
 }
 
 // Protocol 2: a non-fatal plain Error of odd length and the Accept in one TCP read, so that the

@@ -97,7 +97,8 @@ SlotMessage ServerSlot::on_frame(std::span<const std::uint8_t> frame, const Slot
 
 SlotMessage ServerSlot::on_datagram(std::span<const std::uint8_t> datagram, const Address& from,
                                     const SlotTime& t) {
-  if (closed()) return {};
+  // Before Accept there are no keys (all zero, known to anyone): nothing to open.
+  if (closed() || !sealed_) return {};
   auto opened = open(keys_.rx, Direction::ClientToServer, datagram, &window_);
   if (!opened) {
     // Anyone can forge a header: a failed datagram says nothing about the slot.
