@@ -338,7 +338,8 @@ TEST(ServerE2E, SigtermSaysByeAndExitsZero) {
   ASSERT_EQ(kill(child.pid, SIGTERM), 0);
   for (TestClient* c : {&a, &b}) {
     auto bye = c->wait_for(M::Bye, 5s);
-    ASSERT_TRUE(bye);
+    // A sealed frame that does not open ends the stream for good (FrameOpener): say so.
+    ASSERT_TRUE(bye) << "sealed frames that did not open: " << c->unauthentic_frames();
     EXPECT_NE(bye->envelope()->message_as_Bye()->reason()->str().find("shutting down"),
               std::string::npos);
     EXPECT_TRUE(c->wait_closed(5s));
@@ -355,9 +356,11 @@ TEST(ServerE2E, StartsOnAWorldFileAndStopsOnSigint) {
   TestClient c(static_cast<std::uint16_t>(std::stoi((*m)[1].str())));
   ASSERT_TRUE(c.join("visitor"));
   EXPECT_TRUE(c.find("crate_1"));
-  EXPECT_TRUE(c.poll_until([&] { return c.snapshots_completed() > 5; }, 3s));
+  EXPECT_TRUE(c.poll_until([&] { return c.snapshots_completed() > 5; }, 3s))
+      << "sealed frames that did not open: " << c.unauthentic_frames();
   ASSERT_EQ(kill(child.pid, SIGINT), 0);
-  EXPECT_TRUE(c.wait_for(M::Bye, 5s));
+  EXPECT_TRUE(c.wait_for(M::Bye, 5s))
+      << "sealed frames that did not open: " << c.unauthentic_frames();
   EXPECT_EQ(child.wait_exit(10s), 0) << child.text;
 }
 
