@@ -11,3 +11,5 @@ target_link_libraries(vw_bench PRIVATE vw_world vw_geometry vw_meshio $<TARGET_N
 # BULLET_INCLUDE_DIRS is relative to BULLET_ROOT_DIR; SYSTEM keeps Bullet's own warnings out of -Werror.
 target_include_directories(vw_bench SYSTEM PRIVATE ${BULLET_ROOT_DIR}/${BULLET_INCLUDE_DIRS})
 target_compile_definitions(vw_bench PRIVATE ${BULLET_DEFINITIONS})
+# The bots' half of the secure handshake (ServerTick) is the tests' ClientChannel.
+target_include_directories(vw_bench PRIVATE ${PROJECT_SOURCE_DIR}/tests)

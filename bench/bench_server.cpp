@@ -5,12 +5,14 @@
 // one Input per tick that also acknowledges the previous tick, so deltas have baselines.
 #include <chrono>
 #include <cmath>
+#include <map>
 #include <memory>
 #include <vector>
 
 #include <benchmark/benchmark.h>
 #include <spdlog/spdlog.h>
 
+#include "test_channel.hpp"
 #include "vw/net/frames.hpp"
 #include "vw/server/core.hpp"
 #include "vw/world/scenes.hpp"
@@ -26,13 +28,18 @@ double seconds_now() {
 
 class CountingTransport : public Transport {
  public:
-  void send_frame(ConnId, SharedBytes framed) override { bytes += framed->size(); }
+  // The first frame to each connection is its Accept, in the clear: kept for the handshake.
+  void send_frame(ConnId conn, SharedBytes framed) override {
+    bytes += framed->size();
+    if (!first_frame.contains(conn)) first_frame.emplace(conn, *framed);
+  }
   void send_snapshot(ConnId, SharedBytes framed) override { bytes += framed->size(); }
   void send_datagram(const UdpEndpoint&, std::vector<std::uint8_t> d) override {
     bytes += d.size();
   }
   void close(ConnId) override { ++closed; }
   std::size_t bytes = 0, closed = 0;
+  std::map<ConnId, std::vector<std::uint8_t>> first_frame;
 };
 
 void tick_bench(benchmark::State& state, World& world, const scenes::SceneInfo* scene, int clients,
@@ -80,6 +87,8 @@ void tick_bench(benchmark::State& state, World& world, const scenes::SceneInfo* 
   ServerCore& core = **created;
   double now = 0;
   const double dt = 1.0 / 60;
+  // Each bot's half of the secure handshake: its Hello carries a key, its frames are sealed.
+  std::vector<vwtest::ClientChannel> channels(static_cast<std::size_t>(clients) + 1);
   for (int c = 1; c <= clients; ++c) {
     NetEvent e;
     e.kind = NetEvent::Kind::Connected;
@@ -91,14 +100,22 @@ void tick_bench(benchmark::State& state, World& world, const scenes::SceneInfo* 
     NetEvent f;
     f.kind = NetEvent::Kind::Frame;
     f.conn = static_cast<ConnId>(c);
-    f.bytes = net::build_hello(h);
+    f.bytes = channels[static_cast<std::size_t>(c)].hello(h);
     core.handle(std::move(f), now);
+    const auto& accept = transport.first_frame[static_cast<ConnId>(c)];
+    if (accept.size() < net::kFrameHeaderBytes ||
+        !channels[static_cast<std::size_t>(c)].receive(
+            std::span(accept).subspan(net::kFrameHeaderBytes)) ||
+        !channels[static_cast<std::size_t>(c)].sealed()) {
+      state.SkipWithError("a bot was not accepted (no Accept frame)");
+      return;
+    }
   }
   // One second of falling bodies before timing, as in the step benchmark.
   for (int i = 0; i < warmup_ticks; ++i) core.tick(now += dt);
   std::uint32_t sequence = 0;
   transport.bytes = 0;
-  double interest_ms = 0, step_ms = 0, snapshots_ms = 0;
+  double interest_ms = 0, step_ms = 0, snapshots_ms = 0, tick_ms = 0;
   for (auto _ : state) {
     ++sequence;
     for (int c = 1; c <= clients; ++c) {
@@ -114,10 +131,11 @@ void tick_bench(benchmark::State& state, World& world, const scenes::SceneInfo* 
       NetEvent f;
       f.kind = NetEvent::Kind::Frame;
       f.conn = static_cast<ConnId>(c);
-      f.bytes = net::build_input(in);
+      f.bytes = channels[static_cast<std::size_t>(c)].payload(net::build_input(in));
       core.handle(std::move(f), now);
     }
     core.tick(now += dt);
+    tick_ms += core.phases().total;
     interest_ms += core.phases().interest;
     step_ms += core.phases().step;
     snapshots_ms += core.phases().snapshots;
@@ -131,6 +149,8 @@ void tick_bench(benchmark::State& state, World& world, const scenes::SceneInfo* 
   state.counters["step_ms"] = step_ms / ticks;
   state.counters["moving"] = static_cast<double>(world.moved().size());
   state.counters["snapshots_ms"] = snapshots_ms / ticks;  // interest management included
+  // The figure: the whole tick minus the step, per client (wall time, the tick thread).
+  state.counters["us_per_client"] = (tick_ms - step_ms) / ticks * 1e3 / std::max(1, clients);
 }
 
 }  // namespace
@@ -157,6 +177,7 @@ BENCHMARK(BM_ServerTick)
     ->Args({400, 1000, 1})
     ->Args({800, 1000, 0})
     ->Args({800, 1000, 1})
+    ->Args({1000, 1000, 1})
     ->Args({100, 100, 0})
     ->Args({100, 100, 1})
     ->Args({100, 5000, 0})

@@ -6,6 +6,7 @@
 #include <map>
 #include <memory>
 #include <optional>
+#include <random>
 #include <thread>
 #include <vector>
 
@@ -157,7 +158,7 @@ struct Stream {
     t.codes = codes;
     t.units = units;
     t.max_entity = static_cast<std::uint32_t>(positions.size());
-    index.build(t.entities, t.units, t.max_entity);
+    index.build(t.entities, t.units, t.max_entity, cfg.cell_size, cfg.far_every);
     t.index = &index;
     interest.select(t, eye, sender, world, 16 * 1024, sel);
     if (sel.skip) return;
@@ -242,6 +243,66 @@ TEST(Interest, NearMovingBodyIsRefreshedMoreOftenThanAFarOne) {
   RecordProperty("near_updates", static_cast<int>(s.updates[0]));
   RecordProperty("far_updates", static_cast<int>(s.updates[1]));
   EXPECT_GE(s.updates[1], 4u);  // the far one does not starve
+}
+
+// The grid against the brute-force ranking it replaces (far_every = 1: every cell every tick),
+// on random worlds: bodies near the client (its own and the neighbouring cells) are refreshed as
+// often, within 15 % (+2 updates); far ones at least once per floor period plus far_every ticks;
+// and the error the client sees, weighted as the priority weighs distance, within 4x (measured
+// 2.9-3.3x: far bodies are refreshed at most 15 Hz, not as often as spare budget allows).
+TEST(Interest, CellRankingMatchesTheBruteForceRanking) {
+  auto world = walled_world(false);
+  for (std::uint32_t seed : {1u, 2u, 3u}) {
+    std::mt19937 rng(seed);
+    std::uniform_real_distribution<float> u01(0.0f, 1.0f);
+    constexpr int kBodies = 400;
+    std::vector<Vec3> pos(kBodies), vel(kBodies);
+    for (int e = 0; e < kBodies; ++e) {
+      pos[e] = Vec3(u01(rng) * 36 - 18, 1, u01(rng) * 36 - 18);
+      // A third of them still; the others drift at up to 0.5 m/s.
+      vel[e] = e % 3 == 0 ? Vec3(0) : Vec3(u01(rng) - 0.5f, 0, u01(rng) - 0.5f);
+    }
+    const std::vector<Vec3> start = pos;
+    server::InterestConfig brute_cfg;
+    brute_cfg.far_every = 1;
+    server::InterestConfig cell_cfg;  // the defaults: 2.5 m cells, far cells every 4 ticks
+    Stream brute(brute_cfg), cells(cell_cfg);
+    const std::vector<server::InterestUnit> units{{}};
+    double brute_err = 0, cell_err = 0;
+    const Pose eye = Pose::translation({0.3f, 1.7f, 0.4f});
+    for (int k = 0; k < 480; ++k) {
+      const double now = k / 60.0;
+      for (int e = 0; e < kBodies; ++e) pos[e] += vel[e] / 60.0f;
+      brute.run(*world, pos, eye, now, units, {});
+      cells.run(*world, pos, eye, now, units, {});
+      if (k < 60) continue;  // the first full snapshot is the same for both
+      for (int e = 0; e < kBodies; ++e) {
+        const float w = 1.0f / (1.0f + glm::length(pos[e] - eye.p) / brute_cfg.reference_distance);
+        if (auto p = brute.receiver.pose(static_cast<std::uint32_t>(e))) {
+          brute_err += w * glm::length(p->p - pos[e]);
+        }
+        if (auto p = cells.receiver.pose(static_cast<std::uint32_t>(e))) {
+          cell_err += w * glm::length(p->p - pos[e]);
+        }
+      }
+    }
+    const float near = cell_cfg.cell_size;  // well inside the near cells
+    const double slack = 1.0 / cell_cfg.floor_hz + 0.1 + cell_cfg.far_every / 60.0;
+    for (int e = 0; e < kBodies; ++e) {
+      if (vel[e] == Vec3(0)) continue;
+      const double b = brute.updates[e], c = cells.updates[e];
+      const auto flat = [&](const Vec3& p) { return glm::length(Vec3(p.x, eye.p.y, p.z) - eye.p); };
+      if (flat(start[e]) < near && flat(pos[e]) < near) {
+        EXPECT_GE(c, 0.85 * b - 2) << "seed " << seed << " near body " << e;
+      }
+      EXPECT_LE(cells.max_gap[e], slack) << "seed " << seed << " body " << e;
+    }
+    // Far cells are ranked every far_every ticks, so a far body is refreshed at most 60 /
+    // far_every times a second where the brute force may spend spare budget on it every tick.
+    EXPECT_LE(cell_err, 4.0 * brute_err) << "seed " << seed;
+    RecordProperty("error_ratio_seed_" + std::to_string(seed),
+                   std::to_string(cell_err / brute_err));
+  }
 }
 
 TEST(Interest, CulledBehindAWallWithMarginAndHysteresis) {

@@ -1017,7 +1017,7 @@ void ServerCore::send_snapshots_interest(double now) {
   t.units = im_units_;
   t.max_entity = max_entity;
   t.clients = std::max<std::size_t>(1, client_count());
-  im_index_.build(im_entities_, im_units_, max_entity);
+  im_index_.build(im_entities_, im_units_, max_entity, interest_.cell_size, interest_.far_every);
   t.index = &im_index_;
   double im_seconds = clock_or_zero(opt_.clock) - t_start;
   for (auto& [conn, sp] : sessions_) {
@@ -1030,7 +1030,8 @@ void ServerCore::send_snapshots_interest(double now) {
       // Exact poses are a debug mode: every entity counts as changed (the settle check against
       // what the client holds still skips the still ones).
       for (InterestEntity& e : im_entities_) e.changed = true;
-      im_index_exact_.build(im_entities_, im_units_, max_entity);
+      im_index_exact_.build(im_entities_, im_units_, max_entity, interest_.cell_size,
+                            interest_.far_every);
     }
     t.codes = exact ? std::span<const net::EntityCode>(codes_exact)
                     : std::span<const net::EntityCode>(codes);

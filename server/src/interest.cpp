@@ -17,16 +17,74 @@ constexpr int kRaysPerUnit = 5;
 }  // namespace
 
 void InterestIndex::build(std::span<const InterestEntity> entities,
-                          std::span<const InterestUnit> units, std::uint32_t max_entity) {
+                          std::span<const InterestUnit> units, std::uint32_t max_entity, float cell,
+                          std::uint32_t every) {
+  cell_size = cell > 0 ? cell : 1e6f;
+  far_every = std::max<std::uint32_t>(1, every);
+  ++builds_;
   index_of.assign(max_entity, kNone);
+  if (last_changed_.size() < max_entity) last_changed_.resize(max_entity, 0);
   changed.clear();
   cullable.clear();
+  sort_.clear();
   for (std::uint32_t i = 0; i < entities.size(); ++i) {
     const InterestEntity& e = entities[i];
     if (e.entity < max_entity) index_of[e.entity] = i;
-    if (e.changed) changed.push_back(i);
+    if (e.changed) {
+      changed.push_back(i);
+      if (e.entity < max_entity) last_changed_[e.entity] = builds_;
+    }
     if (e.unit < units.size() && units[e.unit].cullable) cullable.push_back(i);
+    const auto cx = static_cast<std::uint32_t>(cell_coord(e.position.x));
+    const auto cz = static_cast<std::uint32_t>(cell_coord(e.position.z));
+    sort_.push_back({(std::uint64_t{cx} << 32) | cz, i});
   }
+  // Cells in key order, entities in index order within each: the same for any thread count.
+  std::sort(sort_.begin(), sort_.end());
+  cells.clear();
+  cell_recent.clear();
+  cell_of.resize(entities.size());
+  for (std::size_t k = 0; k < sort_.size();) {
+    Cell c;
+    const std::uint64_t key = sort_[k].first;
+    c.x = static_cast<std::int32_t>(static_cast<std::uint32_t>(key >> 32));
+    c.z = static_cast<std::int32_t>(static_cast<std::uint32_t>(key));
+    c.phase = static_cast<std::uint32_t>((key * 0x9E3779B97F4A7C15ull) >> 40);
+    c.recent_begin = static_cast<std::uint32_t>(cell_recent.size());
+    const auto id = static_cast<std::uint32_t>(cells.size());
+    for (; k < sort_.size() && sort_[k].first == key; ++k) {
+      const std::uint32_t i = sort_[k].second;
+      cell_of[i] = id;
+      const std::uint32_t ent = entities[i].entity;
+      if (ent < max_entity && last_changed_[ent] != 0 && builds_ - last_changed_[ent] < far_every) {
+        cell_recent.push_back(i);
+      }
+    }
+    c.recent_end = static_cast<std::uint32_t>(cell_recent.size());
+    cells.push_back(c);
+  }
+  // Units: their entities, and a generation that moves when a unit comes, goes or changes hands.
+  unit_begin.assign(units.size() + 1, 0);
+  for (const InterestEntity& e : entities) {
+    if (e.unit < units.size()) ++unit_begin[e.unit + 1];
+  }
+  for (std::size_t u = 0; u < units.size(); ++u) unit_begin[u + 1] += unit_begin[u];
+  unit_entities.resize(unit_begin.back());
+  std::vector<std::uint32_t>& fill = sort_scratch_;
+  fill.assign(unit_begin.begin(), unit_begin.end() - 1);
+  for (std::uint32_t i = 0; i < entities.size(); ++i) {
+    if (entities[i].unit < units.size()) unit_entities[fill[entities[i].unit]++] = i;
+  }
+  std::uint64_t h = 1469598103934665603ull;
+  max_unit_key = 0;
+  for (const InterestUnit& u : units) {
+    max_unit_key = std::max(max_unit_key, u.key + 1);
+    for (std::uint64_t v : {std::uint64_t{u.key}, u.owner, std::uint64_t{u.cullable}}) {
+      h = (h ^ v) * 1099511628211ull;
+    }
+  }
+  if (h != units_hash_) ++unit_generation;
+  units_hash_ = h;
 }
 
 ClientInterest::ClientInterest(const InterestConfig& config, std::uint64_t client_id)
@@ -74,13 +132,15 @@ void ClientInterest::check_visibility(const InterestTick& t, const Pose& head, c
   const std::size_t max_units =
       std::max<std::size_t>(1, rays / static_cast<std::size_t>(kRaysPerUnit));
   checked_.clear();
-  // Never-checked units first (a new avatar, or this client's first ticks).
-  for (std::size_t i = 0; i < n && checked_.size() < max_units; ++i) {
+  // Never-checked units first (a new avatar, or this client's first ticks); the scan runs only
+  // while some may remain.
+  for (std::size_t i = 0; unknown_left_ && i < n && checked_.size() < max_units; ++i) {
     const InterestUnit& u = t.units[i];
     if (u.cullable && u.owner != client_ && !units_[u.key].known) {
       checked_.push_back(static_cast<std::uint32_t>(i));
     }
   }
+  unknown_left_ = checked_.size() >= max_units;
   for (std::size_t step = 0; step < n && checked_.size() < max_units; ++step) {
     cursor_ = (cursor_ + 1) % n;
     const InterestUnit& u = t.units[cursor_];
@@ -120,11 +180,64 @@ void ClientInterest::check_visibility(const InterestTick& t, const Pose& head, c
     bool seen = false;
     for (int j = 0; j < kRaysPerUnit; ++j) seen = seen || visible_[k * kRaysPerUnit + j] != 0;
     us.known = 1;
+    const std::uint8_t was = us.relevant;
     if (seen) {
       us.last_seen = t.now;
       us.relevant = 1;
     } else if (t.now - us.last_seen >= cfg_.hide_after) {
       us.relevant = 0;
+    }
+    if (us.relevant != was) {
+      flipped_.push_back(checked_[k]);
+      const std::size_t n_ent =
+          t.index->unit_begin[checked_[k] + 1] - t.index->unit_begin[checked_[k]];
+      culled_entities_ = us.relevant ? culled_entities_ - std::min(culled_entities_, n_ent)
+                                     : culled_entities_ + n_ent;
+    }
+  }
+}
+
+std::uint32_t ClientInterest::bucket_of(const InterestTick& t, std::uint32_t index) const {
+  const InterestIndex& ix = *t.index;
+  const InterestIndex::Cell& c = ix.cells[ix.cell_of[index]];
+  if (ix.far_every <= 1 ||
+      (std::abs(c.x - cell_x_) <= cfg_.near_cells && std::abs(c.z - cell_z_) <= cfg_.near_cells)) {
+    return 0;
+  }
+  // Staggered by client as well as by cell, so that the far work is spread over the ticks.
+  return 1 + (c.phase + static_cast<std::uint32_t>(client_ * 0x9E3779B97F4A7C15ull >> 40)) %
+                 ix.far_every;
+}
+
+void ClientInterest::mark_dirty(const InterestTick& t, std::uint32_t index) {
+  const std::uint32_t ent = t.entities[index].entity;
+  EntityState& es = entities_[ent];
+  if (es.dirty) return;
+  es.dirty = 1;
+  dirty_[bucket_of(t, index)].push_back(ent);
+  ++dirty_count_;
+}
+
+void ClientInterest::update_entities_of(const InterestTick& t, std::uint32_t unit) {
+  const InterestIndex& ix = *t.index;
+  for (std::uint32_t k = ix.unit_begin[unit]; k < ix.unit_begin[unit + 1]; ++k) {
+    const std::uint32_t i = ix.unit_entities[k];
+    const InterestEntity& e = t.entities[i];
+    const InterestUnit& u = t.units[e.unit];
+    EntityState& es = entities_[e.entity];
+    const bool relevant = !u.cullable || u.owner == client_ || units_[u.key].relevant;
+    if (relevant) {
+      if (es.removing) {
+        es.removing = 0;
+        mark_dirty(t, i);
+      }
+    } else {
+      if (es.held && !es.removing) {
+        es.removing = 1;
+        es.removed_tick = 0;
+        removing_list_.push_back(e.entity);
+      }
+      es.held = 0;
     }
   }
 }
@@ -137,12 +250,31 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
   out.rays = out.relevant = out.culled = out.dirty = 0;
   const InterestIndex& ix = *t.index;
   out.skip = false;
-  std::uint32_t max_key = 0;
-  for (const InterestUnit& u : t.units) max_key = std::max(max_key, u.key + 1);
-  grow(t.max_entity, max_key);
-  for (const InterestUnit& u : t.units) {
-    UnitState& us = units_[u.key];
-    if (us.owner != u.owner) us = UnitState{.owner = u.owner};  // a new avatar in a reused slot
+  grow(t.max_entity, ix.max_unit_key);
+  if (dirty_.size() != 1 + ix.far_every) {
+    // The grid's settings changed (or first tick): everything dirty starts again in its bucket.
+    dirty_.assign(1 + ix.far_every, {});
+    dirty_count_ = 0;
+    seeded_ = false;
+  }
+  cell_x_ = ix.cell_coord(head.p.x);
+  cell_z_ = ix.cell_coord(head.p.z);
+  const std::uint32_t mark_phase = 1 + t.tick % ix.far_every;
+  flipped_.clear();
+  if (ix.unit_generation != unit_generation_) {
+    // Units came, went or changed hands: every unit's entities are looked at again.
+    unit_generation_ = ix.unit_generation;
+    unknown_left_ = true;
+    culled_entities_ = 0;
+    for (std::uint32_t k = 0; k < t.units.size(); ++k) {
+      const InterestUnit& u = t.units[k];
+      UnitState& us = units_[u.key];
+      if (us.owner != u.owner) us = UnitState{.owner = u.owner};  // a new avatar, a reused slot
+      flipped_.push_back(k);
+      if (u.cullable && u.owner != client_ && !us.relevant) {
+        culled_entities_ += ix.unit_begin[k + 1] - ix.unit_begin[k];
+      }
+    }
   }
 
   // The byte budget: a token bucket of budget_kbps, at most burst_seconds' worth saved up.
@@ -154,56 +286,33 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
 
   if (cfg_.cull_avatars || cfg_.cull_bodies) check_visibility(t, head, world, out);
 
-  // Which entities the client may need: all of them when the next snapshot is full, else the
-  // ones that changed this tick (plus those still dirty from before).
+  // Which entities the client may need: all of them when the next snapshot is full, else those
+  // that changed lately in the cells looked at this tick (plus those still dirty from before).
   const bool full = sender.full_at(t.tick);
   if (full || !seeded_) {
     for (auto& es : entities_) es.dirty = 0;
-    dirty_list_.clear();
-    for (const InterestEntity& e : t.entities) {
-      entities_[e.entity].dirty = 1;
-      dirty_list_.push_back(e.entity);
-    }
+    for (auto& b : dirty_) b.clear();
+    dirty_count_ = 0;
+    for (std::uint32_t i = 0; i < t.entities.size(); ++i) mark_dirty(t, i);
     seeded_ = true;
   } else {
-    for (std::uint32_t i : ix.changed) {
-      const InterestEntity& e = t.entities[i];
-      if (!entities_[e.entity].dirty) {
-        entities_[e.entity].dirty = 1;
-        dirty_list_.push_back(e.entity);
-      }
+    for (const InterestIndex::Cell& c : ix.cells) {
+      if (c.recent_begin == c.recent_end) continue;
+      const std::uint32_t b = bucket_of(t, ix.cell_recent[c.recent_begin]);
+      if (b != 0 && b != mark_phase) continue;
+      for (std::uint32_t k = c.recent_begin; k < c.recent_end; ++k)
+        mark_dirty(t, ix.cell_recent[k]);
     }
   }
   const auto& entity_index = ix.index_of;
 
   // Culled units' entities leave (and are removed on the client until it has acknowledged a
-  // snapshot that removed them); relevant ones come back dirty.
+  // snapshot that removed them); relevant ones come back dirty. Only units whose relevance may
+  // have changed are looked at.
   const std::uint32_t acked = sender.acknowledged_tick();
-  out.relevant = t.entities.size() - ix.cullable.size();
-  for (std::uint32_t i : ix.cullable) {
-    const InterestEntity& e = t.entities[i];
-    const InterestUnit& u = t.units[e.unit];
-    EntityState& es = entities_[e.entity];
-    const bool relevant = !u.cullable || u.owner == client_ || units_[u.key].relevant;
-    if (relevant) {
-      ++out.relevant;
-      if (es.removing) {
-        es.removing = 0;
-        if (!es.dirty) {
-          es.dirty = 1;
-          dirty_list_.push_back(e.entity);
-        }
-      }
-    } else {
-      ++out.culled;
-      if (es.held && !es.removing) {
-        es.removing = 1;
-        es.removed_tick = 0;
-        removing_list_.push_back(e.entity);
-      }
-      es.held = 0;
-    }
-  }
+  for (std::uint32_t unit : flipped_) update_entities_of(t, unit);
+  out.culled = std::min(culled_entities_, t.entities.size());
+  out.relevant = t.entities.size() - out.culled;
   // The removals still unconfirmed (sent in a tick the client has not acknowledged yet).
   std::erase_if(removing_list_, [&](std::uint32_t ent) {
     EntityState& es = entities_[ent];
@@ -228,13 +337,14 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
   const double silent = t.now - last_snapshot_;
   const double header = static_cast<double>(net::snapshot_envelope_bytes(0, out.removed.size()));
   if (tokens_ < header + static_cast<double>(cfg_.min_payload) && silent < cfg_.max_silence &&
-      !dirty_list_.empty()) {
-    out.dirty = dirty_list_.size();
+      dirty_count_ != 0) {
+    out.dirty = dirty_count_;
     out.skip = true;
     return;
   }
 
-  // Rank the dirty, relevant entities; forget the ones the client holds already.
+  // Rank the dirty, relevant entities of the near cells and of this tick's far ones; forget the
+  // ones the client holds already.
   sender.unsettled_states(states_);
   auto settled = [&](std::uint32_t ent, const net::QuantisedPose& q) {
     if (states_.empty()) return false;
@@ -246,39 +356,58 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
   const Vec3 eye = head.p;
   const double floor_period = cfg_.floor_hz > 0 ? 1.0 / cfg_.floor_hz : 1e30;
   ranked_.clear();
-  std::erase_if(dirty_list_, [&](std::uint32_t ent) {
-    EntityState& es = entities_[ent];
-    const std::uint32_t i = ent < entity_index.size() ? entity_index[ent] : kNone;
-    if (i == kNone || i >= t.entities.size() || t.entities[i].entity != ent) {
-      es.dirty = 0;  // gone from the world
-      es.acc = 0;
-      return true;
-    }
-    const InterestEntity& e = t.entities[i];
-    const InterestUnit& u = t.units[e.unit];
-    const bool relevant = !u.cullable || u.owner == client_ || units_[u.key].relevant;
-    if (!relevant || es.removing) return false;  // stays dirty for when it comes back
-    if (settled(ent, t.codes[i].code)) {
-      es.dirty = 0;
-      es.acc = 0;
-      es.held = 1;
-      return true;
-    }
-    const Vec3 to = e.position - eye;
-    const float dist = glm::length(to);
-    float w = 1.0f / (1.0f + dist / cfg_.reference_distance);
-    w *= 1.0f + std::min(glm::length(e.position - es.sent_position), 1.0f) / 0.1f;
-    if (dist < 1e-3f || in_view(head, to)) w *= cfg_.fov_boost;
-    if (u.owner != 0) w *= cfg_.avatar_weight;
-    es.acc += w * static_cast<float>(dt);
-    const double waited = t.now - es.last_sent;
-    // Overdue ones first (the larger the wait, the sooner), then by accumulated priority.
-    const float key =
-        waited >= floor_period ? 1e9f + static_cast<float>(std::min(waited, 1e6)) : es.acc;
-    ranked_.push_back({key, i});
-    return false;
-  });
-  out.dirty = ranked_.size();
+  // Far buckets take turns by ranking round, not by tick: ticks skipped to save budget could
+  // otherwise fall on the same bucket every time.
+  phase_ = 1 + rounds_++ % ix.far_every;
+  // Nearly overdue (the floor rate) far entities wait in the near bucket, ranked every tick.
+  const double due = floor_period - 0.2;
+  const std::uint32_t buckets[2] = {0, ix.far_every > 1 ? phase_ : 0};
+  for (int pass = 0; pass < (ix.far_every > 1 ? 2 : 1); ++pass) {
+    const std::uint32_t bucket = buckets[pass];
+    // A far cell is looked at every far_every ticks: it gains that many ticks' priority.
+    const float scale = bucket == 0 ? 1.0f : static_cast<float>(ix.far_every);
+    std::erase_if(dirty_[bucket], [&](std::uint32_t ent) {
+      EntityState& es = entities_[ent];
+      const std::uint32_t i = ent < entity_index.size() ? entity_index[ent] : kNone;
+      if (i == kNone || i >= t.entities.size() || t.entities[i].entity != ent) {
+        es.dirty = 0;  // gone from the world
+        es.acc = 0;
+        --dirty_count_;
+        return true;
+      }
+      const InterestEntity& e = t.entities[i];
+      const InterestUnit& u = t.units[e.unit];
+      const bool relevant = !u.cullable || u.owner == client_ || units_[u.key].relevant;
+      if (!relevant || es.removing) return false;  // stays dirty for when it comes back
+      if (settled(ent, t.codes[i].code)) {
+        es.dirty = 0;
+        es.acc = 0;
+        es.held = 1;
+        --dirty_count_;
+        return true;
+      }
+      // It moved to another cell, or the client did: ranked in that cell's ticks.
+      const double waited = t.now - es.last_sent;
+      const std::uint32_t b = waited >= due ? 0 : bucket_of(t, i);
+      if (b != bucket) {
+        dirty_[b].push_back(ent);
+        if (b != 0) return true;  // now far: ranked in its cell's ticks
+      }
+      const Vec3 to = e.position - eye;
+      const float dist = glm::length(to);
+      float w = 1.0f / (1.0f + dist / cfg_.reference_distance);
+      w *= 1.0f + std::min(glm::length(e.position - es.sent_position), 1.0f) / 0.1f;
+      if (dist < 1e-3f || in_view(head, to)) w *= cfg_.fov_boost;
+      if (u.owner != 0) w *= cfg_.avatar_weight;
+      es.acc += w * static_cast<float>(dt) * scale;
+      // Overdue ones first (the larger the wait, the sooner), then by accumulated priority.
+      const float key =
+          waited >= floor_period ? 1e9f + static_cast<float>(std::min(waited, 1e6)) : es.acc;
+      ranked_.push_back({key, i});
+      return b != bucket;  // came near: it waits in the near bucket from now on
+    });
+  }
+  out.dirty = dirty_count_;
   // Only the head of the ranking can fit the budget (a record is at least 3 bytes; moving
   // bodies' deltas are 5 to 10): select that much in linear time, then sort it.
   const std::size_t keep = std::min(ranked_.size(), out.max_bytes / 3 + 8);

@@ -18,7 +18,14 @@
 //     and entities go out highest first while the client's byte budget (a token bucket of
 //     budget_kbps) lasts; a sent entity starts again from zero. An entity not sent for
 //     1 / floor_hz seconds goes first, oldest first, so nothing starves.
+//   - cells: a uniform grid (cell_size, in x and z) over the world, rebuilt each tick from the
+//     entities (the changed ones are the world's moved list, quantised). A client looks at the
+//     cells within near_cells of its own every tick and at each farther cell every far_every
+//     ticks (staggered over cells and clients), gaining far_every ticks' priority at once. So a
+//     client's cost per tick grows with what is near it, and only by 1 / far_every with the rest
+//     of the world; far_every = 1 ranks every cell every tick (the brute-force ranking).
 
+#include <cmath>
 #include <cstddef>
 #include <cstdint>
 #include <span>
@@ -55,6 +62,9 @@ struct InterestConfig {
   double idle_hz = 10;
   double max_silence = 0.25;     // s
   std::size_t min_payload = 48;  // bytes of records worth a header
+  float cell_size = 2.5f;        // m: the interest grid's cells (x and z)
+  int near_cells = 1;            // cells this close (Chebyshev, in cells) are ranked every tick
+  std::uint32_t far_every = 4;   // the other cells every this many ticks (1: all every tick)
 };
 
 // One movable model this tick, shared by every client.
@@ -75,12 +85,39 @@ struct InterestUnit {
 };
 
 // Per-tick lookups shared by every client, so that no client walks every entity each tick.
+// One build() per tick: it also keeps, across ticks, when each entity last changed.
 struct InterestIndex {
   std::vector<std::uint32_t> index_of;  // entity -> index into the entities, or ~0
   std::vector<std::uint32_t> changed;   // indices of the entities that changed this tick
   std::vector<std::uint32_t> cullable;  // indices of the entities of cullable units
+  // The grid, cells numbered 0..cells-1 this tick (numbers are not stable across ticks).
+  struct Cell {
+    std::int32_t x = 0, z = 0;
+    std::uint32_t phase = 0;  // a hash of (x, z): which tick of far_every it is looked at
+    // Into cell_recent: its entities that changed in the last far_every ticks.
+    std::uint32_t recent_begin = 0, recent_end = 0;
+  };
+  std::vector<Cell> cells;
+  std::vector<std::uint32_t> cell_of;                    // entity index -> cell
+  std::vector<std::uint32_t> cell_recent;                // entity indices, grouped by cell
+  std::vector<std::uint32_t> unit_begin, unit_entities;  // unit -> its entity indices
+  std::uint32_t max_unit_key = 0;                        // one past the largest unit key
+  std::uint64_t unit_generation = 0;  // changes when the units' keys or owners change
+  // The grid's settings, authoritative for every client ranked from this index.
+  float cell_size = 2.5f;
+  std::uint32_t far_every = 4;
   void build(std::span<const InterestEntity> entities, std::span<const InterestUnit> units,
-             std::uint32_t max_entity);
+             std::uint32_t max_entity, float cell_size = 2.5f, std::uint32_t far_every = 4);
+  std::int32_t cell_coord(float v) const {
+    return static_cast<std::int32_t>(std::floor(v / cell_size));
+  }
+
+ private:
+  std::vector<std::uint32_t> last_changed_;  // per entity: the build it last changed in
+  std::uint32_t builds_ = 0;
+  std::uint64_t units_hash_ = 0;
+  std::vector<std::pair<std::uint64_t, std::uint32_t>> sort_;  // (cell key, entity index)
+  std::vector<std::uint32_t> sort_scratch_;
 };
 
 struct InterestTick {
@@ -143,15 +180,29 @@ class ClientInterest {
   void grow(std::uint32_t max_entity, std::uint32_t max_key);
   void check_visibility(const InterestTick& t, const Pose& head, const World& world,
                         InterestSelection& out);
+  // A unit's relevance may have changed: its entities leave (removed) or come back (dirty).
+  void update_entities_of(const InterestTick& t, std::uint32_t unit);
+  // Dirty entities wait in buckets: 0 the near cells (ranked every tick), 1 + p the far cells of
+  // phase p (ranked in the ticks of that phase).
+  std::uint32_t bucket_of(const InterestTick& t, std::uint32_t index) const;
+  void mark_dirty(const InterestTick& t, std::uint32_t index);
 
   InterestConfig cfg_;
   std::uint64_t client_ = 0;
-  std::vector<EntityState> entities_;  // by entity
-  std::vector<UnitState> units_;       // by unit key
-  std::vector<std::uint32_t> dirty_list_;
+  std::vector<EntityState> entities_;              // by entity
+  std::vector<UnitState> units_;                   // by unit key
+  std::vector<std::vector<std::uint32_t>> dirty_;  // buckets of entities (bucket_of)
+  std::size_t dirty_count_ = 0;
   std::vector<std::uint32_t> removing_list_;
   std::size_t cursor_ = 0;  // round robin over units
   bool seeded_ = false;
+  std::uint64_t unit_generation_ = ~std::uint64_t{0};  // the index's, when last scanned
+  bool unknown_left_ = true;                           // units never checked may remain
+  std::size_t culled_entities_ = 0;       // entities of cullable units not relevant (metrics)
+  std::int32_t cell_x_ = 0, cell_z_ = 0;  // the client's cell this tick
+  std::uint32_t phase_ = 0;               // the far bucket ranked this tick
+  std::uint32_t rounds_ = 0;              // ticks ranked so far
+  std::vector<std::uint32_t> flipped_;    // units whose relevance may have changed this tick
   double tokens_ = 0, last_now_ = -1, last_snapshot_ = -1e9;
   // Scratch, kept to avoid allocation per tick.
   std::vector<Vec3> targets_;
