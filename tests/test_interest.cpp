@@ -305,6 +305,40 @@ TEST(Interest, CellRankingMatchesTheBruteForceRanking) {
   }
 }
 
+// A still world: after the first snapshot only keepalives go out, under 4 kbit/s with the
+// datagram's header and tag and UDP/IPv4 headers counted, and never more than 0.5 s apart.
+TEST(Interest, StillWorldCostsLessThanFourKilobitsPerSecond) {
+  auto world = walled_world(false);
+  server::InterestConfig cfg;
+  Stream s(cfg);
+  const std::vector<server::InterestUnit> units{{}};
+  std::vector<Vec3> pos;
+  for (int e = 0; e < 50; ++e) pos.emplace_back(static_cast<float>(e % 10), 1, e / 10);
+  std::size_t bytes_before = 0, snapshots = 0;
+  std::uint32_t last_ack = 0;
+  double last_snapshot = 0, max_gap = 0;
+  for (int k = 0; k < 60 * 12; ++k) {
+    const double now = k / 60.0;
+    if (k == 120) bytes_before = s.bytes;  // from 2 s on: the world has been sent
+    s.run(*world, pos, Pose::translation({0, 1.7f, 0}), now, units, {});
+    if (s.pending_ack && *s.pending_ack != last_ack) {
+      last_ack = *s.pending_ack;
+      if (k >= 120) {
+        ++snapshots;
+        max_gap = std::max(max_gap, now - last_snapshot);
+      }
+      last_snapshot = now;
+    }
+  }
+  constexpr std::size_t kOverhead = net::kDatagramHeaderBytes + net::kDatagramTagBytes + 28;
+  const double kbps =
+      static_cast<double>(s.bytes - bytes_before + snapshots * kOverhead) * 8 / 1000 / 10.0;
+  EXPECT_LE(kbps, 4.0) << kbps;
+  EXPECT_GE(snapshots, 18u);  // 2 Hz over 10 s: acknowledgements keep flowing
+  EXPECT_LE(max_gap, 0.5 + 1.5 / 60);
+  RecordProperty("kbps", std::to_string(kbps));
+}
+
 TEST(Interest, CulledBehindAWallWithMarginAndHysteresis) {
   auto world = walled_world(true);
   server::InterestConfig cfg;

@@ -155,7 +155,12 @@ void SnapshotSender::prune(std::uint32_t newest) {
   for (auto it = history_.begin(); it != history_.end();) {
     const bool before_ack = acked_ != 0 && it->first < acked_;
     const bool too_old = newest - it->first >= cfg_.history_ticks && it->first != newest;
-    it = (before_ack || too_old) ? history_.erase(it) : std::next(it);
+    if (!before_ack && !too_old) {
+      ++it;
+      continue;
+    }
+    if (spare_.size() < kSpareStates) spare_.push_back(std::move(it->second));
+    it = history_.erase(it);
   }
 }
 
@@ -261,7 +266,21 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
             [](const Change& a, const Change& b) { return a.entity < b.entity; });
 
   // The client's state once every part arrives: the baseline plus what is sent now.
-  TickState next = base ? *base : TickState{};
+  // A pruned state's buffers are reused: no allocation (nor fresh pages) per client per tick.
+  TickState next;
+  if (!spare_.empty()) {
+    next = std::move(spare_.back());
+    spare_.pop_back();
+  }
+  if (base) {
+    next.poses.assign(base->poses.begin(), base->poses.end());
+    next.present.assign(base->present.begin(), base->present.end());
+    next.count = base->count;
+  } else {
+    next.poses.clear();
+    next.present.clear();
+    next.count = 0;
+  }
   next.tick = tick;
   next.server_time_us = server_time_us;
   next.removed.assign(removed.begin(), removed.end());

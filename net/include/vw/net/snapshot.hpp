@@ -142,6 +142,8 @@ class SnapshotSender {
   std::uint32_t acked_ = 0;
   EncodeStats stats_;
   std::vector<std::uint32_t> last_sent_;
+  static constexpr std::size_t kSpareStates = 4;
+  std::vector<TickState> spare_;  // pruned states whose buffers the next encodes reuse
 };
 
 // Snapshot.removed holds at most this many entities per tick; more wait for the next tick.

@@ -57,9 +57,11 @@ struct InterestConfig {
   float fov_boost = 2.0f;
   float avatar_weight = 2.0f;
   // A snapshot's header costs ~90 bytes: with nothing to send, one goes out only this often
-  // (acknowledgements and the clock still flow); on a budget too small for a header and a few
-  // records every tick, ticks are skipped until it is, but never for longer than max_silence.
-  double idle_hz = 10;
+  // (acknowledgements, RTT and the clock still flow; the client gives up after 5 s of silence,
+  // the server after 10 s without an Ack): about 2.4 kbit/s per client in a still world, UDP
+  // and IP headers included. On a budget too small for a header and a few records every tick,
+  // ticks are skipped until it is, but never for longer than max_silence.
+  double idle_hz = 2;
   double max_silence = 0.25;     // s
   std::size_t min_payload = 48;  // bytes of records worth a header
   float cell_size = 2.5f;        // m: the interest grid's cells (x and z)
