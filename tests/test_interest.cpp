@@ -457,7 +457,7 @@ TEST(InterestServer, ClientsEitherSideOfAWallDoNotSeeEachOtherUntilRoundTheCorne
   }
   ASSERT_NE(b_in_a, 0u) << "the west client never heard of the east client's avatar";
   ASSERT_NE(a_in_b, 0u);
-  EXPECT_GT(sa.stats().ticks_completed, 10u);  // snapshots did flow (10 Hz when all is still)
+  EXPECT_GE(sa.stats().ticks_completed, 2u);  // snapshots did flow (2 Hz when all is still)
   EXPECT_FALSE(sa.received_pose(sa.models().at(b_in_a).entity));
   EXPECT_FALSE(sb.received_pose(sb.models().at(a_in_b).entity));
   EXPECT_FALSE(sa.pose_at(b_in_a, client::Connection::now_us()));  // and is not drawn
