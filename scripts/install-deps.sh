@@ -13,6 +13,9 @@ PACKAGES=(
   libglm-dev libembree-dev libtbb-dev libasio-dev libflatbuffers-dev flatbuffers-compiler
   libspdlog-dev libfmt-dev libcli11-dev libtinygltf-dev nlohmann-json3-dev libstb-dev
   libsqlite3-dev sqlite3 libsodium-dev
+  # region servers (docs/OPERATIONS.md, "Regions"): the NATS C client and the NATS server the
+  # region tests start on loopback
+  libnats-dev nats-server
   # the peer the benchmarks measure against (benchmarks only)
   libbullet-dev
   # formatting check, and what the network tests use to make their own namespaces

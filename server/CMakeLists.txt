@@ -2,11 +2,16 @@
 # sessions, authority and tick logic are tested without sockets.
 find_package(Threads REQUIRED)
 find_package(SQLite3 REQUIRED)  # persistence.cpp (CMake's FindSQLite3)
-file(GLOB VW_SERVER_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)
+# Regions talk over NATS (libnats-dev). Debian's cnats CMake config names a static library the
+# package does not ship, so find_package(cnats) fails there: pkg-config finds it instead.
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(NATS REQUIRED IMPORTED_TARGET libnats)
+file(GLOB VW_SERVER_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp
+  ${CMAKE_CURRENT_SOURCE_DIR}/src/region/*.cpp)
 add_library(vw_server STATIC ${VW_SERVER_SOURCES})
 target_include_directories(vw_server PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(vw_server PUBLIC vw_world vw_net spdlog::spdlog Threads::Threads
-  PRIVATE CLI11::CLI11 SQLite::SQLite3 vw_options)
+  PRIVATE CLI11::CLI11 SQLite::SQLite3 PkgConfig::NATS nlohmann_json::nlohmann_json vw_options)
 # Standalone Asio (header-only), in network.cpp only.
 target_compile_definitions(vw_server PRIVATE ASIO_STANDALONE ASIO_NO_DEPRECATED)
 

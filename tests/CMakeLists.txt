@@ -23,3 +23,14 @@ add_executable(vwrelay ${CMAKE_CURRENT_SOURCE_DIR}/relay/vwrelay.cpp)
 target_link_libraries(vwrelay PRIVATE CLI11::CLI11 Threads::Threads vw_options)
 target_compile_definitions(vwrelay PRIVATE ASIO_STANDALONE ASIO_NO_DEPRECATED)
 target_compile_definitions(vw_tests PRIVATE VW_FUZZ_DIR="${PROJECT_SOURCE_DIR}/fuzz")  # test_fuzz_regressions.cpp
+
+# vw_region_tests: the region servers (tests/region/), on their own so that building them does
+# not rebuild the whole suite; the NATS tests start a real nats-server (skipped when absent).
+file(GLOB VW_REGION_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/region/test_*.cpp)
+add_executable(vw_region_tests ${VW_REGION_TEST_SOURCES})
+target_include_directories(vw_region_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(vw_region_tests PRIVATE vw_server vw_world vw_options GTest::gtest_main)
+target_compile_definitions(vw_region_tests PRIVATE VW_TEST_DATA="${CMAKE_CURRENT_SOURCE_DIR}/data"
+  VW_DOCS_DIR="${PROJECT_SOURCE_DIR}/docs" VWSERVER_PATH="$<TARGET_FILE:vwserver>")
+add_dependencies(vw_region_tests vwserver)
+gtest_discover_tests(vw_region_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)
