@@ -4,7 +4,28 @@
 
 #include <CLI/CLI.hpp>
 
+#include "vw/server/region/region_map.hpp"
+
 namespace vw::server {
+namespace {
+
+// --regions names the world itself: --world and --scene would contradict it.
+Result<void> apply_region_map(ServerConfig& c, bool scene_given) {
+  if (c.region.empty()) return fail("--regions needs --region NAME (the region to serve)");
+  if (!c.world_file.empty() || scene_given) {
+    return fail(
+        "--regions and --world/--scene: the region map names the world; drop --world "
+        "and --scene");
+  }
+  auto map = region::read_region_map(c.regions_file);
+  if (!map) return std::unexpected(map.error());
+  if (auto r = map->find(c.region); !r) return std::unexpected(r.error());
+  c.world_file = map->world_file;
+  if (!map->scene.empty()) c.scene = map->scene;
+  return {};
+}
+
+}  // namespace
 
 std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const char* const* argv) {
   ServerConfig c;
@@ -110,6 +131,15 @@ std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const c
   auto* fresh = app.add_flag("--fresh", c.fresh,
                              "Start from the world, ignoring and overwriting the database");
   no_db_flag->excludes(db)->excludes(fresh)->excludes(interval);
+  // Regions.
+  auto* regions = app.add_option("--regions", c.regions_file,
+                                 "Region map (JSON: the world and named boxes, docs/OPERATIONS.md "
+                                 "\"Regions\"): serve one region of it; needs --region")
+                      ->check(CLI::ExistingFile);
+  app.add_option("--region", c.region, "The region of --regions this server owns")->needs(regions);
+  app.add_option("--nats", c.nats_url, "NATS server the regions talk through")
+      ->capture_default_str()
+      ->needs(regions);
   try {
     app.parse(argc, argv);
   } catch (const CLI::CallForHelp&) {
@@ -125,6 +155,11 @@ std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const c
                            "the port in: give --auth-key FILE (vwtoken --new-key FILE makes one), "
                            "or --insecure-open to run open on purpose\nRun with --help for usage."};
   }
+  if (!c.regions_file.empty()) {
+    if (auto r = apply_region_map(c, scene->count() > 0); !r) {
+      return CommandLineExit{2, "vwserver: " + r.error().message + "\nRun with --help for usage."};
+    }
+  }
   if (!no_db && c.db_path.empty()) c.db_path = default_db_path(c);
   if (scene->count() > 0 && !c.world_file.empty()) {
     return CommandLineExit{2,
@@ -135,6 +170,11 @@ std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const c
 }
 
 std::string default_db_path(const ServerConfig& config) {
+  if (!config.regions_file.empty()) {
+    std::filesystem::path p(config.regions_file);
+    p.replace_extension("." + config.region + ".state.db");
+    return p.string();
+  }
   if (config.world_file.empty()) return "vworld-" + config.scene + ".state.db";
   std::filesystem::path p(config.world_file);
   p.replace_extension(".state.db");

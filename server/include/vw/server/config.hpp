@@ -45,6 +45,10 @@ struct ServerConfig {
   double floor_hz = 1.0;            // every relevant changed entity at least this often
   bool cull_bodies = false;         // bodies out of sight are culled like avatars
   float visibility_margin = 0.75f;  // m
+  // Regions (docs/OPERATIONS.md, "Regions"): without --regions, one server serves one world.
+  std::string regions_file;                        // --regions FILE: the region map
+  std::string region;                              // --region NAME: the region served
+  std::string nats_url = "nats://127.0.0.1:4222";  // --nats URL: the bus between regions
   std::string bind_address() const { return bind_all ? "0.0.0.0" : "127.0.0.1"; }
 };
 
@@ -58,7 +62,7 @@ std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const c
 
 // Where vwserver keeps its state without --db: beside --world FILE as FILE's stem + ".state.db"
 // (worlds/room.json -> worlds/room.state.db); for a built-in scene, "vworld-<scene>.state.db" in
-// the working directory.
+// the working directory; for a region, beside the map: "<map stem>.<region>.state.db".
 std::string default_db_path(const ServerConfig& config);
 
 }  // namespace vw::server
