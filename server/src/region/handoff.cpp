@@ -106,6 +106,8 @@ void HandoffEngine::receive(double now, const HandoffMessage& m) {
   if (m.from >= map_.regions.size() || m.from == self_) {
     return refuse(m, "the sender is not another region of the map");
   }
+  // A refusal only ever takes back an offer of ours; anything else in it is ignored.
+  if (m.kind == HandoffKind::Refuse) return on_refuse(now, m);
   if (m.model >= owners_.size()) {
     return refuse(m, "no movable model " + std::to_string(m.model) + " (the world has " +
                          std::to_string(owners_.size()) + ")");
@@ -120,7 +122,7 @@ void HandoffEngine::receive(double now, const HandoffMessage& m) {
     case HandoffKind::Done:
       return on_done(now, m);
     case HandoffKind::Refuse:
-      return on_refuse(now, m);
+      break;
   }
   refuse(m, "unknown message kind");
 }

@@ -1,0 +1,46 @@
+#pragma once
+// The handoff engine on the bus: what arrives on this region's subjects goes to the engine (a
+// message that does not decode is dropped, logged and counted), what the engine sends goes to
+// the addressee's subject, and border ghosts are published to the neighbours they are near.
+// Called from the tick thread only.
+
+#include <cstdint>
+#include <span>
+#include <vector>
+
+#include "vw/server/region/bus.hpp"
+#include "vw/server/region/handoff.hpp"
+#include "vw/server/region/region_map.hpp"
+#include "vw/server/region/wire.hpp"
+
+namespace vw::server::region {
+
+struct LinkCounters {
+  std::uint64_t malformed = 0;       // bus messages that did not decode
+  std::uint64_t publish_failed = 0;  // sends the bus refused (it retries by itself after)
+  std::uint64_t ghosts_sent = 0, ghosts_received = 0;  // bodies, not messages
+};
+
+class HandoffLink {
+ public:
+  HandoffLink(Bus& bus, const RegionMap& map, std::uint32_t self);
+  Result<void> start();  // subscribes to this region's handoff and ghost subjects
+
+  // Feeds the engine what has arrived (ghost batches into `ghosts`), then sends its outbox.
+  void pump(HandoffEngine& engine, double now, std::vector<GhostBatch>& ghosts);
+  // Publishes each owned body within the margin of a neighbour to that neighbour, one batch
+  // per neighbour.
+  void publish_ghosts(std::uint64_t tick, std::span<const IndexedBody> owned);
+
+  const LinkCounters& counters() const { return counters_; }
+
+ private:
+  void send(std::string_view subject, const std::vector<std::uint8_t>& bytes);
+
+  Bus& bus_;
+  const RegionMap& map_;
+  std::uint32_t self_;
+  LinkCounters counters_;
+};
+
+}  // namespace vw::server::region

@@ -1,0 +1,33 @@
+#pragma once
+// The bytes of the bus messages (schema/region.fbs): encoders, and one decoder that runs the
+// FlatBuffers Verifier first, so a malformed or hostile message is an error, never a crash.
+
+#include <cstdint>
+#include <span>
+#include <utility>
+#include <variant>
+#include <vector>
+
+#include "vw/server/region/handoff.hpp"
+
+namespace vw::server::region {
+
+using IndexedBody = std::pair<std::uint32_t, BodyState>;
+
+struct GhostBatch {
+  std::uint32_t from = 0;
+  std::uint64_t tick = 0;
+  std::vector<IndexedBody> bodies;
+};
+
+inline constexpr std::size_t kMaxBusMessage = 1 << 20;  // bytes; larger ones are refused
+
+std::vector<std::uint8_t> encode(const HandoffMessage& m);
+std::vector<std::uint8_t> encode(const GhostBatch& g);
+Result<std::variant<HandoffMessage, GhostBatch>> decode(std::span<const std::uint8_t> bytes);
+
+// Subjects: what region `name` listens on.
+std::string handoff_subject(const std::string& region);
+std::string ghost_subject(const std::string& region);
+
+}  // namespace vw::server::region

@@ -1,0 +1,106 @@
+#include "vw/server/region/wire.hpp"
+
+#include <flatbuffers/flatbuffers.h>
+
+#include "vw/schema/region_generated.h"
+
+namespace vw::server::region {
+namespace {
+
+namespace fb = vw::region;
+
+fb::Body to_wire(std::uint32_t model, const BodyState& s) {
+  const Quat& q = s.pose.q;
+  return {model,
+          fb::Quat(q.a, q.b, q.c, q.d),
+          fb::Vec3(s.pose.p.x, s.pose.p.y, s.pose.p.z),
+          fb::Vec3(s.linear.x, s.linear.y, s.linear.z),
+          fb::Vec3(s.angular.x, s.angular.y, s.angular.z),
+          s.sleeping};
+}
+
+Vec3 from_wire(const fb::Vec3& v) {
+  return {v.x(), v.y(), v.z()};
+}
+
+BodyState from_wire(const fb::Body& b) {
+  BodyState s;
+  s.pose.q = Quat{b.q().a(), b.q().b(), b.q().c(), b.q().d()};
+  s.pose.p = from_wire(b.p());
+  s.linear = from_wire(b.linear());
+  s.angular = from_wire(b.angular());
+  s.sleeping = b.sleeping();
+  return s;
+}
+
+std::vector<std::uint8_t> finish(flatbuffers::FlatBufferBuilder& fbb, fb::Message type,
+                                 flatbuffers::Offset<void> message) {
+  fbb.Finish(fb::CreateBusEnvelope(fbb, type, message));
+  return {fbb.GetBufferPointer(), fbb.GetBufferPointer() + fbb.GetSize()};
+}
+
+}  // namespace
+
+std::vector<std::uint8_t> encode(const HandoffMessage& m) {
+  flatbuffers::FlatBufferBuilder fbb(256);
+  const fb::Body body = to_wire(m.model, m.state);
+  const auto reason = m.reason.empty() ? 0 : fbb.CreateString(m.reason);
+  const auto h = fb::CreateHandoff(fbb, static_cast<fb::HandoffKind>(m.kind), m.id, m.from, m.to,
+                                   &body, reason);
+  return finish(fbb, fb::Message::Handoff, h.Union());
+}
+
+std::vector<std::uint8_t> encode(const GhostBatch& g) {
+  flatbuffers::FlatBufferBuilder fbb(64 + 64 * g.bodies.size());
+  std::vector<fb::Body> bodies;
+  bodies.reserve(g.bodies.size());
+  for (const auto& [model, state] : g.bodies) bodies.push_back(to_wire(model, state));
+  const auto v = fbb.CreateVectorOfStructs(bodies);
+  return finish(fbb, fb::Message::Ghosts, fb::CreateGhosts(fbb, g.from, g.tick, v).Union());
+}
+
+Result<std::variant<HandoffMessage, GhostBatch>> decode(std::span<const std::uint8_t> bytes) {
+  if (bytes.size() > kMaxBusMessage) {
+    return fail("bus message of " + std::to_string(bytes.size()) + " bytes (at most " +
+                std::to_string(kMaxBusMessage) + ")");
+  }
+  flatbuffers::Verifier verifier(bytes.data(), bytes.size(), 16, 1000);
+  if (!fb::VerifyBusEnvelopeBuffer(verifier)) {
+    return fail("bus message of " + std::to_string(bytes.size()) +
+                " bytes: the FlatBuffers Verifier refused it (truncated or corrupt)");
+  }
+  const fb::BusEnvelope* e = fb::GetBusEnvelope(bytes.data());
+  if (const fb::Handoff* h = e->message_as_Handoff()) {
+    if (h->body() == nullptr) return fail("handoff message without its body");
+    if (h->kind() > fb::HandoffKind::MAX) return fail("handoff message of an unknown kind");
+    HandoffMessage m;
+    m.kind = static_cast<HandoffKind>(h->kind());
+    m.id = h->id();
+    m.from = h->from();
+    m.to = h->to();
+    m.model = h->body()->model();
+    m.state = from_wire(*h->body());
+    if (h->reason() != nullptr) m.reason = h->reason()->str();
+    return m;
+  }
+  if (const fb::Ghosts* g = e->message_as_Ghosts()) {
+    GhostBatch out;
+    out.from = g->from();
+    out.tick = g->tick();
+    if (g->bodies() != nullptr) {
+      for (const fb::Body* b : *g->bodies()) out.bodies.emplace_back(b->model(), from_wire(*b));
+    }
+    return out;
+  }
+  return fail("bus message of no known type");
+}
+
+std::string handoff_subject(const std::string& region) {
+  return "vw.region." + region + ".handoff";
+}
+
+std::string ghost_subject(const std::string& region) {
+  return "vw.region." + region + ".ghosts";
+}
+
+}  // namespace vw::server::region

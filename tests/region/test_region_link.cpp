@@ -1,0 +1,150 @@
+// The handoff engine over a real nats-server (server/src/region/link.cpp, wire.cpp): a body
+// thrown from one region into the next changes owner with a continuous pose, border ghosts go
+// both ways, and garbage or hostile bytes on a region's subject are dropped and counted.
+#include <chrono>
+#include <map>
+
+#include <gtest/gtest.h>
+
+#include "region/nats_process.hpp"
+#include "vw/server/region/link.hpp"
+
+namespace {
+
+using namespace vw::server::region;
+using vw::Vec3;
+
+RegionMap two_regions() {
+  RegionMap map;
+  map.path = "test";
+  map.margin = 1.0f;
+  map.regions = {{"west", {-30, -10}, {-10, 10}}, {"centre", {-10, -10}, {10, 10}}};
+  return map;
+}
+
+struct Node {
+  std::unique_ptr<Bus> bus;
+  std::unique_ptr<HandoffEngine> engine;
+  std::unique_ptr<HandoffLink> link;
+  std::map<std::uint32_t, BodyState> bodies;
+  std::vector<GhostBatch> ghosts;
+  std::size_t ghost_bodies = 0;
+};
+
+TEST(RegionLink, ABodyCrossesOverTheBusWithOneOwnerAndAContinuousPose) {
+  vwtest::NatsServer nats;
+  VW_REQUIRE_NATS(nats);
+  const RegionMap map = two_regions();
+  BodyState thrown;
+  thrown.pose.p = Vec3(-12.0f, 1.0f, 0.0f);
+  thrown.linear = Vec3(6.0f, 0.0f, 0.0f);
+  const std::vector<std::uint32_t> owners = {0};
+  Node nodes[2];
+  for (std::uint32_t r = 0; r < 2; ++r) {
+    BusOptions o;
+    o.url = nats.url();
+    auto bus = Bus::connect(o);
+    ASSERT_TRUE(bus) << bus.error().message;
+    nodes[r].bus = std::move(*bus);
+    nodes[r].engine = std::make_unique<HandoffEngine>(map, r, owners);
+    nodes[r].link = std::make_unique<HandoffLink>(*nodes[r].bus, map, r);
+    ASSERT_TRUE(nodes[r].link->start());
+  }
+  nodes[0].bodies[0] = thrown;
+  // Garbage and a hostile offer (from a region that does not own the model) on centre's subject.
+  const std::vector<std::uint8_t> garbage = {1, 2, 3, 4, 5, 6, 7, 8, 9};
+  ASSERT_TRUE(nodes[0].bus->publish(handoff_subject("centre"), garbage));
+  HandoffMessage hostile{HandoffKind::Offer, 99, 1, 1, 0, thrown, {}};
+  hostile.state.pose.p.x = 0;
+  hostile.from = 0;
+  hostile.to = 1;
+  hostile.model = 7;  // no such model
+  ASSERT_TRUE(nodes[0].bus->publish(handoff_subject("centre"), encode(hostile)));
+  std::optional<BodyState> frozen_at;
+  bool continuous = true;
+  const auto start = std::chrono::steady_clock::now();
+  std::uint64_t tick = 0;
+  while (!nodes[1].engine->owns(0) || nodes[0].engine->pending() > 0) {
+    const double now =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    ASSERT_LT(now, 5.0) << "the handoff did not finish in 5 s";
+    ++tick;
+    for (auto& n : nodes) {
+      std::vector<IndexedBody> owned;
+      for (auto& [m, s] : n.bodies) {
+        if (!n.engine->frozen(m)) s.pose.p += s.linear / 60.0f;
+        owned.emplace_back(m, s);
+      }
+      n.engine->tick(now, owned);
+      n.link->publish_ghosts(tick, owned);
+      n.link->pump(*n.engine, now, n.ghosts);
+      for (const auto& g : n.ghosts) n.ghost_bodies += g.bodies.size();
+      n.ghosts.clear();
+      HandoffEvents e = n.engine->take_events();
+      for (auto m : e.frozen) frozen_at = n.bodies.at(m);
+      for (auto m : e.released) n.bodies.erase(m);
+      for (auto& [m, s] : e.adopted) {
+        continuous = continuous && frozen_at && frozen_at->pose.p == s.pose.p;
+        n.bodies[m] = s;
+      }
+    }
+    const int owning = nodes[0].engine->owns(0) + nodes[1].engine->owns(0);
+    ASSERT_LE(owning, 1);
+    if (owning == 0) {
+      ASSERT_TRUE(nodes[0].engine->in_transit(0));
+    }
+    nodes[1].bus->wait(1.0 / 120);
+  }
+  EXPECT_TRUE(continuous);
+  EXPECT_TRUE(nodes[1].bodies.contains(0));
+  EXPECT_FALSE(nodes[0].bodies.contains(0));
+  EXPECT_EQ(nodes[1].bodies.at(0).linear, thrown.linear);
+  EXPECT_EQ(nodes[1].link->counters().malformed, 1u);
+  EXPECT_EQ(nodes[1].engine->counters().refused, 1u);
+  EXPECT_EQ(nodes[1].engine->counters().in, 1u);
+  EXPECT_EQ(nodes[0].engine->counters().out, 1u);
+  // Ghosts went to centre while west owned it near the border (from x = -11 on).
+  EXPECT_GT(nodes[1].ghost_bodies, 0u);
+  EXPECT_GT(nodes[0].link->counters().ghosts_sent, 0u);
+  EXPECT_GT(nodes[0].bus->stats().bytes_out, 0u);
+  std::printf("handoff over the bus finished %llu ticks after the throw\n",
+              static_cast<unsigned long long>(tick));
+}
+
+TEST(RegionWire, EveryMessageRoundTripsAndTruncationsAreRefused) {
+  HandoffMessage m{HandoffKind::Release, 0x1000000000002ull, 2, 1, 41, {}, "why"};
+  m.state.pose.q = vw::Quat{0.5f, 0.5f, -0.5f, 0.5f};
+  m.state.pose.p = Vec3(1, 2, 3);
+  m.state.linear = Vec3(-4, 5, 6);
+  m.state.angular = Vec3(0.1f, 0.2f, 0.3f);
+  m.state.sleeping = true;
+  const auto bytes = encode(m);
+  auto back = decode(bytes);
+  ASSERT_TRUE(back) << back.error().message;
+  const auto& h = std::get<HandoffMessage>(*back);
+  EXPECT_EQ(h.kind, m.kind);
+  EXPECT_EQ(h.id, m.id);
+  EXPECT_EQ(h.from, 2u);
+  EXPECT_EQ(h.to, 1u);
+  EXPECT_EQ(h.model, 41u);
+  EXPECT_EQ(h.state.pose.q, m.state.pose.q);
+  EXPECT_EQ(h.state.pose.p, m.state.pose.p);
+  EXPECT_EQ(h.state.linear, m.state.linear);
+  EXPECT_EQ(h.state.angular, m.state.angular);
+  EXPECT_TRUE(h.state.sleeping);
+  EXPECT_EQ(h.reason, "why");
+  GhostBatch g{1, 77, {{3, m.state}, {9, {}}}};
+  auto ghosts = decode(encode(g));
+  ASSERT_TRUE(ghosts);
+  const auto& gb = std::get<GhostBatch>(*ghosts);
+  EXPECT_EQ(gb.from, 1u);
+  EXPECT_EQ(gb.tick, 77u);
+  ASSERT_EQ(gb.bodies.size(), 2u);
+  EXPECT_EQ(gb.bodies[1].first, 9u);
+  EXPECT_EQ(gb.bodies[0].second.pose.p, m.state.pose.p);
+  for (std::size_t n = 0; n < bytes.size(); ++n) {
+    EXPECT_FALSE(decode(std::span(bytes).first(n))) << "truncated to " << n << " bytes";
+  }
+}
+
+}  // namespace
