@@ -229,7 +229,7 @@ std::string render_metrics(const ServerStats& s) {
             "HTTP connections over 256 at once: the oldest still without a request closed, or "
             "the newcomer when none is",
             s.http_refused);
-  return w.take();
+  return w.take() + s.region_metrics;
 }
 
 }  // namespace vw::server

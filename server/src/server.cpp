@@ -10,6 +10,7 @@
 
 #include "vw/server/network.hpp"
 #include "vw/server/persistence.hpp"
+#include "vw/server/region/node.hpp"
 #include "vw/world/world_file.hpp"
 
 namespace vw::server {
@@ -45,7 +46,8 @@ struct Server::Impl {
   // Persistence (--db): the writer, and the tick thread's buffer for the next checkpoint.
   std::unique_ptr<Checkpointer> checkpointer;
   WorldState checkpoint_state;
-  std::atomic<bool> serving{false};  // the tick loop runs: GET /healthz answers 200
+  std::atomic<bool> serving{false};            // the tick loop runs: GET /healthz answers 200
+  std::unique_ptr<region::RegionNode> region;  // --regions: this server's part of the map
 
   void run();
   void publish(const ServerStats& s) {
@@ -158,6 +160,13 @@ Result<std::unique_ptr<Server>> Server::create(const ServerConfig& config,
   }
   auto core = ServerCore::create(*impl->world, std::move(scene), co, impl->net->transport());
   if (!core) return std::unexpected(core.error());
+  if (!config.regions_file.empty()) {
+    const region::RegionNodeConfig rc{config.regions_file, config.region, config.nats_url,
+                                      co.server_names.front()};
+    auto node = region::RegionNode::create(rc, *impl->world);
+    if (!node) return fail("region " + config.region + ": " + node.error().message);
+    impl->region = std::move(*node);
+  }
   impl->core = std::move(*core);
   impl->net->set_reliable_queue_bound(impl->core->reliable_queue_bound());
   spdlog::info("a connection may queue at most {} KiB (catalogue, meshes in flight and 1 MiB)",
@@ -261,7 +270,12 @@ void Server::Impl::run() {
     // not after the step.
     net->flush();
     const auto handled = Clock::now();
+    if (region) region->before_steps(*world, now);
     for (std::uint64_t i = 0; i < steps; ++i) core->tick(now, i + 1 == steps);
+    if (region) {
+      region->after_steps(*world, now);
+      s.region_metrics = region::render_metrics(region->stats());
+    }
     net->flush();
     const auto done = Clock::now();
     next += period * static_cast<Clock::rep>(due);

@@ -1,0 +1,60 @@
+#pragma once
+// One region server's part in the map (docs/OPERATIONS.md, "Regions"): the bus, its place in
+// the directory, the handoff engine and the border ghosts, applied to the server's World. The
+// World holds every model of the world; this region simulates the movable models it owns, holds
+// the neighbours' border models as proxies set to their owners' poses every pump, keeps frozen
+// (asleep where last seen) the models of other regions far from it, and holds a body offered to
+// a neighbour where it waits at the border. Called on the tick thread only, around the steps.
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "vw/server/region/bus.hpp"
+#include "vw/server/region/directory.hpp"
+#include "vw/server/region/handoff.hpp"
+#include "vw/server/region/link.hpp"
+#include "vw/server/region/region_map.hpp"
+#include "vw/world/world.hpp"
+
+namespace vw::server::region {
+
+struct RegionNodeConfig {
+  std::string map_file;    // --regions
+  std::string region;      // --region
+  std::string nats_url;    // --nats
+  std::string address;     // HOST:PORT of this server's TCP listener, for the directory
+  double heartbeat = 1.0;  // s between directory heartbeats
+  double lapse = 3.0;      // s without a heartbeat before a standby may take a region
+};
+
+struct RegionStats {
+  std::string region;
+  std::size_t owned = 0, ghosts = 0, frozen = 0;
+  HandoffCounters handoffs;
+  LinkCounters link;
+  BusStats bus;
+  double bus_latency = 0;  // s, the last heartbeat's round trip to the directory
+};
+
+class RegionNode {
+ public:
+  static Result<std::unique_ptr<RegionNode>> create(const RegionNodeConfig& config, World& world);
+  ~RegionNode();
+
+  void before_steps(World& world, double now);  // ghosts and waiting bodies into the World
+  void after_steps(World& world, double now);   // handoffs, ghosts out, heartbeat
+  RegionStats stats() const;
+
+  struct Impl;
+
+ private:
+  explicit RegionNode(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
+
+// The region's lines for GET /metrics (Prometheus text, label region="NAME").
+std::string render_metrics(const RegionStats& r);
+
+}  // namespace vw::server::region
