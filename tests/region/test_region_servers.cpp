@@ -66,6 +66,66 @@ double sample(const std::string& text, const std::string& name) {
   return std::stod(m[1].str());
 }
 
+// Two vwservers, west (x < 0) and east, serving `map` over `nats`, each with /metrics.
+struct TwoRegions {
+  vwtest::ServerProcess servers[2];
+  int http[2] = {0, 0};
+  static constexpr const char* kNames[2] = {"west", "east"};
+
+  void start(const std::string& map, const vwtest::NatsServer& nats) {
+    for (int r = 0; r < 2; ++r) {
+      http[r] = free_port();
+      ASSERT_TRUE(servers[r].start(
+          {"--regions", map, "--region", kNames[r], "--nats", nats.url(), "--tcp-port", "0",
+           "--udp-port", "0", "--http-port", std::to_string(http[r]), "--no-db"},
+          true));
+    }
+    for (auto& s : servers) {
+      ASSERT_TRUE(s.wait_line(std::regex("metrics and health on HTTP"), std::chrono::seconds(20)))
+          << s.text;
+    }
+  }
+  // Sum over both regions of a metric; fails the test when one does not answer.
+  double total(const std::string& name) {
+    double sum = 0;
+    for (int r = 0; r < 2; ++r) {
+      const std::string text = metrics(http[r]);
+      const double v = sample(text, name);
+      EXPECT_GE(v, 0) << kNames[r] << " has no " << name << ":\n" << text;
+      sum += v;
+    }
+    return sum;
+  }
+  // Every second for `seconds`: the owned models add up to `movable`, nothing refused.
+  void check_ownership(int seconds, std::size_t movable) {
+    for (int second = 0; second < seconds; ++second) {
+      std::this_thread::sleep_for(std::chrono::seconds(1));
+      // The two processes are read one after the other, so a sample that falls inside a
+      // handoff's few milliseconds may count its body twice or not at all: a loss or a double
+      // lasts, so the sum must come right within five samples 50 ms apart.
+      double owned = -1;
+      for (int sample_no = 0; sample_no < 5 && owned != static_cast<double>(movable); ++sample_no) {
+        if (sample_no > 0) std::this_thread::sleep_for(std::chrono::milliseconds(50));
+        owned = total("vw_region_owned_models");
+      }
+      EXPECT_EQ(owned, static_cast<double>(movable)) << "second " << second;
+      EXPECT_EQ(total("vw_region_bus_connected"), 2.0);
+      EXPECT_EQ(total("vw_region_handoff_refused_total"), 0.0);
+    }
+  }
+};
+
+std::filesystem::path temp_dir() {
+  const auto dir =
+      std::filesystem::temp_directory_path() / ("vw-region-servers-" + std::to_string(::getpid()));
+  std::filesystem::create_directories(dir);
+  return dir;
+}
+
+constexpr const char* kSplitAtZero = R"(, "margin": 1.0, "regions": [
+    {"name": "west", "min": [-20, -20], "max": [0, 20]},
+    {"name": "east", "min": [0, -20], "max": [20, 20]}]})";
+
 TEST(RegionServers, TwoRegionsOwnEveryMovableModelOnceAndASecondOwnerIsRefused) {
   vwtest::NatsServer nats;
   VW_REQUIRE_NATS(nats);
@@ -73,52 +133,53 @@ TEST(RegionServers, TwoRegionsOwnEveryMovableModelOnceAndASecondOwnerIsRefused) 
   ASSERT_TRUE(vw::scenes::build_default_world(world));
   std::size_t movable = 0;
   for (vw::ModelId id : world.models()) movable += world.info(id)->kind == vw::ModelKind::Dynamic;
-  const auto dir =
-      std::filesystem::temp_directory_path() / ("vw-region-servers-" + std::to_string(::getpid()));
-  std::filesystem::create_directories(dir);
+  const auto dir = temp_dir();
   const std::string map = (dir / "split.json").string();
-  std::ofstream(map) << R"({"scene": "default", "margin": 1.0, "regions": [
-    {"name": "west", "min": [-20, -20], "max": [0, 20]},
-    {"name": "east", "min": [0, -20], "max": [20, 20]}]})";
-  const char* names[] = {"west", "east"};
-  vwtest::ServerProcess servers[2];
-  int http[2];
-  for (int r = 0; r < 2; ++r) {
-    http[r] = free_port();
-    ASSERT_TRUE(servers[r].start(
-        {"--regions", map, "--region", names[r], "--nats", nats.url(), "--tcp-port", "0",
-         "--udp-port", "0", "--http-port", std::to_string(http[r]), "--no-db"},
-        true));
-  }
-  for (auto& s : servers) {
-    ASSERT_TRUE(s.wait_line(std::regex("metrics and health on HTTP"), std::chrono::seconds(20)))
-        << s.text;
-  }
-  // Every second for 4 s: the two regions' owned models add up to the world's movable set.
-  for (int second = 0; second < 4; ++second) {
-    std::this_thread::sleep_for(std::chrono::seconds(1));
-    double owned = 0;
-    for (int r = 0; r < 2; ++r) {
-      const std::string text = metrics(http[r]);
-      const double o = sample(text, "vw_region_owned_models");
-      ASSERT_GT(o, 0) << names[r] << ":\n" << text;
-      owned += o;
-      EXPECT_EQ(sample(text, "vw_region_bus_connected"), 1.0);
-      EXPECT_EQ(sample(text, "vw_region_handoff_refused_total"), 0.0);
-    }
-    EXPECT_EQ(owned, static_cast<double>(movable)) << "second " << second;
-  }
+  std::ofstream(map) << R"({"scene": "default")" << kSplitAtZero;
+  TwoRegions two;
+  two.start(map, nats);
+  two.check_ownership(4, movable);
   // The models near x = 0 are ghosts on the other side.
-  EXPECT_GT(
-      sample(metrics(http[0]), "vw_region_ghosts") + sample(metrics(http[1]), "vw_region_ghosts"),
-      0.0);
+  EXPECT_GT(two.total("vw_region_ghosts"), 0.0);
   vwtest::ServerProcess second;
   ASSERT_TRUE(second.start({"--regions", map, "--region", "west", "--nats", nats.url(),
                             "--tcp-port", "0", "--udp-port", "0", "--no-db"},
                            true));
   EXPECT_EQ(second.wait_exit(std::chrono::seconds(20)), 1);
   EXPECT_NE(second.text.find("already served by west@"), std::string::npos) << second.text;
-  for (auto& s : servers) s.kill9();
+  std::filesystem::remove_all(dir);
+}
+
+// A ball rolling at 4 m/s between two walls crosses x = 0 again and again: each crossing is a
+// handoff between the two processes, and the owned models still add up every second.
+TEST(RegionServers, ABallRollingAcrossTheBorderIsHandedOverBetweenProcesses) {
+  vwtest::NatsServer nats;
+  VW_REQUIRE_NATS(nats);
+  const auto dir = temp_dir();
+  std::ofstream(dir / "lane.json") << R"({"version": 1, "name": "lane",
+    "meshes": {"slab": {"primitive": "box", "half_extents": [6, 0.25, 2]},
+               "wall": {"primitive": "box", "half_extents": [0.1, 1, 2]},
+               "ball": {"primitive": "ico_sphere", "radius": 0.2, "subdivisions": 2},
+               "crate": {"primitive": "box", "half_extents": [0.25, 0.25, 0.25]}},
+    "models": [
+      {"name": "floor", "mesh": "slab", "kind": "stationary", "pose": {"p": [0, -0.25, 0]}},
+      {"name": "wall_w", "mesh": "wall", "kind": "stationary", "pose": {"p": [-5, 1, 0]}},
+      {"name": "wall_e", "mesh": "wall", "kind": "stationary", "pose": {"p": [5, 1, 0]}},
+      {"name": "ball", "mesh": "ball", "kind": "dynamic", "pose": {"p": [-3, 0.2, 0]},
+       "velocity": [4, 0, 0], "material": {"restitution": 0.9, "friction": 0.05}},
+      {"name": "crate_w", "mesh": "crate", "kind": "dynamic", "pose": {"p": [-2, 0.25, 1.5]}},
+      {"name": "crate_e", "mesh": "crate", "kind": "dynamic", "pose": {"p": [2, 0.25, 1.5]}}]})";
+  const std::string map = (dir / "lane-regions.json").string();
+  std::ofstream(map) << R"({"world": "lane.json")" << kSplitAtZero;
+  TwoRegions two;
+  two.start(map, nats);
+  two.check_ownership(4, 3);
+  const double in = two.total("vw_region_handoffs_in_total");
+  const double out = two.total("vw_region_handoffs_out_total");
+  EXPECT_GE(in, 1.0) << two.servers[0].text;
+  EXPECT_GE(out, in - 2);  // a Done or two may still be on its way
+  EXPECT_EQ(two.total("vw_region_handoffs_failed_total"), 0.0);
+  std::printf("ball handoffs in 4 s: %.0f\n", in);
   std::filesystem::remove_all(dir);
 }
 
