@@ -178,6 +178,13 @@ TEST_F(BusPair, DirectoryHasOneOwnerPerRegionHeartbeatsAndATakeoverFencesTheOldO
   EXPECT_NE(fenced.error().message.find("taken over"), std::string::npos);
   EXPECT_FALSE(da.held());
   ASSERT_TRUE(db.heartbeat(0.1));
+  // A clean stop frees the region at once (no lapse to wait for).
+  ASSERT_TRUE(db.release());
+  EXPECT_FALSE(db.held());
+  auto back = da.acquire("west", "127.0.0.1:7001", 0.5, wall_ns());
+  ASSERT_TRUE(back) << back.error().message;
+  ASSERT_TRUE(da.release());
+  ASSERT_TRUE(db.acquire("west", "127.0.0.1:7002", 0.1, wall_ns()));
   auto all = da.list(wall_ns());
   ASSERT_TRUE(all);
   ASSERT_EQ(all->size(), 1u);

@@ -145,7 +145,10 @@ TEST(RegionServers, TwoRegionsOwnEveryMovableModelOnceAndASecondOwnerIsRefused) 
   ASSERT_TRUE(second.start({"--regions", map, "--region", "west", "--nats", nats.url(),
                             "--tcp-port", "0", "--udp-port", "0", "--no-db"},
                            true));
-  EXPECT_EQ(second.wait_exit(std::chrono::seconds(20)), 1);
+  const auto t0 = std::chrono::steady_clock::now();
+  EXPECT_EQ(second.wait_exit(std::chrono::seconds(20)), 1) << second.text;
+  std::printf("refused server exited after %.2f s\n",
+              std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
   EXPECT_NE(second.text.find("already served by west@"), std::string::npos) << second.text;
   std::filesystem::remove_all(dir);
 }

@@ -7,6 +7,7 @@
 #include <condition_variable>
 #include <deque>
 #include <mutex>
+#include <thread>
 
 #include <nats/nats.h>
 #include <spdlog/spdlog.h>
@@ -24,6 +25,19 @@ std::string text(natsStatus s) {
   std::string out = natsStatus_GetText(s);
   if (last != nullptr && *last != '\0' && out != last) out += std::string(" (") + last + ")";
   return out;
+}
+
+// JetStream answers "no responders" while it is still starting, or for a moment after another
+// process created the bucket: the request reached nobody (nothing was written), so it is tried
+// again, for at most 2 s.
+template <class F>
+natsStatus with_retry(F call) {
+  natsStatus s = call();
+  for (int i = 0; i < 20 && s == NATS_NO_RESPONDERS; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    s = call();
+  }
+  return s;
 }
 
 }  // namespace
@@ -199,14 +213,14 @@ Result<void> Bus::open_bucket(const std::string& bucket, int history) {
     kvStore_Destroy(impl_->kv);
     impl_->kv = nullptr;
   }
-  s = js_KeyValue(&impl_->kv, impl_->js, bucket.c_str());
+  s = with_retry([&] { return js_KeyValue(&impl_->kv, impl_->js, bucket.c_str()); });
   if (s == NATS_NOT_FOUND) {
     kvConfig cfg;
     kvConfig_Init(&cfg);
     cfg.Bucket = bucket.c_str();
     cfg.History = static_cast<std::uint8_t>(history);
     cfg.StorageType = js_FileStorage;
-    s = js_CreateKeyValue(&impl_->kv, impl_->js, &cfg);
+    s = with_retry([&] { return js_CreateKeyValue(&impl_->kv, impl_->js, &cfg); });
   }
   if (s != NATS_OK) {
     impl_->kv = nullptr;
@@ -219,7 +233,7 @@ Result<void> Bus::open_bucket(const std::string& bucket, int history) {
 Result<std::optional<KvEntry>> Bus::kv_get(const std::string& key) {
   if (auto r = impl_->need_bucket(); !r) return std::unexpected(r.error());
   kvEntry* e = nullptr;
-  const natsStatus s = kvStore_Get(&e, impl_->kv, key.c_str());
+  const natsStatus s = with_retry([&] { return kvStore_Get(&e, impl_->kv, key.c_str()); });
   if (s == NATS_NOT_FOUND) return std::optional<KvEntry>{};
   if (s != NATS_OK) return fail("bus: get " + key + ": " + text(s));
   KvEntry out;
@@ -237,8 +251,10 @@ Result<std::optional<std::uint64_t>> Bus::kv_create(const std::string& key,
                                                     std::string_view value) {
   if (auto r = impl_->need_bucket(); !r) return std::unexpected(r.error());
   std::uint64_t rev = 0;
-  const natsStatus s =
-      kvStore_Create(&rev, impl_->kv, key.c_str(), value.data(), static_cast<int>(value.size()));
+  const natsStatus s = with_retry([&] {
+    return kvStore_Create(&rev, impl_->kv, key.c_str(), value.data(),
+                          static_cast<int>(value.size()));
+  });
   if (s == NATS_OK) return std::optional<std::uint64_t>{rev};
   const std::string why = text(s);
   // Refused because the key exists, or the bus failed: reading the key tells them apart.
@@ -251,8 +267,10 @@ Result<std::optional<std::uint64_t>> Bus::kv_update(const std::string& key, std:
                                                     std::uint64_t last) {
   if (auto r = impl_->need_bucket(); !r) return std::unexpected(r.error());
   std::uint64_t rev = 0;
-  const natsStatus s = kvStore_Update(&rev, impl_->kv, key.c_str(), value.data(),
-                                      static_cast<int>(value.size()), last);
+  const natsStatus s = with_retry([&] {
+    return kvStore_Update(&rev, impl_->kv, key.c_str(), value.data(),
+                          static_cast<int>(value.size()), last);
+  });
   if (s == NATS_OK) return std::optional<std::uint64_t>{rev};
   const std::string why = text(s);
   // Refused because someone wrote since `last`, or the bus failed: the key's revision tells.
@@ -264,7 +282,7 @@ Result<std::optional<std::uint64_t>> Bus::kv_update(const std::string& key, std:
 Result<std::vector<std::string>> Bus::kv_keys() {
   if (auto r = impl_->need_bucket(); !r) return std::unexpected(r.error());
   kvKeysList list{};
-  const natsStatus s = kvStore_Keys(&list, impl_->kv, nullptr);
+  const natsStatus s = with_retry([&] { return kvStore_Keys(&list, impl_->kv, nullptr); });
   if (s == NATS_NOT_FOUND) return std::vector<std::string>{};
   if (s != NATS_OK) return fail("bus: keys: " + text(s));
   std::vector<std::string> out(list.Keys, list.Keys + list.Count);

@@ -50,8 +50,8 @@ DirectoryEntry Directory::view(const std::string& key, const KvEntry& e,
   if (r) out.record = std::move(*r);
   out.revision = e.revision;
   out.age = static_cast<double>(now_ns - e.written_ns) * 1e-9;
-  // An unreadable record serves no one: it is as good as lapsed.
-  out.lapsed = !r || out.age > lapse_;
+  // An unreadable or released record serves no one: it is as good as lapsed.
+  out.lapsed = !r || out.record.owner.empty() || out.age > lapse_;
   return out;
 }
 
@@ -139,6 +139,16 @@ Result<void> Directory::heartbeat(double load) {
   }
   mine_ = std::move(next);
   revision_ = **rev;
+  return {};
+}
+
+Result<void> Directory::release() {
+  if (!held_) return {};
+  DirectoryRecord free{*held_, "", "", 0, mine_.beat + 1};
+  const std::string region = *held_;
+  held_.reset();
+  auto rev = bus_.kv_update(key_of(region), encode_record(free), revision_);
+  if (!rev) return std::unexpected(rev.error());
   return {};
 }
 

@@ -50,7 +50,12 @@ struct RegionNode::Impl {
 };
 
 RegionNode::RegionNode(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
-RegionNode::~RegionNode() = default;
+RegionNode::~RegionNode() {
+  if (auto r = impl_->directory->release(); !r) {
+    spdlog::warn("region {}: could not release it in the directory ({}); it lapses in {} s",
+                 impl_->config.region, r.error().message, impl_->config.lapse);
+  }
+}
 
 Result<std::unique_ptr<RegionNode>> RegionNode::create(const RegionNodeConfig& config,
                                                        World& world) {

@@ -24,7 +24,7 @@ inline constexpr const char* kDirectoryBucket = "vw_directory";
 
 struct DirectoryRecord {
   std::string region;
-  std::string owner;    // instance id of the server holding it
+  std::string owner;    // instance id of the server holding it; empty: released
   std::string address;  // HOST:PORT clients connect to
   double load = 0;      // e.g. clients + owned bodies / 100, for operators and placement
   std::uint64_t beat = 0;
@@ -55,6 +55,10 @@ class Directory {
   // The owner's heartbeat. An error when someone else has written the key since (this server
   // has been replaced and must stop serving the region).
   Result<void> heartbeat(double load);
+
+  // A clean stop: the key says nobody serves the region, so that it can be taken at once
+  // (compare-and-set too: a region already taken over is left alone).
+  Result<void> release();
 
   Result<std::optional<DirectoryEntry>> lookup(const std::string& region, std::int64_t now_ns);
   Result<std::vector<DirectoryEntry>> list(std::int64_t now_ns);
