@@ -35,7 +35,7 @@ bash scripts/check-format.sh
 cmake --preset asan
 cmake --build --preset asan -j "$jobs" --target vw_tests
 ctest --preset asan -j "$jobs" --timeout 900 \
-  -R '^(Rotation|Quaternion|Pose|Transform|EyeTransform|LookAt|Projection|Viewport|Stereo|Chain|Mesh|HalfEdge|Protocol|ServerCore|ServerAuthority|ServerAuth\.|ServerSecurity|LogEscape|Dynamics|PhysicsSpin|PhysicsCcd|PhysicsNormals|WorldQueries|ClientInterp|Interest|Metrics\.|Persistence\.|WebSocket|Fuzz)'
+  -R '^(Rotation|Quaternion|Pose|Transform|EyeTransform|LookAt|Projection|Viewport|Stereo|Chain|Mesh|HalfEdge|Protocol|ServerCore|ServerAuthority|ServerAuth\.|ServerSecurity|LogEscape|Dynamics|PhysicsSpin|PhysicsCcd|PhysicsNormals|WorldQueries|ClientInterp|Interest|Metrics\.|Persistence\.|WebSocket|ServerSlot|SlotTest|PhysicsContacts|PhysicsRolling|Fuzz)'
 
 # Fuzzing: every decoder's libFuzzer target (clang, ASan + UBSan, build/fuzz) for 20 s from its
 # committed corpus; any crash, leak or timeout fails.
