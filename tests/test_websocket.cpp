@@ -380,6 +380,25 @@ TEST(WebSocketServer, ABrowserJoinsAndReceivesSnapshotsOverTcpOnlyMode) {
   EXPECT_EQ(c.close_code(), 1000);
 }
 
+TEST(WebSocketServer, AClientThatOmitsTcpOnlyIsStillStreamedByFrames) {
+  // A WebSocket cannot carry datagrams: the server makes its session TCP only (Welcome's
+  // udp_port 0) even when the Hello forgets the flag, so snapshots still arrive.
+  auto server = start_ws_server();
+  ASSERT_TRUE(server);
+  WsClient c(server->http_port());
+  ASSERT_EQ(c.upgrade(), 101);
+  vw::net::HelloInfo h;
+  h.client_name = "forgetful";
+  h.tcp_only = false;
+  c.send_envelope(c.channel().hello(h));
+  auto welcome = c.wait_for(vw::proto::Message::Welcome);
+  ASSERT_TRUE(welcome);
+  auto open = vw::net::open_message(*welcome);
+  ASSERT_TRUE(open);
+  EXPECT_EQ((*open)->message_as_Welcome()->udp_port(), 0);
+  EXPECT_TRUE(c.wait_for(vw::proto::Message::Snapshot));
+}
+
 TEST(WebSocketServer, HostileFramesGetTheirCloseCodeAndTheSessionEnds) {
   auto server = start_ws_server();
   ASSERT_TRUE(server);

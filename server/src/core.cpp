@@ -111,6 +111,7 @@ struct ServerCore::Session {
   bool joined = false;     // in the world: avatar, by_client_id_
   bool forgotten = false;  // the slot closed and forget() ran
   bool needs_catalogue = false;
+  bool frames_only = false;  // a WebSocket: TCP only whatever Hello.tcp_only says
 
   std::optional<net::DisplayInfo> display;  // Hello.display: the view-cone priority uses it
   AvatarIds avatar;
@@ -229,6 +230,7 @@ void ServerCore::handle(NetEvent&& e, double now) {
   if (e.kind == NetEvent::Kind::Connected) {
     auto s = std::make_unique<Session>(e.conn, transport_, budget_, counters_, now);
     s->backlog = std::move(e.backlog);
+    s->frames_only = e.frames_only;
     sessions_[e.conn] = std::move(s);
     return;
   }
@@ -310,7 +312,7 @@ void ServerCore::on_hello(Session& s, const proto::Hello& m, double now) {
   h.wall_unix = opt_.wall_clock ? opt_.wall_clock() : 0;
   h.used_tokens = &used_tokens_;
   h.id_taken = [this](std::uint64_t id) { return by_client_id_.contains(id); };
-  h.udp = !opt_.config.tcp_only && opt_.udp_port != 0;
+  h.udp = !opt_.config.tcp_only && opt_.udp_port != 0 && !s.frames_only;
   if (!s.slot.accept(m, h)) return;
   transport_.admit(s.conn);
 

@@ -434,6 +434,7 @@ class AsioNetwork final : public Network, public Transport {
     e.kind = NetEvent::Kind::Connected;
     e.conn = c->id;
     e.backlog = c->backlog;
+    e.frames_only = c->ws.has_value();
     inbox_.push(std::move(e));
     if (!early.empty()) received(*c, early);
     asio::co_spawn(io_, read_loop(c), asio::detached);

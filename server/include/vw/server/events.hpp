@@ -48,6 +48,9 @@ struct NetEvent {
   // Connected: the bytes queued for conn and not yet written, kept current by the network
   // thread; the tick paces bulk sends (meshes) by it. May be null (tests): read as 0.
   std::shared_ptr<const std::atomic<std::size_t>> backlog;
+  // Connected: the connection cannot be paired with a UDP stream (a browser's WebSocket), so its
+  // session is TCP only whatever its Hello asks.
+  bool frames_only = false;
 };
 
 // The tick's way out. Called on the tick thread only; nothing is sent until the owner flushes.
