@@ -19,7 +19,7 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   if (received.size() > http::kMaxHeaderBytes && parsed.status == http::Parse::Incomplete) {
     __builtin_trap();  // a slow client may never hold more than the limit unanswered
   }
-  const http::Handlers handlers{[] { return std::string("vw_up 1\n"); }, [] { return true; }};
+  const http::Handlers handlers{[] { return std::string("vw_up 1\n"); }, [] { return true; }, {}};
   const std::string response = http::respond(parsed, handlers);
   if (!response.starts_with("HTTP/1.1 ") || response.find("\r\n\r\n") == std::string::npos) {
     __builtin_trap();
