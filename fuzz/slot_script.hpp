@@ -169,9 +169,11 @@ class SlotScript final : public vw::net::SlotSink {
         slot_.advance(now_);
         break;
       case 5: {
-        // The world sends only what it built: a message that opens (the slot does not check).
+        // The world sends only what it built: a message that opens (the slot does not check),
+        // and never a Challenge (address validation is the slot's own, counted by it).
         const std::vector<std::uint8_t> envelope(bytes.begin(), bytes.end());
-        if (!vw::net::open_message(envelope)) break;
+        auto opened = vw::net::open_message(envelope);
+        if (!opened || (*opened)->message_type() == vw::proto::Message::Challenge) break;
         (void)slot_.send(envelope, vw::net::kMaxMeshesFrameBytes);
         if (slot_.active() && slot_.stream_open(now_)) (void)slot_.send_datagram(envelope, now_);
         break;
