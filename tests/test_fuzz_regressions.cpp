@@ -166,11 +166,21 @@ TEST(FuzzRegressions, ClientSessionCrashInputsAreHandled) {
 // had no keys yet (all zero too), and answered with a Challenge to its source; now dropped.
 TEST(FuzzRegressions, SlotDropsADatagramBeforeAccept) {
   const auto input = inputs("regressions", "slot");
-  ASSERT_EQ(input.size(), 1u);
+  ASSERT_EQ(input.size(), 2u);  // and world_sends_a_challenge, below
+  ASSERT_EQ(input[0].filename(), "datagram_before_accept");
   const auto run = vwfuzz::run_slot_script(read_bytes(input[0]));
   EXPECT_FALSE(run.accepted);
   EXPECT_FALSE(run.validated);
   EXPECT_FALSE(run.closed);  // a datagram says nothing about the slot
+}
+
+// fuzz_slot's own script once let its world send a fuzzed Challenge, which the slot had not
+// counted (a harness fault): the script must run it through without tripping its checks.
+TEST(FuzzRegressions, SlotScriptsWorldSendsNoChallenge) {
+  const auto input = inputs("regressions", "slot");
+  ASSERT_EQ(input.size(), 2u);
+  ASSERT_EQ(input[1].filename(), "world_sends_a_challenge");
+  (void)vwfuzz::run_slot_script(read_bytes(input[1]));
 }
 
 // Protocol 2: a non-fatal plain Error of odd length and the Accept in one TCP read, so that the
