@@ -59,7 +59,8 @@ class Transport {
   virtual ~Transport() = default;
   // One framed message, reliable and in order.
   virtual void send_frame(ConnId conn, SharedBytes framed) = 0;
-  // The newest snapshot's frames for a TCP-only client: replaces one not yet being written.
+  // A TCP-only client's snapshot frames. Queued in order like send_frame (sealed frames are
+  // numbered, so none may be replaced); the core skips a tick's snapshot while the backlog is high.
   virtual void send_snapshot(ConnId conn, SharedBytes framed) = 0;
   virtual void send_datagram(const UdpEndpoint& to, std::vector<std::uint8_t> datagram) = 0;
   // Closes after writing what was queued before (so an Error or Bye arrives first).
