@@ -102,7 +102,7 @@ TEST(ProtocolToken, EveryTruncationAndEveryFlippedBitIsRefused) {
 }
 
 TEST(ProtocolToken, KeyFilesAndBadArguments) {
-  const std::string path = ::testing::TempDir() + "vw_auth_key_test.key";
+  const std::string path = ::testing::TempDir() + "vw_auth_key_test-" + std::to_string(::getpid()) + ".key";
   std::remove(path.c_str());
   const auto key = net::AuthKey::random();
   ASSERT_TRUE(key.save_new(path));
@@ -193,7 +193,10 @@ TEST(ProtocolDatagram, ReplayWindowRefusesLongForwardJumps) {
 
 struct ClosedServer {
   net::AuthKey key = net::AuthKey::random();
-  std::string key_path = ::testing::TempDir() + "vw_closed_server.key";
+  // One file per process: ctest runs several of these tests at once, and a shared name let one
+  // test's server load another's key (every token then read as forged).
+  std::string key_path =
+      ::testing::TempDir() + "vw_closed_server-" + std::to_string(::getpid()) + ".key";
   std::unique_ptr<server::Server> server;
 
   explicit ClosedServer(server::ServerConfig c = {}) {
