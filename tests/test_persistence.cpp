@@ -690,19 +690,36 @@ TEST(PersistenceProcess, KillNineRestoresAStateAtMostOneIntervalOld) {
   const float since_start =
       std::chrono::duration<float>(std::chrono::steady_clock::now() - second.started).count();
   std::map<std::string, const BodyRecord*> rows;
-  for (const BodyRecord& r : st.state.bodies) rows[r.name] = &r;
+  float fastest = 0;  // of the bodies restored awake
+  for (const BodyRecord& r : st.state.bodies) {
+    rows[r.name] = &r;
+    if (!r.sleeping) fastest = std::max(fastest, glm::length(r.linear_velocity));
+  }
+  const float fall = 0.5f * 9.81f * since_start * since_start + 0.05f;
+  std::size_t woken = 0;
   for (const auto& [id, m] : (*again)->session().models()) {
     if (!rows.contains(m.name)) continue;
     const BodyRecord& r = *rows[m.name];
-    if (r.sleeping) {
-      EXPECT_TRUE(close_to(m.catalogue_pose, r.pose))
-          << m.name << " (asleep) is " << distance(m.catalogue_pose, r.pose) << " m away";
-    } else {  // it went on moving from the restored state, no faster than it was going
-      const float reach = glm::length(r.linear_velocity) * since_start +
-                          0.5f * 9.81f * since_start * since_start + 0.05f;
-      EXPECT_LE(distance(m.catalogue_pose, r.pose), reach) << m.name << " (awake)";
+    const float moved = distance(m.catalogue_pose, r.pose);
+    if (r.sleeping && !close_to(m.catalogue_pose, r.pose)) {
+      // Asleep bodies stay put unless a body restored awake beside them (the pushed one,
+      // rolling on) struck them before this client read the catalogue. Struck, a body leaves
+      // at no more than twice the striker's speed.
+      bool beside_an_awake_one = false;
+      for (const BodyRecord& other : st.state.bodies) {
+        beside_an_awake_one =
+            beside_an_awake_one || (!other.sleeping && glm::length(other.pose.p - r.pose.p) < 1.0f);
+      }
+      EXPECT_TRUE(beside_an_awake_one)
+          << m.name << " (asleep, no awake body near) is " << moved << " m away";
+      EXPECT_LE(moved, 2.0f * fastest * since_start + fall) << m.name << " (asleep, woken)";
+      ++woken;
+    } else if (!r.sleeping) {  // it went on moving from the restored state, no faster than it was
+      EXPECT_LE(moved, glm::length(r.linear_velocity) * since_start + fall) << m.name << " (awake)";
     }
   }
+  std::printf("%zu bodies restored asleep were woken by an awake neighbour before the catalogue\n",
+              woken);
   (*again)->close();
   ASSERT_EQ(kill(second.pid, SIGTERM), 0);
   EXPECT_EQ(second.wait_exit(10s), 0) << second.text;
