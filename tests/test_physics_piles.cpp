@@ -1,7 +1,10 @@
 // Big piles (scenes::build_pile): as the upper layers land nothing is pushed below the floor or
 // out of the room. Bounded in time: only until the upper layers have landed.
+#include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <string>
+#include <vector>
 
 #include <gtest/gtest.h>
 
@@ -49,6 +52,59 @@ TEST(PhysicsPiles, TwoThousandBodiesStayAboveTheFloor) {
 // 20 layers: the top one lands after about 90 steps; the lower layers are struck until ~150.
 TEST(PhysicsPiles, FiveThousandBodiesStayAboveTheFloor) {
   run_pile(5000, 150);
+}
+
+int asleep(const World& w) {
+  int n = 0;
+  for (ModelId id : w.models()) n += w.info(id)->kind == ModelKind::Dynamic && w.info(id)->sleeping;
+  return n;
+}
+
+// The pile settles and most of it sleeps, although a few bodies still move (they meet sleeping
+// ones as immovable); a body dropped on it later wakes what it lands on and comes to rest on
+// top, not inside.
+void settle_and_drop(int bodies, int settle_steps) {
+  World w;
+  ASSERT_TRUE(scenes::build_pile(w, bodies, 7).has_value());
+  int checked = 0;
+  for (int i = 0; i < settle_steps; ++i) {
+    w.step(1.0f / 60.0f);
+    if (i % 10 == 9) expect_inside_room(w, i, checked);
+    if (i % 60 == 59) std::printf("  %d s: %d of %d asleep\n", (i + 1) / 60, asleep(w), bodies);
+  }
+  EXPECT_GE(asleep(w), bodies * 8 / 10) << "most of the settled pile sleeps";
+
+  // The topmost sleeping body, lifted 1.5 m, falls back onto the sleeping bodies it rested on.
+  ModelId top;
+  float top_y = -1e9f;
+  for (ModelId id : w.models()) {
+    const auto i = *w.info(id);
+    if (i.kind == ModelKind::Dynamic && i.sleeping && i.pose.p.y > top_y)
+      top = id, top_y = i.pose.p.y;
+  }
+  const Pose was = w.info(top)->pose;
+  std::vector<ModelId> below;  // asleep, under the drop point
+  for (ModelId id : w.models()) {
+    const auto i = *w.info(id);
+    const float dx = i.pose.p.x - was.p.x, dz = i.pose.p.z - was.p.z;
+    if (id != top && i.sleeping && dx * dx + dz * dz < 0.5f * 0.5f && i.pose.p.y < was.p.y) {
+      below.push_back(id);
+    }
+  }
+  ASSERT_FALSE(below.empty()) << "the top body rests on sleeping ones, at y " << was.p.y;
+  ASSERT_TRUE(w.set_pose(top, {was.q, was.p + Vec3(0, 1.5f, 0)}).has_value());
+  int woken = 0;
+  for (int i = 0; i < 120; ++i) {
+    w.step(1.0f / 60.0f);
+    for (ModelId id : w.woke()) woken += std::count(below.begin(), below.end(), id) > 0;
+  }
+  EXPECT_GT(woken, 0) << "the dropped body wakes what it lands on";
+  expect_inside_room(w, settle_steps + 120, checked);
+  EXPECT_GT(w.info(top)->pose.p.y, was.p.y - 0.4f) << "it lands on the pile, not inside it";
+}
+
+TEST(PhysicsPiles, ThousandBodiesSleepOnceSettled) {
+  settle_and_drop(1000, 360);
 }
 
 }  // namespace

@@ -280,6 +280,16 @@ void Step::restitution() {
   }
 }
 
+// The normal impulse each manifold on a sleeping body gave this substep, for wake_pushed.
+
+void Step::tally_pushes() {
+  for (std::uint32_t i : frozen_manifolds) {
+    Manifold& m = manifolds[i];
+    for (std::uint32_t k = m.first; k < m.first + m.count; ++k)
+      m.pushed += points[k].normal_impulse;
+  }
+}
+
 void Step::store_and_events() {
   ContactCache& cache = *w.contacts;
   cache.impulses.clear();

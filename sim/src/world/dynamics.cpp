@@ -71,12 +71,14 @@ void World::Impl::dynamics_step(float dt) {
     st.sweep();
     lap(profile.continuous);
     for (int k = 0; k < def.relax_iterations; ++k) st.solve(h, false);
+    st.tally_pushes();
     lap(profile.solve);
   }
   st.restitution();
   lap(profile.solve);
   st.write_back();
   st.store_and_events();
+  st.wake_pushed();
   st.sleep();
   lap(profile.sleep);
   embree_commit();

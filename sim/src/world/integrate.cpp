@@ -120,6 +120,7 @@ void Step::integrate_positions(float h) {
   const Vec3 g = w.def.gravity;
   const float vmax = w.def.max_linear_speed;
   for (SolverBody& b : bodies) {
+    if (b.frozen) continue;  // asleep: stays exactly where it is
     b.x_sub = b.x;
     b.q_sub = b.q;
     if (b.dynamic) {
@@ -139,6 +140,7 @@ void Step::integrate_positions(float h) {
 
 void Step::write_back() {
   for (const SolverBody& b : bodies) {
+    if (b.frozen) continue;
     Slot& s = w.slots[b.slot];
     BodyState& st = w.states[b.slot];
     Pose next{b.q, b.x - rotate(b.q, s.com_local)};

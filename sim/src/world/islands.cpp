@@ -1,34 +1,42 @@
-// Islands and sleep: touching dynamic bodies fall asleep together.
+// Islands and sleep: each body's own sleep timer; slow bodies sleep once they rest on something
+// that does not move (stationary geometry, a sleeping body, a kinematic body at rest), or with
+// their whole island; sleeping bodies that awake ones push hard enough wake.
 #include <numeric>
 
 #include "step.hpp"
 
 namespace vw::dyn {
 
-// Islands of touching dynamic bodies fall asleep together once all of them have been slow
-// for sleep_time; one held or fast body, or a moving kinematic one, keeps its island awake.
+// A sleeping body that awake bodies pushed with more than kWakeLoad times its own weight over
+// the step wakes for the next one (a load it did not fall asleep under). Without gravity, any
+// push wakes it.
+
+void Step::wake_pushed() {
+  const float g = glm::length(w.def.gravity);
+  for (std::uint32_t i : frozen_manifolds) {
+    const Manifold& m = manifolds[i];
+    const std::uint32_t sleeper = bodies[m.a].frozen ? m.slot_a : m.slot_b;
+    const float weight = g * dt / w.slots[sleeper].inv_mass;
+    if (m.pushed > kWakeLoad * weight) w.wake(sleeper);
+  }
+}
+
+// Every dynamic body counts its own time below the sleep thresholds. Those past sleep_time are
+// ready; ready bodies that touch each other go to sleep together, once one of them rests on
+// something that does not move, or when no awake body that is not ready touches them (an
+// island at rest by itself). A held body, or one touching a moving kinematic body, is never
+// ready. So a pile sleeps from the floor up while its last movers are still settling; those
+// then meet sleeping bodies as immovable ones (narrow_phase freezes them).
 
 void Step::sleep() {
   const std::size_t n = bodies.size();
-  std::vector<std::uint32_t> parent(n);
-  std::iota(parent.begin(), parent.end(), 0u);
-  auto root = [&parent](std::uint32_t x) {
-    while (parent[x] != x) x = parent[x] = parent[parent[x]];
-    return x;
-  };
-  std::vector<std::uint8_t> keep_awake(n, 0);
+  std::vector<std::uint8_t> keep_awake(n, 0), ready(n, 0), supported(n, 0), blocked(n, 0);
   for (const Manifold& m : manifolds) {
-    if (!m.touching || m.b == kNone) continue;
-    const bool da = bodies[m.a].dynamic, db = bodies[m.b].dynamic;
-    if (da && db) {
-      parent[root(m.a)] = root(m.b);
-    } else if (da && !db && moving_kinematic(bodies[m.b].slot)) {
-      keep_awake[m.a] = 1;
-    } else if (db && !da && moving_kinematic(bodies[m.a].slot)) {
-      keep_awake[m.b] = 1;
-    }
+    if (!m.touching) continue;
+    const bool da = bodies[m.a].dynamic, db = m.b != kNone && bodies[m.b].dynamic;
+    if (da && !db && m.b != kNone && moving_kinematic(bodies[m.b].slot)) keep_awake[m.a] = 1;
+    if (db && !da && moving_kinematic(bodies[m.a].slot)) keep_awake[m.b] = 1;
   }
-  std::vector<float> island_min(n, 1e30f);
   for (std::uint32_t i = 0; i < n; ++i) {
     SolverBody& b = bodies[i];
     if (!b.dynamic) continue;
@@ -37,16 +45,44 @@ void Step::sleep() {
     const bool slow =
         glm::length(st.v) < w.def.sleep_linear && glm::length(st.w) < w.def.sleep_angular;
     s.sleep_timer = slow && !keep_awake[i] && s.held_by == kNone ? s.sleep_timer + dt : 0.0f;
-    island_min[root(i)] = std::min(island_min[root(i)], s.sleep_timer);
+    ready[i] = s.sleep_timer >= w.def.sleep_time;
+  }
+  std::vector<std::uint32_t> parent(n);
+  std::iota(parent.begin(), parent.end(), 0u);
+  auto root = [&parent](std::uint32_t x) {
+    while (parent[x] != x) x = parent[x] = parent[parent[x]];
+    return x;
+  };
+  // A side that does not move: stationary geometry, a frozen body or a kinematic one at rest.
+  auto still = [this](std::uint32_t body) {
+    return body == kNone || bodies[body].frozen ||
+           (!bodies[body].dynamic && !moving_kinematic(bodies[body].slot));
+  };
+  for (const Manifold& m : manifolds) {
+    if (!m.touching) continue;
+    const bool ra = bodies[m.a].dynamic && ready[m.a];
+    const bool rb = m.b != kNone && bodies[m.b].dynamic && ready[m.b];
+    if (ra && rb) {
+      parent[root(m.a)] = root(m.b);
+      continue;
+    }
+    if (ra) (still(m.b) ? supported : blocked)[m.a] = 1;
+    if (rb) (still(m.a) ? supported : blocked)[m.b] = 1;
   }
   for (std::uint32_t i = 0; i < n; ++i) {
-    SolverBody& b = bodies[i];
-    if (!b.dynamic || island_min[root(i)] < w.def.sleep_time) continue;
-    Slot& s = w.slots[b.slot];
+    if (!ready[i]) continue;
+    supported[root(i)] |= supported[i];
+    blocked[root(i)] |= blocked[i];
+  }
+  for (std::uint32_t i = 0; i < n; ++i) {
+    if (!ready[i] || !bodies[i].dynamic) continue;
+    const std::uint32_t r = root(i);
+    if (!supported[r] && blocked[r]) continue;
+    Slot& s = w.slots[bodies[i].slot];
     s.sleeping = true;
-    w.states[b.slot].v = Vec3(0.0f);
-    w.states[b.slot].w = Vec3(0.0f);
-    w.slept.push_back(w.id_of(b.slot));
+    w.states[bodies[i].slot].v = Vec3(0.0f);
+    w.states[bodies[i].slot].w = Vec3(0.0f);
+    w.slept.push_back(w.id_of(bodies[i].slot));
   }
 }
 

@@ -786,15 +786,35 @@ void Step::add_body(std::uint32_t slot) {
   bodies.push_back(b);
 }
 
-// Wakes the sleeping islands that an awake or moving body touches (islands are the touching
-// pairs remembered from the last step).
+// A sleeping body touched by an awake one: in the solver like stationary geometry.
+
+void Step::add_frozen(std::uint32_t slot) {
+  if (body_of[slot] != kNone) return;
+  add_body(slot);
+  SolverBody& b = bodies.back();
+  b.frozen = true;
+  b.dynamic = false;
+  b.inv_mass = 0;
+  b.inv_inertia = Mat3(0.0f);
+  b.v = b.w = Vec3(0.0f);
+  b.x_sub = b.x;
+  b.q_sub = b.q;
+}
+
+// Wakes what an awake or moving body touches while it sleeps: a moving kinematic or a held
+// body wakes the sleeper's island (the touching pairs remembered from the last step); an awake
+// dynamic body that runs into it faster than wake_speed wakes the sleeper alone (it wakes its
+// own neighbours in turn if it moves). Slower ones leave it asleep: narrow_phase freezes it.
 
 bool Step::wake_touched() {
-  std::vector<std::uint32_t> to_wake;
+  std::vector<std::uint32_t> to_wake, flood;
   for (auto [a, b] : pairs) {
     const bool sa = w.slots[a].sleeping, sb = w.slots[b].sleeping;
     if (sa == sb) continue;
-    const std::uint32_t sleeper = sa ? a : b;
+    const std::uint32_t sleeper = sa ? a : b, other = sa ? b : a;
+    const bool pusher =
+        w.slots[other].kind == ModelKind::Dynamic && w.slots[other].held_by == kNone;
+    if (pusher && !runs_into(other)) continue;
     raw.clear();
     const std::size_t m0 = manifolds.size(), p0 = points.size();
     add_body(a);
@@ -804,13 +824,14 @@ bool Step::wake_touched() {
     for (std::size_t i = m0; i < manifolds.size(); ++i) touch |= manifolds[i].count > 0;
     manifolds.resize(m0);
     points.resize(p0);
-    if (touch) to_wake.push_back(sleeper);
+    if (touch) (pusher ? to_wake : flood).push_back(sleeper);
   }
-  if (to_wake.empty()) return false;
+  if (to_wake.empty() && flood.empty()) return false;
+  for (std::uint32_t s : to_wake) w.wake(s);
   // Flood over the remembered touching pairs.
-  while (!to_wake.empty()) {
-    const std::uint32_t s = to_wake.back();
-    to_wake.pop_back();
+  while (!flood.empty()) {
+    const std::uint32_t s = flood.back();
+    flood.pop_back();
     if (!w.slots[s].sleeping) continue;
     w.wake(s);
     for (std::uint64_t k : w.contacts->touching) {
@@ -818,7 +839,7 @@ bool Step::wake_touched() {
       const std::uint32_t other = a == s ? b : b == s ? a : kNone;
       if (other != kNone && other < w.slots.size() && w.slots[other].alive &&
           w.slots[other].sleeping) {
-        to_wake.push_back(other);
+        flood.push_back(other);
       }
     }
   }
@@ -839,8 +860,18 @@ void Step::narrow_phase() {
     }
   }
   for (auto [a, b] : pairs) {
-    if (w.slots[a].sleeping || w.slots[b].sleeping) continue;
+    const bool sa = w.slots[a].sleeping, sb = w.slots[b].sleeping;
+    if (sa && sb) continue;
+    const std::size_t m0 = manifolds.size();
+    const bool fresh = (sa || sb) && body_of[sa ? a : b] == kNone;
+    if (sa || sb) add_frozen(sa ? a : b);
     pair_contacts(a, b);
+    if (manifolds.size() > m0 && (sa || sb)) {
+      frozen_manifolds.push_back(static_cast<std::uint32_t>(m0));
+    } else if (fresh) {  // nothing touched: not in the solver after all
+      body_of[bodies.back().slot] = kNone;
+      bodies.pop_back();
+    }
   }
   for (std::uint32_t i = 0; i < w.slots.size(); ++i) {
     if (awake_dynamic(i)) static_contacts(i);

@@ -6,7 +6,7 @@
 //   contact_solver.cpp  soft-step sequential impulses: warm start, solve, relax, restitution
 //   integrate.cpp       kinematic targets, gravity and gyroscopic term, positions, write-back
 //   continuous.cpp      swept hull points and time of impact, each substep
-//   islands.cpp         islands and sleep
+//   islands.cpp         islands and sleep, sleeping bodies woken by pushes
 // Single-threaded and ordered by slot: the same inputs give the same bits.
 #include <embree3/rtcore.h>
 
@@ -75,6 +75,7 @@ struct SolverBody {
   Vec3 turn_offset{0.0f};    // midpoint minus end angular velocity of the gyroscopic update
   bool round = false;        // a sphere: its contact points do not turn with it
   bool near_static = false;  // has a contact (maybe speculative) on stationary geometry
+  bool frozen = false;       // asleep, touched by an awake body: immovable this step
 
   // A contact point's lever arm now, from the one at the step's start.
   Vec3 lever(const Vec3& anchor) const { return round ? anchor : rotate(dq, anchor); }
@@ -111,6 +112,7 @@ struct Manifold {
   float rolling = 0;
   Vec3 rolling_impulse{0.0f};
   Mat3 rolling_mass{0.0f};
+  float pushed = 0;  // normal impulse summed over the substeps (a frozen side: does it wake?)
 };
 
 // Points found by the shape tests before they become solver contacts.
@@ -144,6 +146,7 @@ struct DynamicsScratch {  // world_impl.hpp holds it
   std::vector<dyn::ContactPoint> points;
   std::vector<dyn::RawPoint> raw, near;
   std::vector<dyn::ClosestQuery::Candidate> gathered;
+  std::vector<std::uint32_t> frozen_manifolds;  // manifolds with a frozen side
 };
 
 namespace dyn {
@@ -159,11 +162,13 @@ struct Step {
         points(world.scratch->points),
         raw(world.scratch->raw),
         near_points(world.scratch->near),
-        gathered(world.scratch->gathered) {
+        gathered(world.scratch->gathered),
+        frozen_manifolds(world.scratch->frozen_manifolds) {
     bodies.clear();
     manifolds.clear();
     points.clear();
     raw.clear();
+    frozen_manifolds.clear();
   }
   World::Impl& w;
   float dt;
@@ -175,6 +180,7 @@ struct Step {
   std::vector<RawPoint>& raw;
   std::vector<RawPoint>& near_points;
   std::vector<ClosestQuery::Candidate>& gathered;
+  std::vector<std::uint32_t>& frozen_manifolds;
 
   double clock() const { return w.def.clock ? w.def.clock() : 0.0; }
 
@@ -190,6 +196,15 @@ struct Step {
     return s.alive && s.kind == ModelKind::Kinematic &&
            (glm::dot(st.v, st.v) > 0 || glm::dot(st.w, st.w) > 0);
   }
+
+  // A sleeping body that an awake dynamic body runs into faster than this wakes; slower, it
+  // stays asleep and immovable (so a pile's last movers do not keep the rest awake).
+  float wake_speed() const { return kWakeSpeedFactor * w.def.sleep_linear; }
+  static constexpr float kWakeSpeedFactor = 2.0f;
+  // A sleeping body that takes more than this many times its own weight over a step from
+  // awake bodies resting on it wakes (a load it was not asleep under).
+  static constexpr float kWakeLoad = 3.0f;
+  bool runs_into(std::uint32_t slot) const { return reach(slot) > wake_speed() * dt; }
 
   // How far a body's surface can travel this step: for speculative contacts and the AABBs.
   float reach(std::uint32_t slot) const {
@@ -239,6 +254,7 @@ struct Step {
   void pair_contacts(std::uint32_t a, std::uint32_t b);
   void static_contacts(std::uint32_t a);
   void add_body(std::uint32_t slot);
+  void add_frozen(std::uint32_t slot);
   bool wake_touched();
   void narrow_phase();
 
@@ -256,6 +272,7 @@ struct Step {
   float separation(const Manifold& m, const ContactPoint& c) const;
   void solve(float h, bool use_bias);
   void restitution();
+  void tally_pushes();
   void store_and_events();
 
   // --- continuous.cpp ---
@@ -293,6 +310,7 @@ struct Step {
   void write_back();
 
   // --- islands.cpp ---
+  void wake_pushed();
   void sleep();
 };
 

@@ -68,7 +68,7 @@ struct WorldDef {
   float contact_damping = 10.0f;
   float max_push_speed = 3.0f;         // m/s: fastest that penetration is pushed out
   float restitution_threshold = 1.0f;  // m/s: slower impacts do not bounce
-  float sleep_time = 0.5f;             // seconds below the thresholds before a body sleeps
+  float sleep_time = 0.5f;             // seconds below the thresholds before a body may sleep
   float sleep_linear = 0.05f;          // m/s
   float sleep_angular = 0.08f;         // rad/s
   float contact_margin = 0.02f;        // m: speculative contacts start this far apart
@@ -86,12 +86,12 @@ struct ContactEvent {
 struct StepProfile {
   double kinematic = 0;    // kinematic targets turned into velocities
   double commit = 0;       // Embree: models added since the last step, then the new poses
-  double broadphase = 0;   // sweep and prune over the swept AABBs (again after waking islands)
-  double narrowphase = 0;  // waking touched islands, contact manifolds from the shapes
+  double broadphase = 0;   // sweep and prune over the swept AABBs (again after waking bodies)
+  double narrowphase = 0;  // waking touched sleeping bodies, contact manifolds from the shapes
   double solve = 0;        // contact rows, warm start, solve and relax, restitution
   double integrate = 0;    // gravity, gyroscopic term, held bodies, positions and rotations
   double continuous = 0;   // swept hull points, time of impact and its impulse
-  double sleep = 0;        // write-back, contact events, islands and sleep
+  double sleep = 0;        // write-back, contact events, waking pushed sleepers, sleep
   double total = 0;
 };
 
