@@ -45,24 +45,39 @@ void Step::broad_phase() {
     for (; j > 0 && before(x, order[j - 1]); --j) order[j] = order[j - 1];
     order[j] = x;
   }
-  pairs.clear();
-  for (std::size_t i = 0; i < order.size(); ++i) {
-    const std::uint32_t a = order[i];
-    for (std::size_t j = i + 1; j < order.size(); ++j) {
-      const std::uint32_t b = order[j];
-      if (boxes[b].lo.x > boxes[a].hi.x) break;
-      if (boxes[a].hi.y < boxes[b].lo.y || boxes[b].hi.y < boxes[a].lo.y) continue;
-      if (boxes[a].hi.z < boxes[b].lo.z || boxes[b].hi.z < boxes[a].lo.z) continue;
-      const bool da = w.slots[a].kind == ModelKind::Dynamic;
-      const bool db = w.slots[b].kind == ModelKind::Dynamic;
-      if (!da && !db) continue;  // kinematic against kinematic: nobody moves in response
-      const bool active =
-          awake_dynamic(a) || awake_dynamic(b) || moving_kinematic(a) || moving_kinematic(b);
-      if (!active) continue;
-      pairs.emplace_back(std::min(a, b), std::max(a, b));
+  auto& sorted = w.scratch->sorted;
+  sorted.resize(order.size());
+  for (std::size_t k = 0; k < order.size(); ++k) {
+    const SweepBox& b = boxes[order[k]];
+    sorted[k] = {b.lo.x, b.hi.x, b.lo.y,   b.hi.y,
+                 b.lo.z, b.hi.z, order[k], w.slots[order[k]].kind == ModelKind::Dynamic};
+  }
+  auto& overlaps = w.scratch->overlaps;
+  overlaps.clear();
+  for (std::size_t i = 0; i < sorted.size(); ++i) {
+    const SortedBox& a = sorted[i];
+    for (std::size_t j = i + 1; j < sorted.size(); ++j) {
+      const SortedBox& b = sorted[j];
+      if (b.lo_x > a.hi_x) break;
+      if (a.hi_y < b.lo_y || b.hi_y < a.lo_y || a.hi_z < b.lo_z || b.hi_z < a.lo_z) continue;
+      if (!a.dynamic && !b.dynamic) continue;  // kinematic against kinematic: nobody responds
+      overlaps.emplace_back(std::min(a.slot, b.slot), std::max(a.slot, b.slot));
     }
   }
   // No sort needed: the sweep's order is itself a function of the state, so deterministic.
+  active_pairs();
+}
+
+// The overlapping pairs with something that moves: an awake dynamic or a moving kinematic
+// body. Again after waking bodies (their boxes have not changed).
+
+void Step::active_pairs() {
+  pairs.clear();
+  for (auto [a, b] : w.scratch->overlaps) {
+    if (awake_dynamic(a) || awake_dynamic(b) || moving_kinematic(a) || moving_kinematic(b)) {
+      pairs.emplace_back(a, b);
+    }
+  }
 }
 
 }  // namespace vw::dyn

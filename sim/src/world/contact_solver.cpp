@@ -248,8 +248,9 @@ void Step::solve(float h, bool use_bias) {
       const float limit = m.friction * c.normal_impulse;
       float l1 = c.tangent_impulse[0] - c.tangent_mass[0] * relative(m, c, 1);
       float l2 = c.tangent_impulse[1] - c.tangent_mass[1] * relative(m, c, 2);
-      const float len = std::sqrt(l1 * l1 + l2 * l2);
-      if (len > limit && len > 0) {  // Coulomb's cone
+      const float len2 = l1 * l1 + l2 * l2;
+      if (len2 > limit * limit && len2 > 0) {  // Coulomb's cone
+        const float len = std::sqrt(len2);
         l1 *= limit / len;
         l2 *= limit / len;
       }

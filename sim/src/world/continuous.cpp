@@ -10,12 +10,12 @@ Pose Step::pose_of(const SolverBody& b, const Vec3& x, const Quat& q) const {
   return Pose{q, x - rotate(q, w.slots[b.slot].com_local)};
 }
 
-// How far any point of the body moved since the step's start (an upper bound).
+// How far any point of the body moved by the rotation since the step's start (an upper
+// bound), kept with the body whenever its rotation changes.
 
-float Step::turn_reach(const SolverBody& b) const {
+void Step::update_turn(SolverBody& b) {
   const Quat dq = b.dq.a < 0 ? -b.dq : b.dq;
-  const float turn = 2 * std::acos(std::min(1.0f, dq.a));
-  return turn * w.meshes[w.slots[b.slot].mesh.slot()].radius;
+  b.turned = 2 * std::acos(std::min(1.0f, dq.a)) * b.radius;
 }
 
 float Step::travel(const SolverBody& b) const {
@@ -192,6 +192,7 @@ void Step::rewind(SolverBody& b, float t) {
   b.x = b.x_sub + (b.x - b.x_sub) * t;
   b.q = nlerp(b.q_sub, b.q, t);
   b.dq = b.q * conjugate(b.q0);
+  update_turn(b);
 }
 
 // The impulse along n (from A into B; B null: stationary) that stops the approach at p, or

@@ -664,6 +664,9 @@ void Step::pair_contacts(std::uint32_t a, std::uint32_t b) {
   const Pose& pb = w.states[b].pose;
   const float limit = w.def.contact_margin + reach(a) + reach(b);
   raw.clear();
+  // The bounding spheres about the centres of mass are farther apart than the limit.
+  const float bound = ma.radius + mb.radius + limit + kLinearSlop;
+  if (glm::distance(pa.apply(ma.com), pb.apply(mb.com)) > bound) return;
   const ShapeKind sa = ma.shape, sb = mb.shape;
   if (sa == ShapeKind::Sphere && sb == ShapeKind::Sphere) {
     sphere_sphere(ma, pa, mb, pb, limit);
@@ -695,7 +698,8 @@ void Step::static_contacts(std::uint32_t a) {
   const Vec3 centre = pa.apply(ma.com);
   raw.clear();
   if (ma.shape == ShapeKind::Sphere) {
-    std::vector<ClosestQuery> hits;
+    std::vector<ClosestQuery>& hits = w.scratch->hits;
+    hits.clear();
     ClosestQuery all;
     all.world = &w;
     all.p = centre;
@@ -728,7 +732,8 @@ void Step::static_contacts(std::uint32_t a) {
   if (gathered.empty()) return;
   const bool use_gathered = gathered.size() <= 64;
   // Each point's manifold goes with the stationary model it touches.
-  std::vector<std::pair<std::uint32_t, RawPoint>> found;
+  auto& found = w.scratch->found;
+  found.clear();
   for (std::uint32_t i = 0; i < ma.points.size(); ++i) {
     const Vec3 p = pa.apply(ma.points[i]);
     ClosestQuery q;
@@ -782,6 +787,7 @@ void Step::add_body(std::uint32_t slot) {
   b.inv_inertia = b.dynamic ? w.inv_inertia_world(slot) : Mat3(0.0f);
   if (b.dynamic) b.inertia_local = glm::inverse(s.inv_inertia_local);
   b.round = w.meshes[s.mesh.slot()].shape == ShapeKind::Sphere;
+  b.radius = w.meshes[s.mesh.slot()].radius;
   body_of[slot] = static_cast<std::uint32_t>(bodies.size());
   bodies.push_back(b);
 }
@@ -849,7 +855,7 @@ bool Step::wake_touched() {
 void Step::narrow_phase() {
   body_of.assign(w.slots.size(), kNone);
   bodies.clear();
-  if (wake_touched()) broad_phase();
+  if (wake_touched()) active_pairs();
   body_of.assign(w.slots.size(), kNone);
   bodies.clear();
   manifolds.clear();

@@ -58,22 +58,28 @@ struct ClosestQuery {
 
 // --- solver data ------------------------------------------------------------------------------
 
-struct SolverBody {
-  std::uint32_t slot;
-  Vec3 x, x0;  // centre of mass now and at the step's start
-  Quat q, q0;
-  Quat dq = Quat::identity();  // q * q0^-1: the rotation so far this step
-  Vec3 x_sub{0.0f};            // centre of mass and rotation at the substep's start (sweeps)
-  Quat q_sub = Quat::identity();
-  Vec3 v, w;
+// What the solver's inner loop reads (velocities, mass, the position and turn of the contact
+// points) comes first, in one cache line.
+struct alignas(64) SolverBody {
+  Vec3 v;
   float inv_mass;
+  Vec3 w;
+  bool round = false;          // a sphere: its contact points do not turn with it
+  Vec3 x;                      // centre of mass now
+  Quat dq = Quat::identity();  // q * q0^-1: the rotation so far this step
+  Vec3 x0;                     // centre of mass at the step's start
+  std::uint32_t slot;
+  Quat q, q0;
+  Vec3 x_sub{0.0f};  // centre of mass and rotation at the substep's start (sweeps)
+  Quat q_sub = Quat::identity();
   Mat3 inv_inertia;
   Mat3 inertia_local{0.0f};  // about the centre of mass, mesh frame (for the gyroscopic term)
   bool dynamic;
   bool touched = false;      // had a contact point this step
   bool turning = false;      // turns fast: contact rows re-evaluated each substep
   Vec3 turn_offset{0.0f};    // midpoint minus end angular velocity of the gyroscopic update
-  bool round = false;        // a sphere: its contact points do not turn with it
+  float radius = 0;          // the mesh's bound about the centre of mass
+  float turned = 0;          // turn_reach: how far the rotation since the step's start moved it
   bool near_static = false;  // has a contact (maybe speculative) on stationary geometry
   bool frozen = false;       // asleep, touched by an awake body: immovable this step
 
@@ -133,6 +139,13 @@ struct SweepBox {
   Vec3 lo, hi;
 };
 
+// A box in the sweep's order, with its slot: the sweep reads these in sequence.
+struct SortedBox {
+  float lo_x, hi_x, lo_y, hi_y, lo_z, hi_z;
+  std::uint32_t slot;
+  bool dynamic;
+};
+
 }  // namespace dyn
 
 // The step's working arrays, kept by the world between steps so that a step allocates nothing
@@ -140,13 +153,17 @@ struct SweepBox {
 struct DynamicsScratch {  // world_impl.hpp holds it
   std::vector<dyn::SweepBox> boxes;
   std::vector<dyn::SolverBody> bodies;
-  std::vector<std::uint32_t> body_of;                          // slot -> solver body, or kNone
-  std::vector<std::pair<std::uint32_t, std::uint32_t>> pairs;  // slots, a < b
+  std::vector<std::uint32_t> body_of;  // slot -> solver body, or kNone
+  std::vector<dyn::SortedBox> sorted;
+  std::vector<std::pair<std::uint32_t, std::uint32_t>> overlaps;  // slots, a < b: every one
+  std::vector<std::pair<std::uint32_t, std::uint32_t>> pairs;     // those with a mover
   std::vector<dyn::Manifold> manifolds;
   std::vector<dyn::ContactPoint> points;
   std::vector<dyn::RawPoint> raw, near;
   std::vector<dyn::ClosestQuery::Candidate> gathered;
   std::vector<std::uint32_t> frozen_manifolds;  // manifolds with a frozen side
+  std::vector<dyn::ClosestQuery> hits;          // static_contacts: a sphere's, per geometry
+  std::vector<std::pair<std::uint32_t, dyn::RawPoint>> found;  // and a hull's, per point
 };
 
 namespace dyn {
@@ -237,6 +254,7 @@ struct Step {
 
   // --- broad_phase.cpp ---
   void broad_phase();
+  void active_pairs();
 
   // --- narrow_phase.cpp ---
   void point_against(const ClosestQuery& q, const Vec3& p, float limit, std::uint32_t feature,
@@ -277,7 +295,8 @@ struct Step {
 
   // --- continuous.cpp ---
   Pose pose_of(const SolverBody& b, const Vec3& x, const Quat& q) const;
-  float turn_reach(const SolverBody& b) const;
+  static float turn_reach(const SolverBody& b) { return b.turned; }
+  static void update_turn(SolverBody& b);
   float travel(const SolverBody& b) const;
   bool fast(const SolverBody& b) const;
   bool is_sphere(const SolverBody& b) const;
