@@ -31,14 +31,19 @@ void Step::prepare() {
         m.rolling = 0;
       }
     }
+    auto hint = cache.end();  // a manifold's points are often next to each other in the cache
     for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
       ContactPoint& c = points[k];
       jacobians(m, c, c.anchor_a, c.anchor_b, ma, mb, ia, ib);
       c.relative_velocity = relative(m, c, 0);
-      auto it = std::lower_bound(
-          cache.begin(), cache.end(), c.key,
-          [](const CachedImpulse& x, const FeatureKey& key) { return x.key < key; });
+      auto it = hint != cache.end() && hint->key == c.key
+                    ? hint
+                    : std::lower_bound(cache.begin(), cache.end(), c.key,
+                                       [](const CachedImpulse& x, const FeatureKey& key) {
+                                         return x.key < key;
+                                       });
       if (it != cache.end() && it->key == c.key) {
+        hint = it + 1;
         c.normal_impulse = it->normal;
         c.tangent_impulse[0] = glm::dot(it->tangent, m.t1);
         c.tangent_impulse[1] = glm::dot(it->tangent, m.t2);

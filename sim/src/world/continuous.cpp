@@ -100,6 +100,8 @@ bool Step::Surface::inside(const Vec3& p) const {
     const Vec3 d = p - mesh->com;
     return glm::dot(d, d) < mesh->radius * mesh->radius;
   }
+  const Vec3 d = p - mesh->com;
+  if (glm::dot(d, d) > mesh->radius * mesh->radius) return false;  // outside the bound
   for (const Vec4& plane : mesh->planes) {
     if (glm::dot(Vec3(plane), p) + plane.w >= 0) return false;
   }

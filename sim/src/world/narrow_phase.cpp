@@ -195,8 +195,9 @@ void try_axis(EdgeAxis& best, Vec3 u, float a_lo, float a_hi, float b_lo, float 
   if (sep > best.sep) best = {true, sep, u, dir_a, dir_b};
 }
 
-// Convex hull A against convex hull B: the edge-edge axis of greatest separation.
-EdgeAxis edge_separation(const MeshData& a, const MeshData& b, const Pose& b_in_a) {
+// Convex hull A against convex hull B: the edge-edge axis of greatest separation, or the first
+// that separates them by more than `limit` (then nothing touches).
+EdgeAxis edge_separation(const MeshData& a, const MeshData& b, const Pose& b_in_a, float limit) {
   EdgeAxis best;
   if (a.edge_dirs.size() * b.edge_dirs.size() > kMaxEdgeAxes) return best;
   const Quat to_b = conjugate(b_in_a.q);
@@ -212,6 +213,7 @@ EdgeAxis edge_separation(const MeshData& a, const MeshData& b, const Pose& b_in_
       extent(b, rotate(to_b, u), b_lo, b_hi);
       const float off = glm::dot(u, b_in_a.p);
       try_axis(best, u, a_lo, a_hi, b_lo + off, b_hi + off, i, j);
+      if (best.sep > limit) return best;
     }
   }
   return best;
@@ -428,9 +430,10 @@ void Step::points_against_mesh(const MeshData& ma, const Pose& pa, const MeshDat
 void Step::convex_convex(const MeshData& ma, const Pose& pa, const MeshData& mb, const Pose& pb,
                          float limit) {
   // Separation along each face normal of `ref`: the incident hull's lowest vertex. The normal
-  // is turned into the incident frame once, so no vertex is transformed.
-  auto face_separation = [](const MeshData& ref, const Pose& rp, const MeshData& inc,
-                            const Pose& ip, std::size_t& best_plane) {
+  // is turned into the incident frame once, so no vertex is transformed. The first beyond the
+  // limit ends the search: nothing touches.
+  auto face_separation = [limit](const MeshData& ref, const Pose& rp, const MeshData& inc,
+                                 const Pose& ip, std::size_t& best_plane) {
     const Pose to_ref = rp.inverse() * ip;
     const Quat to_inc = conjugate(to_ref.q);
     const std::vector<Vec3>& verts = inc.mesh.vertices;
@@ -442,6 +445,7 @@ void Step::convex_convex(const MeshData& ma, const Pose& pa, const MeshData& mb,
       float lo = 1e30f;
       for (const Vec3& v : verts) lo = std::min(lo, glm::dot(n_inc, v));
       if (lo + offset > best) best = lo + offset, best_plane = k;
+      if (best > limit) break;
     }
     return best;
   };
@@ -453,7 +457,7 @@ void Step::convex_convex(const MeshData& ma, const Pose& pa, const MeshData& mb,
   // Crossed edges (a box edge-down across another's edge): the closest points of the two
   // edges, with their cross product as the normal, when that axis separates clearly most.
   const Pose b_in_a = pa.inverse() * pb;
-  const EdgeAxis edge = edge_separation(ma, mb, b_in_a);
+  const EdgeAxis edge = edge_separation(ma, mb, b_in_a, limit);
   if (edge.found && edge.sep > limit) return;
   // An edge axis along the best face's normal (parallel edges in that face) is that face.
   const Vec3 face_n =
