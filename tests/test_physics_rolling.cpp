@@ -3,11 +3,14 @@
 // 7/10 m v^2 at the rate c r m g w = c m g v, so a = 5/7 c g, and the ball stops after
 // v0^2 / (2 a). Without it a ball rolls on.
 #include <cmath>
+#include <filesystem>
+#include <fstream>
 #include <string>
 
 #include <gtest/gtest.h>
 
 #include "physics_helpers.hpp"
+#include "vw/world/world_file.hpp"
 
 namespace {
 
@@ -87,6 +90,32 @@ TEST(PhysicsRolling, NegativeResistanceIsRefused) {
   const auto id = w.add_model(d);
   ASSERT_FALSE(id.has_value());
   EXPECT_NE(id.error().message.find("rolling_resistance"), std::string::npos) << id.error().message;
+}
+
+// A world file's material sets it (for a model and a glTF node's extras alike, one reader);
+// out of range is an error that names the field.
+TEST(PhysicsRolling, WorldFileMaterialSetsIt) {
+  const auto dir =
+      std::filesystem::path(::testing::TempDir()) /
+      ("vw_rolling_" + std::to_string(::testing::UnitTest::GetInstance()->random_seed()));
+  std::filesystem::create_directories(dir);
+  auto world_with = [&](const std::string& name, const std::string& material) {
+    const std::string path = (dir / name).string();
+    std::ofstream(path) << R"({"meshes": {"ball": {"primitive": "ico_sphere", "radius": 0.2}},
+      "models": [{"name": "ball", "mesh": "ball", "kind": "dynamic", "material": )"
+                        << material << "}]}";
+    return path;
+  };
+  auto file = read_world_file(world_with("ok.json", R"({"rolling_resistance": 0.25})"));
+  ASSERT_TRUE(file.has_value()) << file.error().message;
+  World w;
+  ASSERT_TRUE(add_world_file(w, *file).has_value());
+  EXPECT_FLOAT_EQ(w.info(*w.find("ball"))->material.rolling_resistance, 0.25f);
+  const auto bad = read_world_file(world_with("bad.json", R"({"rolling_resistance": 2})"));
+  ASSERT_FALSE(bad.has_value());
+  EXPECT_NE(bad.error().message.find("rolling_resistance"), std::string::npos)
+      << bad.error().message;
+  std::filesystem::remove_all(dir);
 }
 
 }  // namespace

@@ -336,6 +336,11 @@ Result<void> read_material_keys(const Where& w, const Json& j, const std::string
     if (!v) return std::unexpected(v.error());
     m.friction = *v;
   }
+  if (j.contains("rolling_resistance")) {
+    auto v = in_range(w, j["rolling_resistance"], dotted(field, "rolling_resistance"), 0, 1);
+    if (!v) return std::unexpected(v.error());
+    m.rolling_resistance = *v;
+  }
   if (j.contains("density")) {
     auto v = positive(w, j["density"], dotted(field, "density"));
     if (!v) return std::unexpected(v.error());
@@ -613,8 +618,8 @@ Result<void> add_gltf_scene(const Where& file_where, const fs::path& path, World
       }
     }
     if (auto ok = object_with(w, extras, "extras",
-                              {"kind", "restitution", "friction", "density", "mass", "color",
-                               "velocity", "angular_velocity", "spawn"});
+                              {"kind", "restitution", "friction", "rolling_resistance", "density",
+                               "mass", "color", "velocity", "angular_velocity", "spawn"});
         !ok) {
       return std::unexpected(ok.error());
     }
@@ -794,8 +799,9 @@ Result<void> read_models(const Where& file, const Json& models,
     }
     if (m.contains("material")) {
       const Json& mat = m["material"];
-      if (auto ok = object_with(w, mat, "material",
-                                {"restitution", "friction", "density", "mass", "color"});
+      if (auto ok = object_with(
+              w, mat, "material",
+              {"restitution", "friction", "rolling_resistance", "density", "mass", "color"});
           !ok) {
         return std::unexpected(ok.error());
       }
