@@ -17,7 +17,7 @@ namespace {
 // A change to the step, the scenes or the float flags changes these. When that is intended,
 // replace them with the values the failing test prints (and say so in the commit message).
 constexpr std::uint64_t kDefaultWorldHash = 0xc6bfb65b9b23dd44ull;
-constexpr std::uint64_t kLargeWorldHash = 0x92ecb6307cb5af08ull;
+constexpr std::uint64_t kLargeWorldHash = 0x354d75434b004b59ull;
 // -----------------------------------------------------------------------------------------------
 
 constexpr int kSteps = 300;  // 5 s at 60 Hz

@@ -106,4 +106,8 @@ TEST(PhysicsPiles, ThousandBodiesSleepOnceSettled) {
   settle_and_drop(1000, 360);
 }
 
+TEST(PhysicsPiles, TwoThousandBodiesSleepOnceSettled) {
+  settle_and_drop(2000, 360);
+}
+
 }  // namespace

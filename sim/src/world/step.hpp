@@ -219,8 +219,10 @@ struct Step {
   float wake_speed() const { return kWakeSpeedFactor * w.def.sleep_linear; }
   static constexpr float kWakeSpeedFactor = 2.0f;
   // A sleeping body that takes more than this many times its own weight over a step from
-  // awake bodies resting on it wakes (a load it was not asleep under).
-  static constexpr float kWakeLoad = 3.0f;
+  // awake bodies resting on it wakes (a load it was not asleep under). Not 3: in a pile of
+  // eight layers a sleeper under a column of settling bodies carries that much, and woke over
+  // and over (the 2,000-body pile stayed about 65 % asleep).
+  static constexpr float kWakeLoad = 10.0f;
   bool runs_into(std::uint32_t slot) const { return reach(slot) > wake_speed() * dt; }
 
   // How far a body's surface can travel this step: for speculative contacts and the AABBs.
