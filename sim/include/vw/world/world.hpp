@@ -84,15 +84,14 @@ struct ContactEvent {
 // Milliseconds per phase of the last step (the caller owns the clock: WorldDef::clock). The
 // substep phases are summed over the substeps; the phases add up to total.
 struct StepProfile {
-  double kinematic = 0;   // kinematic targets turned into velocities
-  double commit = 0;      // Embree: models added since the last step, then the new poses
-  double broadphase = 0;  // sweep and prune over the swept AABBs
-  double narrowphase =
-      0;                  // waking touched sleepers (pairs chosen again), manifolds from the shapes
-  double solve = 0;       // contact rows, warm start, solve and relax, restitution
-  double integrate = 0;   // gravity, gyroscopic term, held bodies, positions and rotations
-  double continuous = 0;  // swept hull points, time of impact and its impulse
-  double sleep = 0;       // write-back, contact events, waking pushed sleepers, sleep
+  double kinematic = 0;    // kinematic targets turned into velocities
+  double commit = 0;       // Embree: models added since the last step, then the new poses
+  double broadphase = 0;   // sweep and prune over the swept AABBs
+  double narrowphase = 0;  // waking touched sleepers (pairs again), manifolds from the shapes
+  double solve = 0;        // contact rows, warm start, solve and relax, sleeper pushes, restitution
+  double integrate = 0;    // gravity, gyroscopic term, held bodies, positions and rotations
+  double continuous = 0;   // swept hull points, time of impact and its impulse
+  double sleep = 0;        // write-back, contact events, waking pushed sleepers, sleep
   double total = 0;
 };
 
