@@ -31,14 +31,19 @@ void Step::prepare() {
         m.rolling = 0;
       }
     }
+    auto hint = cache.end();  // a manifold's points are often next to each other in the cache
     for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
       ContactPoint& c = points[k];
       jacobians(m, c, c.anchor_a, c.anchor_b, ma, mb, ia, ib);
       c.relative_velocity = relative(m, c, 0);
-      auto it = std::lower_bound(
-          cache.begin(), cache.end(), c.key,
-          [](const CachedImpulse& x, const FeatureKey& key) { return x.key < key; });
+      auto it = hint != cache.end() && hint->key == c.key
+                    ? hint
+                    : std::lower_bound(cache.begin(), cache.end(), c.key,
+                                       [](const CachedImpulse& x, const FeatureKey& key) {
+                                         return x.key < key;
+                                       });
       if (it != cache.end() && it->key == c.key) {
+        hint = it + 1;
         c.normal_impulse = it->normal;
         c.tangent_impulse[0] = glm::dot(it->tangent, m.t1);
         c.tangent_impulse[1] = glm::dot(it->tangent, m.t2);
@@ -248,8 +253,9 @@ void Step::solve(float h, bool use_bias) {
       const float limit = m.friction * c.normal_impulse;
       float l1 = c.tangent_impulse[0] - c.tangent_mass[0] * relative(m, c, 1);
       float l2 = c.tangent_impulse[1] - c.tangent_mass[1] * relative(m, c, 2);
-      const float len = std::sqrt(l1 * l1 + l2 * l2);
-      if (len > limit && len > 0) {  // Coulomb's cone
+      const float len2 = l1 * l1 + l2 * l2;
+      if (len2 > limit * limit && len2 > 0) {  // Coulomb's cone
+        const float len = std::sqrt(len2);
         l1 *= limit / len;
         l2 *= limit / len;
       }
@@ -277,6 +283,16 @@ void Step::restitution() {
       c.normal_impulse = next;
       apply(m, c, impulse, 0, 0);
     }
+  }
+}
+
+// The normal impulse each manifold on a sleeping body gave this substep, for wake_pushed.
+
+void Step::tally_pushes() {
+  for (std::uint32_t i : frozen_manifolds) {
+    Manifold& m = manifolds[i];
+    for (std::uint32_t k = m.first; k < m.first + m.count; ++k)
+      m.pushed += points[k].normal_impulse;
   }
 }
 

@@ -195,8 +195,9 @@ void try_axis(EdgeAxis& best, Vec3 u, float a_lo, float a_hi, float b_lo, float 
   if (sep > best.sep) best = {true, sep, u, dir_a, dir_b};
 }
 
-// Convex hull A against convex hull B: the edge-edge axis of greatest separation.
-EdgeAxis edge_separation(const MeshData& a, const MeshData& b, const Pose& b_in_a) {
+// Convex hull A against convex hull B: the edge-edge axis of greatest separation, or the first
+// that separates them by more than `limit` (then nothing touches).
+EdgeAxis edge_separation(const MeshData& a, const MeshData& b, const Pose& b_in_a, float limit) {
   EdgeAxis best;
   if (a.edge_dirs.size() * b.edge_dirs.size() > kMaxEdgeAxes) return best;
   const Quat to_b = conjugate(b_in_a.q);
@@ -212,6 +213,7 @@ EdgeAxis edge_separation(const MeshData& a, const MeshData& b, const Pose& b_in_
       extent(b, rotate(to_b, u), b_lo, b_hi);
       const float off = glm::dot(u, b_in_a.p);
       try_axis(best, u, a_lo, a_hi, b_lo + off, b_hi + off, i, j);
+      if (best.sep > limit) return best;
     }
   }
   return best;
@@ -428,9 +430,10 @@ void Step::points_against_mesh(const MeshData& ma, const Pose& pa, const MeshDat
 void Step::convex_convex(const MeshData& ma, const Pose& pa, const MeshData& mb, const Pose& pb,
                          float limit) {
   // Separation along each face normal of `ref`: the incident hull's lowest vertex. The normal
-  // is turned into the incident frame once, so no vertex is transformed.
-  auto face_separation = [](const MeshData& ref, const Pose& rp, const MeshData& inc,
-                            const Pose& ip, std::size_t& best_plane) {
+  // is turned into the incident frame once, so no vertex is transformed. The first beyond the
+  // limit ends the search: nothing touches.
+  auto face_separation = [limit](const MeshData& ref, const Pose& rp, const MeshData& inc,
+                                 const Pose& ip, std::size_t& best_plane) {
     const Pose to_ref = rp.inverse() * ip;
     const Quat to_inc = conjugate(to_ref.q);
     const std::vector<Vec3>& verts = inc.mesh.vertices;
@@ -442,6 +445,7 @@ void Step::convex_convex(const MeshData& ma, const Pose& pa, const MeshData& mb,
       float lo = 1e30f;
       for (const Vec3& v : verts) lo = std::min(lo, glm::dot(n_inc, v));
       if (lo + offset > best) best = lo + offset, best_plane = k;
+      if (best > limit) break;
     }
     return best;
   };
@@ -453,7 +457,7 @@ void Step::convex_convex(const MeshData& ma, const Pose& pa, const MeshData& mb,
   // Crossed edges (a box edge-down across another's edge): the closest points of the two
   // edges, with their cross product as the normal, when that axis separates clearly most.
   const Pose b_in_a = pa.inverse() * pb;
-  const EdgeAxis edge = edge_separation(ma, mb, b_in_a);
+  const EdgeAxis edge = edge_separation(ma, mb, b_in_a, limit);
   if (edge.found && edge.sep > limit) return;
   // An edge axis along the best face's normal (parallel edges in that face) is that face.
   const Vec3 face_n =
@@ -664,6 +668,9 @@ void Step::pair_contacts(std::uint32_t a, std::uint32_t b) {
   const Pose& pb = w.states[b].pose;
   const float limit = w.def.contact_margin + reach(a) + reach(b);
   raw.clear();
+  // The bounding spheres about the centres of mass are farther apart than the limit.
+  const float bound = ma.radius + mb.radius + limit + kLinearSlop;
+  if (glm::distance(pa.apply(ma.com), pb.apply(mb.com)) > bound) return;
   const ShapeKind sa = ma.shape, sb = mb.shape;
   if (sa == ShapeKind::Sphere && sb == ShapeKind::Sphere) {
     sphere_sphere(ma, pa, mb, pb, limit);
@@ -695,7 +702,8 @@ void Step::static_contacts(std::uint32_t a) {
   const Vec3 centre = pa.apply(ma.com);
   raw.clear();
   if (ma.shape == ShapeKind::Sphere) {
-    std::vector<ClosestQuery> hits;
+    std::vector<ClosestQuery>& hits = w.scratch->hits;
+    hits.clear();
     ClosestQuery all;
     all.world = &w;
     all.p = centre;
@@ -728,7 +736,8 @@ void Step::static_contacts(std::uint32_t a) {
   if (gathered.empty()) return;
   const bool use_gathered = gathered.size() <= 64;
   // Each point's manifold goes with the stationary model it touches.
-  std::vector<std::pair<std::uint32_t, RawPoint>> found;
+  auto& found = w.scratch->found;
+  found.clear();
   for (std::uint32_t i = 0; i < ma.points.size(); ++i) {
     const Vec3 p = pa.apply(ma.points[i]);
     ClosestQuery q;
@@ -782,19 +791,40 @@ void Step::add_body(std::uint32_t slot) {
   b.inv_inertia = b.dynamic ? w.inv_inertia_world(slot) : Mat3(0.0f);
   if (b.dynamic) b.inertia_local = glm::inverse(s.inv_inertia_local);
   b.round = w.meshes[s.mesh.slot()].shape == ShapeKind::Sphere;
+  b.radius = w.meshes[s.mesh.slot()].radius;
   body_of[slot] = static_cast<std::uint32_t>(bodies.size());
   bodies.push_back(b);
 }
 
-// Wakes the sleeping islands that an awake or moving body touches (islands are the touching
-// pairs remembered from the last step).
+// A sleeping body touched by an awake one: in the solver like stationary geometry.
+
+void Step::add_frozen(std::uint32_t slot) {
+  if (body_of[slot] != kNone) return;
+  add_body(slot);
+  SolverBody& b = bodies.back();
+  b.frozen = true;
+  b.dynamic = false;
+  b.inv_mass = 0;
+  b.inv_inertia = Mat3(0.0f);
+  b.v = b.w = Vec3(0.0f);
+  b.x_sub = b.x;
+  b.q_sub = b.q;
+}
+
+// Wakes what an awake or moving body touches while it sleeps: a moving kinematic or a held
+// body wakes the sleeper's island (the touching pairs remembered from the last step); an awake
+// dynamic body that runs into it faster than wake_speed wakes the sleeper alone (it wakes its
+// own neighbours in turn if it moves). Slower ones leave it asleep: narrow_phase freezes it.
 
 bool Step::wake_touched() {
-  std::vector<std::uint32_t> to_wake;
+  std::vector<std::uint32_t> to_wake, flood;
   for (auto [a, b] : pairs) {
     const bool sa = w.slots[a].sleeping, sb = w.slots[b].sleeping;
     if (sa == sb) continue;
-    const std::uint32_t sleeper = sa ? a : b;
+    const std::uint32_t sleeper = sa ? a : b, other = sa ? b : a;
+    const bool pusher =
+        w.slots[other].kind == ModelKind::Dynamic && w.slots[other].held_by == kNone;
+    if (pusher && !runs_into(other)) continue;
     raw.clear();
     const std::size_t m0 = manifolds.size(), p0 = points.size();
     add_body(a);
@@ -804,13 +834,14 @@ bool Step::wake_touched() {
     for (std::size_t i = m0; i < manifolds.size(); ++i) touch |= manifolds[i].count > 0;
     manifolds.resize(m0);
     points.resize(p0);
-    if (touch) to_wake.push_back(sleeper);
+    if (touch) (pusher ? to_wake : flood).push_back(sleeper);
   }
-  if (to_wake.empty()) return false;
+  if (to_wake.empty() && flood.empty()) return false;
+  for (std::uint32_t s : to_wake) w.wake(s);
   // Flood over the remembered touching pairs.
-  while (!to_wake.empty()) {
-    const std::uint32_t s = to_wake.back();
-    to_wake.pop_back();
+  while (!flood.empty()) {
+    const std::uint32_t s = flood.back();
+    flood.pop_back();
     if (!w.slots[s].sleeping) continue;
     w.wake(s);
     for (std::uint64_t k : w.contacts->touching) {
@@ -818,7 +849,7 @@ bool Step::wake_touched() {
       const std::uint32_t other = a == s ? b : b == s ? a : kNone;
       if (other != kNone && other < w.slots.size() && w.slots[other].alive &&
           w.slots[other].sleeping) {
-        to_wake.push_back(other);
+        flood.push_back(other);
       }
     }
   }
@@ -828,7 +859,7 @@ bool Step::wake_touched() {
 void Step::narrow_phase() {
   body_of.assign(w.slots.size(), kNone);
   bodies.clear();
-  if (wake_touched()) broad_phase();
+  if (wake_touched()) active_pairs();
   body_of.assign(w.slots.size(), kNone);
   bodies.clear();
   manifolds.clear();
@@ -839,8 +870,18 @@ void Step::narrow_phase() {
     }
   }
   for (auto [a, b] : pairs) {
-    if (w.slots[a].sleeping || w.slots[b].sleeping) continue;
+    const bool sa = w.slots[a].sleeping, sb = w.slots[b].sleeping;
+    if (sa && sb) continue;
+    const std::size_t m0 = manifolds.size();
+    const bool fresh = (sa || sb) && body_of[sa ? a : b] == kNone;
+    if (sa || sb) add_frozen(sa ? a : b);
     pair_contacts(a, b);
+    if (manifolds.size() > m0 && (sa || sb)) {
+      frozen_manifolds.push_back(static_cast<std::uint32_t>(m0));
+    } else if (fresh) {  // nothing touched: not in the solver after all
+      body_of[bodies.back().slot] = kNone;
+      bodies.pop_back();
+    }
   }
   for (std::uint32_t i = 0; i < w.slots.size(); ++i) {
     if (awake_dynamic(i)) static_contacts(i);

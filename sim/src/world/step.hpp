@@ -6,7 +6,7 @@
 //   contact_solver.cpp  soft-step sequential impulses: warm start, solve, relax, restitution
 //   integrate.cpp       kinematic targets, gravity and gyroscopic term, positions, write-back
 //   continuous.cpp      swept hull points and time of impact, each substep
-//   islands.cpp         islands and sleep
+//   islands.cpp         islands and sleep, sleeping bodies woken by pushes
 // Single-threaded and ordered by slot: the same inputs give the same bits.
 #include <embree3/rtcore.h>
 
@@ -58,23 +58,30 @@ struct ClosestQuery {
 
 // --- solver data ------------------------------------------------------------------------------
 
-struct SolverBody {
-  std::uint32_t slot;
-  Vec3 x, x0;  // centre of mass now and at the step's start
-  Quat q, q0;
-  Quat dq = Quat::identity();  // q * q0^-1: the rotation so far this step
-  Vec3 x_sub{0.0f};            // centre of mass and rotation at the substep's start (sweeps)
-  Quat q_sub = Quat::identity();
-  Vec3 v, w;
+// What the solver's inner loop reads (velocities, mass, the position and turn of the contact
+// points) comes first, in one cache line.
+struct alignas(64) SolverBody {
+  Vec3 v;
   float inv_mass;
+  Vec3 w;
+  bool round = false;          // a sphere: its contact points do not turn with it
+  Vec3 x;                      // centre of mass now
+  Quat dq = Quat::identity();  // q * q0^-1: the rotation so far this step
+  Vec3 x0;                     // centre of mass at the step's start
+  std::uint32_t slot;
+  Quat q, q0;
+  Vec3 x_sub{0.0f};  // centre of mass and rotation at the substep's start (sweeps)
+  Quat q_sub = Quat::identity();
   Mat3 inv_inertia;
   Mat3 inertia_local{0.0f};  // about the centre of mass, mesh frame (for the gyroscopic term)
   bool dynamic;
   bool touched = false;      // had a contact point this step
   bool turning = false;      // turns fast: contact rows re-evaluated each substep
   Vec3 turn_offset{0.0f};    // midpoint minus end angular velocity of the gyroscopic update
-  bool round = false;        // a sphere: its contact points do not turn with it
+  float radius = 0;          // the mesh's bound about the centre of mass
+  float turned = 0;          // turn_reach: how far the rotation since the step's start moved it
   bool near_static = false;  // has a contact (maybe speculative) on stationary geometry
+  bool frozen = false;       // asleep, touched by an awake body: immovable this step
 
   // A contact point's lever arm now, from the one at the step's start.
   Vec3 lever(const Vec3& anchor) const { return round ? anchor : rotate(dq, anchor); }
@@ -111,6 +118,7 @@ struct Manifold {
   float rolling = 0;
   Vec3 rolling_impulse{0.0f};
   Mat3 rolling_mass{0.0f};
+  float pushed = 0;  // normal impulse summed over the substeps (a frozen side: does it wake?)
 };
 
 // Points found by the shape tests before they become solver contacts.
@@ -131,6 +139,13 @@ struct SweepBox {
   Vec3 lo, hi;
 };
 
+// A box in the sweep's order, with its slot: the sweep reads these in sequence.
+struct SortedBox {
+  float lo_x, hi_x, lo_y, hi_y, lo_z, hi_z;
+  std::uint32_t slot;
+  bool dynamic;
+};
+
 }  // namespace dyn
 
 // The step's working arrays, kept by the world between steps so that a step allocates nothing
@@ -138,12 +153,17 @@ struct SweepBox {
 struct DynamicsScratch {  // world_impl.hpp holds it
   std::vector<dyn::SweepBox> boxes;
   std::vector<dyn::SolverBody> bodies;
-  std::vector<std::uint32_t> body_of;                          // slot -> solver body, or kNone
-  std::vector<std::pair<std::uint32_t, std::uint32_t>> pairs;  // slots, a < b
+  std::vector<std::uint32_t> body_of;  // slot -> solver body, or kNone
+  std::vector<dyn::SortedBox> sorted;
+  std::vector<std::pair<std::uint32_t, std::uint32_t>> overlaps;  // slots, a < b: every one
+  std::vector<std::pair<std::uint32_t, std::uint32_t>> pairs;     // those with a mover
   std::vector<dyn::Manifold> manifolds;
   std::vector<dyn::ContactPoint> points;
   std::vector<dyn::RawPoint> raw, near;
   std::vector<dyn::ClosestQuery::Candidate> gathered;
+  std::vector<std::uint32_t> frozen_manifolds;  // manifolds with a frozen side
+  std::vector<dyn::ClosestQuery> hits;          // static_contacts: a sphere's, per geometry
+  std::vector<std::pair<std::uint32_t, dyn::RawPoint>> found;  // and a hull's, per point
 };
 
 namespace dyn {
@@ -159,11 +179,13 @@ struct Step {
         points(world.scratch->points),
         raw(world.scratch->raw),
         near_points(world.scratch->near),
-        gathered(world.scratch->gathered) {
+        gathered(world.scratch->gathered),
+        frozen_manifolds(world.scratch->frozen_manifolds) {
     bodies.clear();
     manifolds.clear();
     points.clear();
     raw.clear();
+    frozen_manifolds.clear();
   }
   World::Impl& w;
   float dt;
@@ -175,6 +197,7 @@ struct Step {
   std::vector<RawPoint>& raw;
   std::vector<RawPoint>& near_points;
   std::vector<ClosestQuery::Candidate>& gathered;
+  std::vector<std::uint32_t>& frozen_manifolds;
 
   double clock() const { return w.def.clock ? w.def.clock() : 0.0; }
 
@@ -190,6 +213,17 @@ struct Step {
     return s.alive && s.kind == ModelKind::Kinematic &&
            (glm::dot(st.v, st.v) > 0 || glm::dot(st.w, st.w) > 0);
   }
+
+  // A sleeping body that an awake dynamic body runs into faster than this wakes; slower, it
+  // stays asleep and immovable (so a pile's last movers do not keep the rest awake).
+  float wake_speed() const { return kWakeSpeedFactor * w.def.sleep_linear; }
+  static constexpr float kWakeSpeedFactor = 2.0f;
+  // A sleeping body that takes more than this many times its own weight over a step from
+  // awake bodies resting on it wakes (a load it was not asleep under). Not 3: in a pile of
+  // eight layers a sleeper under a column of settling bodies carries that much, and woke over
+  // and over (the 2,000-body pile stayed about 65 % asleep).
+  static constexpr float kWakeLoad = 10.0f;
+  bool runs_into(std::uint32_t slot) const { return reach(slot) > wake_speed() * dt; }
 
   // How far a body's surface can travel this step: for speculative contacts and the AABBs.
   float reach(std::uint32_t slot) const {
@@ -222,6 +256,7 @@ struct Step {
 
   // --- broad_phase.cpp ---
   void broad_phase();
+  void active_pairs();
 
   // --- narrow_phase.cpp ---
   void point_against(const ClosestQuery& q, const Vec3& p, float limit, std::uint32_t feature,
@@ -239,6 +274,7 @@ struct Step {
   void pair_contacts(std::uint32_t a, std::uint32_t b);
   void static_contacts(std::uint32_t a);
   void add_body(std::uint32_t slot);
+  void add_frozen(std::uint32_t slot);
   bool wake_touched();
   void narrow_phase();
 
@@ -256,11 +292,13 @@ struct Step {
   float separation(const Manifold& m, const ContactPoint& c) const;
   void solve(float h, bool use_bias);
   void restitution();
+  void tally_pushes();
   void store_and_events();
 
   // --- continuous.cpp ---
   Pose pose_of(const SolverBody& b, const Vec3& x, const Quat& q) const;
-  float turn_reach(const SolverBody& b) const;
+  static float turn_reach(const SolverBody& b) { return b.turned; }
+  static void update_turn(SolverBody& b);
   float travel(const SolverBody& b) const;
   bool fast(const SolverBody& b) const;
   bool is_sphere(const SolverBody& b) const;
@@ -293,6 +331,7 @@ struct Step {
   void write_back();
 
   // --- islands.cpp ---
+  void wake_pushed();
   void sleep();
 };
 
