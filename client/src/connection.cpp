@@ -137,6 +137,7 @@ struct Connection::Impl : std::enable_shared_from_this<Connection::Impl> {
       return arm_timer(2000);
     }
     if (on_tick && session.streaming() && owner) on_tick(*owner, now);
+    if (owner) owner->follow_redirect(now);
     session.advance(now);
     flush();
     if (session.closed()) return begin_close(now);
@@ -267,18 +268,72 @@ Connection::Connection(IoContext& io, ServerAddress server, ClientOptions option
                        std::shared_ptr<MeshCache> cache)
     : io_(&io),
       server_(server),
-      impl_(std::make_shared<Impl>(io.impl().io, std::move(server), std::move(options),
-                                   std::move(cache))) {
+      cache_(cache ? std::move(cache) : std::make_shared<MeshCache>()),
+      impl_(std::make_shared<Impl>(io.impl().io, std::move(server), std::move(options), cache_)) {
   impl_->owner = this;
 }
 
 Connection::~Connection() {
-  impl_->owner = nullptr;
-  asio::post(impl_->tcp.get_executor(), [impl = impl_] { impl->close_sockets(); });
-  if (own_io_) {
-    impl_->close_sockets();
-    own_io_->poll();  // the aborted handlers run and release their references
+  for (auto* impl : {&impl_, &next_}) {
+    if (!*impl) continue;
+    (*impl)->owner = nullptr;
+    asio::post((*impl)->tcp.get_executor(), [i = *impl] { i->close_sockets(); });
+    if (own_io_) (*impl)->close_sockets();
   }
+  if (own_io_) own_io_->poll();  // the aborted handlers run and release their references
+}
+
+// Both sessions tick on this context; this runs from either one's tick.
+void Connection::follow_redirect(std::int64_t now) {
+  const ClientSession& shown = impl_->session;
+  const auto& target = shown.redirect();
+  if (!next_ && target && followed_token_ != target->token && !shown.closed()) {
+    followed_token_ = target->token;
+    auto address = ServerAddress::parse(target->address, "Redirect.address");
+    if (!address) {
+      redirect_failure_ = address.error().message;
+      return;
+    }
+    ClientOptions o = shown.options();
+    o.auth_token = target->token;
+    next_ = std::make_shared<Impl>(io_->impl().io, *address, std::move(o), cache_);
+    next_->owner = this;
+    next_->start();
+  }
+  if (!next_) return;
+  ClientSession& incoming = next_->session;
+  // The same head and hands on both servers while both stream.
+  if (auto source = shown.pose_source()) {
+    if (incoming.pose_source() != source && shown.pose_source_origin_us()) {
+      incoming.continue_pose_source(source, *shown.pose_source_origin_us());
+    }
+  } else {
+    incoming.set_head(shown.avatar_pose().head);
+    incoming.set_hands(shown.avatar_pose().left, shown.avatar_pose().right);
+  }
+  incoming.continue_interpolation(shown);
+  if (incoming.closed()) {
+    redirect_failure_ =
+        "following the Redirect to " + next_->server_.str() + ": " + incoming.close_reason();
+    next_->owner = nullptr;
+    next_.reset();
+    return;
+  }
+  // Shown once its interpolation buffer holds a snapshot at or after the render time.
+  const auto newest = incoming.buffer().newest_server_time_us();
+  const bool warm = incoming.streaming() && newest && incoming.rtt().samples() > 0 &&
+                    *newest >= incoming.server_time(now) - incoming.interpolation_delay_us();
+  if (!warm) return;
+  std::shared_ptr<Impl> old = std::move(impl_);
+  impl_ = std::move(next_);
+  impl_->on_tick = std::move(old->on_tick);
+  server_ = impl_->server_;
+  ++redirects_;
+  redirect_failure_.clear();
+  old->owner = nullptr;
+  old->session.close("redirected to " + server_.str(), now);
+  old->flush();
+  old->begin_close(now);
 }
 
 void Connection::start() {
@@ -291,6 +346,13 @@ void Connection::poll(std::chrono::milliseconds d) {
 }
 
 void Connection::close(const std::string& reason) {
+  if (next_) {
+    next_->owner = nullptr;
+    next_->session.close(reason, now_us());
+    next_->flush();
+    next_->begin_close(now_us());
+    next_.reset();
+  }
   impl_->session.close(reason, now_us());
   impl_->flush();
   impl_->begin_close(now_us());

@@ -81,6 +81,11 @@ void InterpolationBuffer::clear() {
   *this = InterpolationBuffer(config_);
 }
 
+void InterpolationBuffer::continue_delay(const InterpolationBuffer& from) {
+  delay_us_ = from.delay_us_;
+  jitter_us_ = from.jitter_us_;
+}
+
 std::int64_t InterpolationBuffer::render_time(std::int64_t server_now_us) {
   if (!clock_started_) {
     clock_started_ = true;

@@ -120,6 +120,8 @@ const char* event_name(EventKind k) {
       return "model_hidden";
     case EventKind::ModelShown:
       return "model_shown";
+    case EventKind::Redirected:
+      return "redirected";
   }
   return "?";
 }
@@ -227,7 +229,12 @@ void ClientSession::on_connected(std::int64_t now_us) {
   net::HelloInfo h;
   h.client_name = opt_.name.substr(0, net::kMaxNameBytes);
   h.display = display_info(opt_.display);
-  if (!opt_.auth_token.empty()) {
+  if (opt_.auth_token.starts_with(net::kArrivalTicketPrefix)) {
+    // An open region's arrival ticket: keys by X25519 as always, the ticket places the avatar.
+    kx_ = net::KeyExchange::generate();
+    h.key_exchange.assign(kx_->public_key().begin(), kx_->public_key().end());
+    h.auth_token = opt_.auth_token;
+  } else if (!opt_.auth_token.empty()) {
     auto token = net::decode_token(opt_.auth_token);
     if (!token) return finish(proto::ErrorCode::Unauthorised, token.error().message);
     token_keys_ = token->client_keys();
@@ -405,6 +412,15 @@ void ClientSession::on_envelope(std::span<const std::uint8_t> bytes, bool udp,
                    p->server_hold_us())) {
         ++stats_.pongs;
       }
+      return;
+    }
+    case proto::Message::Redirect: {
+      if (udp) return;  // TCP only: a datagram cannot send us elsewhere
+      const auto* r = (*env)->message_as_Redirect();
+      redirect_ = RedirectTarget{r->address()->str(), r->token() ? r->token()->str() : "",
+                                 r->reason() ? r->reason()->str() : ""};
+      emit({EventKind::Redirected, 0, proto::ErrorCode::None,
+            redirect_->reason + " (to " + redirect_->address + ")"});
       return;
     }
     case proto::Message::Bye: {
@@ -676,8 +692,8 @@ void ClientSession::send_ping(std::int64_t now_us) {
 }
 
 void ClientSession::send_input(std::int64_t now_us) {
-  if (source_ && streaming_since_) {
-    own_ = source_->sample(static_cast<double>(now_us - *streaming_since_) * 1e-6);
+  if (const auto origin = pose_source_origin_us(); source_ && origin) {
+    own_ = source_->sample(static_cast<double>(now_us - *origin) * 1e-6);
   }
   net::InputInfo in;
   in.sequence = ++input_sequence_;
@@ -692,13 +708,21 @@ void ClientSession::send_input(std::int64_t now_us) {
 
 void ClientSession::set_pose_source(std::shared_ptr<PoseSource> source) {
   source_ = std::move(source);
+  source_origin_.reset();
+}
+void ClientSession::continue_pose_source(std::shared_ptr<PoseSource> source,
+                                         std::int64_t origin_us) {
+  source_ = std::move(source);
+  source_origin_ = origin_us;
 }
 void ClientSession::set_head(const Pose& head) {
   source_.reset();
+  source_origin_.reset();
   own_.head = head;
 }
 void ClientSession::set_hands(const Pose& left, const Pose& right) {
   source_.reset();
+  source_origin_.reset();
   own_.left = left;
   own_.right = right;
 }

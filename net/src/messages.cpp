@@ -216,6 +216,15 @@ std::vector<std::uint8_t> build_bye(std::string_view reason) {
   return finish(fbb, proto::Message::Bye, proto::CreateBye(fbb, r));
 }
 
+std::vector<std::uint8_t> build_redirect(std::string_view address, std::string_view token,
+                                         std::string_view reason) {
+  fb::FlatBufferBuilder fbb(128 + address.size() + token.size() + reason.size());
+  const auto a = string_or_null(fbb, address);
+  const auto t = string_or_null(fbb, token);
+  const auto r = string_or_null(fbb, reason);
+  return finish(fbb, proto::Message::Redirect, proto::CreateRedirect(fbb, a, t, r));
+}
+
 // ---- Checks -----------------------------------------------------------------------------------
 
 namespace {
@@ -458,6 +467,13 @@ Result<void> check_pong(const proto::Pong&) {
 Result<void> check_bye(const proto::Bye& m) {
   return check_string(m.reason(), "Bye.reason", kMaxReasonBytes);
 }
+Result<void> check_redirect(const proto::Redirect& m) {
+  if (m.address() == nullptr || m.address()->size() == 0)
+    return fail("Redirect without an address");
+  if (auto r = check_string(m.address(), "Redirect.address", kMaxAddressBytes); !r) return r;
+  if (auto r = check_string(m.token(), "Redirect.token", kMaxRedirectTokenBytes); !r) return r;
+  return check_string(m.reason(), "Redirect.reason", kMaxReasonBytes);
+}
 Result<void> check_accept(const proto::Accept& m) {
   if (m.key_exchange() != nullptr && m.key_exchange()->size() != kKeyExchangeBytes) {
     return fail("Accept.key_exchange has " + std::to_string(m.key_exchange()->size()) +
@@ -502,6 +518,8 @@ Result<void> check_envelope(const proto::Envelope& env) {
     case M::Challenge:
     case M::ChallengeResponse:
       return {};
+    case M::Redirect:
+      return check_redirect(*env.message_as_Redirect());
     case M::NONE:
       return fail("envelope: carries no message");
   }

@@ -217,7 +217,8 @@ Result<void> AuthKey::save_new(const std::string& path) const {
 // ---- Tokens -------------------------------------------------------------------------------------
 
 Result<ConnectToken> mint_token(const AuthKey& key, std::string_view user, std::string_view server,
-                                std::uint64_t now_unix, std::uint64_t ttl_seconds) {
+                                std::uint64_t now_unix, std::uint64_t ttl_seconds,
+                                std::uint64_t client_id) {
   if (user.empty() || user.size() > kMaxTokenUserBytes) {
     return fail("token user name: 1 to " + std::to_string(kMaxTokenUserBytes) + " bytes");
   }
@@ -233,9 +234,8 @@ Result<ConnectToken> mint_token(const AuthKey& key, std::string_view user, std::
   ConnectToken t;
   TokenClaims& c = t.claims;
   randombytes_buf(c.token_id.data(), c.token_id.size());
-  do {
-    randombytes_buf(&c.client_id, sizeof c.client_id);
-  } while (c.client_id == 0);
+  c.client_id = client_id;
+  while (c.client_id == 0) randombytes_buf(&c.client_id, sizeof c.client_id);
   c.created_unix = now_unix;
   c.expires_unix = now_unix + ttl_seconds;
   c.server = std::string(server);

@@ -11,7 +11,9 @@ namespace {
 
 // --regions names the world itself: --world and --scene would contradict it.
 Result<void> apply_region_map(ServerConfig& c, bool scene_given) {
-  if (c.region.empty()) return fail("--regions needs --region NAME (the region to serve)");
+  if (c.region.empty() && !c.standby) {
+    return fail("--regions needs --region NAME (the region to serve), or --standby");
+  }
   if (!c.world_file.empty() || scene_given) {
     return fail(
         "--regions and --world/--scene: the region map names the world; drop --world "
@@ -19,7 +21,9 @@ Result<void> apply_region_map(ServerConfig& c, bool scene_given) {
   }
   auto map = region::read_region_map(c.regions_file);
   if (!map) return std::unexpected(map.error());
-  if (auto r = map->find(c.region); !r) return std::unexpected(r.error());
+  if (!c.region.empty()) {
+    if (auto r = map->find(c.region); !r) return std::unexpected(r.error());
+  }
   c.world_file = map->world_file;
   if (!map->scene.empty()) c.scene = map->scene;
   return {};
@@ -145,6 +149,11 @@ std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const c
   app.add_option("--nats", c.nats_url, "NATS server the regions talk through")
       ->capture_default_str()
       ->needs(regions);
+  auto* standby = app.add_flag("--standby", c.standby,
+                               "Wait until a region of --regions (--region, or any) stops "
+                               "heartbeating, then take it over from its database beside the map")
+                      ->needs(regions);
+  standby->excludes(db)->excludes(fresh);
   try {
     app.parse(argc, argv);
   } catch (const CLI::CallForHelp&) {
@@ -165,7 +174,13 @@ std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const c
       return CommandLineExit{2, "vwserver: " + r.error().message + "\nRun with --help for usage."};
     }
   }
-  if (!no_db && c.db_path.empty()) c.db_path = default_db_path(c);
+  if (c.standby && c.tcp_port == 0) {
+    return CommandLineExit{2,
+                           "vwserver: --standby needs --tcp-port PORT (not 0): the directory tells "
+                           "clients where the region is served\nRun with --help for usage."};
+  }
+  c.standby_restore = !no_db;
+  if (!no_db && c.db_path.empty() && !c.standby) c.db_path = default_db_path(c);
   if (scene->count() > 0 && !c.world_file.empty()) {
     return CommandLineExit{2,
                            "vwserver: --world and --scene: give one of them (a world file or a "

@@ -126,6 +126,7 @@ struct ServerCore::Session {
   std::unordered_set<std::uint64_t> meshes_sent;
   std::deque<std::size_t> meshes_pending;  // indices into meshes_, sent as the backlog allows
   std::shared_ptr<const std::atomic<std::size_t>> backlog;
+  double redirect_bye_at = -1;  // Redirect sent: Bye at this time (regions)
 };
 
 ServerCore::ServerCore(World& world, scenes::SceneInfo scene, const CoreOptions& options,
@@ -318,8 +319,16 @@ void ServerCore::on_hello(Session& s, const proto::Hello& m, double now) {
 
   const std::size_t n = counters_.joined;
   Pose spawn{Quat::identity(), Vec3{0.0f, scenes::kEyeHeight, 0.0f}};
-  if (!scene_.spawns.empty()) spawn = scene_.spawns[next_spawn_++ % scene_.spawns.size()].pose;
-  s.accepted = spawn_poses(spawn);
+  const auto arrival = m.auth_token() ? arrivals_.find(m.auth_token()->str()) : arrivals_.end();
+  if (arrival != arrivals_.end() && arrival->second.expires_at >= now &&
+      (!opt_.limits.walkable || opt_.limits.walkable->contains(arrival->second.poses.head.p))) {
+    s.accepted = arrival->second.poses;  // handed over by a neighbouring region
+    spawn = s.accepted.head;
+    arrivals_.erase(arrival);
+  } else {
+    if (!scene_.spawns.empty()) spawn = scene_.spawns[next_spawn_++ % scene_.spawns.size()].pose;
+    s.accepted = spawn_poses(spawn);
+  }
   auto avatar = add_avatar(world_, avatar_meshes_, "avatar_" + std::to_string(n + 1), s.accepted,
                            kAvatarColors[n % std::size(kAvatarColors)]);
   if (!avatar) return drop(s, proto::ErrorCode::Internal, avatar.error().message);
@@ -834,8 +843,12 @@ void ServerCore::send_snapshots(double now) {
 void ServerCore::check_timeouts(double now) {
   for (auto& [conn, sp] : sessions_) {
     sp->slot.advance(now);
+    if (sp->redirect_bye_at >= 0 && now >= sp->redirect_bye_at && !sp->slot.closed()) {
+      sp->slot.bye("redirected to another region");
+    }
     forget(*sp);
   }
+  std::erase_if(arrivals_, [now](const auto& kv) { return kv.second.expires_at < now; });
   if (opt_.wall_clock && !used_tokens_.empty() && now - tokens_purged_at_ >= 1.0) {
     tokens_purged_at_ = now;
     const std::uint64_t wall = opt_.wall_clock();
@@ -869,6 +882,35 @@ void ServerCore::tick(double now, bool send) {
   const double interest = send ? phases_.interest : 0.0;
   phases_ = {(t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3, (t4 - t3) * 1e3,
              (t5 - t4) * 1e3, (t5 - t0) * 1e3, interest};
+}
+
+// ---- Regions ------------------------------------------------------------------------------------
+
+std::vector<ServerCore::ClientAvatar> ServerCore::avatars() const {
+  std::vector<ClientAvatar> out;
+  out.reserve(by_client_id_.size());
+  for (const auto& [id, conn] : by_client_id_) {
+    const Session& s = *sessions_.at(conn);
+    out.push_back({id, s.slot.name(), s.accepted, s.redirect_bye_at >= 0});
+  }
+  return out;
+}
+
+bool ServerCore::redirect(std::uint64_t client_id, std::string_view address, std::string_view token,
+                          std::string_view reason, double grace) {
+  const auto route = by_client_id_.find(client_id);
+  if (route == by_client_id_.end()) return false;
+  Session& s = *sessions_.at(route->second);
+  if (s.redirect_bye_at >= 0 || !s.slot.active()) return false;
+  send(s, net::build_redirect(address, token, clip(std::string(reason))));
+  s.redirect_bye_at = now_ + grace;
+  spdlog::info("client {} '{}': redirected to {} ({})", client_id, log_escape(s.slot.name()),
+               log_escape(std::string(address)), log_escape(std::string(reason)));
+  return true;
+}
+
+void ServerCore::expect_arrival(std::string ticket, const AvatarPoses& poses, double expires_at) {
+  arrivals_[std::move(ticket)] = {poses, expires_at};
 }
 
 }  // namespace vw::server

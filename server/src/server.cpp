@@ -173,8 +173,12 @@ Result<std::unique_ptr<Server>> Server::create(const ServerConfig& config,
   auto core = ServerCore::create(*impl->world, std::move(scene), co, impl->net->transport());
   if (!core) return std::unexpected(core.error());
   if (!config.regions_file.empty()) {
-    const region::RegionNodeConfig rc{config.regions_file, config.region, config.nats_url,
-                                      co.server_names.front()};
+    region::RegionNodeConfig rc;
+    rc.map_file = config.regions_file;
+    rc.region = config.region;
+    rc.nats_url = config.nats_url;
+    rc.address = co.server_names.front();
+    rc.auth_key = co.auth_key;
     auto node = region::RegionNode::create(rc, *impl->world);
     if (!node) return fail("region " + config.region + ": " + node.error().message);
     impl->region = std::move(*node);
@@ -288,6 +292,7 @@ void Server::Impl::run() {
     for (std::uint64_t i = 0; i < steps; ++i) core->tick(now, i + 1 == steps);
     if (region) {
       region->after_steps(*world, now);
+      region->cross_avatars(*core, now);
       s.region_metrics = region::render_metrics(region->stats());
     }
     net->flush();

@@ -1,10 +1,6 @@
 // Region servers as processes: two real vwserver binaries (VWSERVER_PATH) split the default
 // world at x = 0 over a real nats-server. Every second, the regions' owned models (GET /metrics)
 // add up to the world's movable models; a second server for a region already served is refused.
-#include <arpa/inet.h>
-#include <netinet/in.h>
-#include <poll.h>
-#include <sys/socket.h>
 #include <unistd.h>
 
 #include <filesystem>
@@ -14,117 +10,18 @@
 
 #include <gtest/gtest.h>
 
-#include "region/nats_process.hpp"
-#include "server_process.hpp"
+#include "region/region_processes.hpp"
 #include "vw/world/scenes.hpp"
 #include "vw/world/world.hpp"
 
 namespace {
 
-int free_port() {
-  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
-  sockaddr_in a{};
-  a.sin_family = AF_INET;
-  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  ::bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a);
-  socklen_t len = sizeof a;
-  ::getsockname(fd, reinterpret_cast<sockaddr*>(&a), &len);
-  ::close(fd);
-  return ntohs(a.sin_port);
-}
-
-// GET /metrics on 127.0.0.1:port ("" when nothing answers within 2 s).
-std::string metrics(int port) {
-  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
-  sockaddr_in a{};
-  a.sin_family = AF_INET;
-  a.sin_port = htons(static_cast<std::uint16_t>(port));
-  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  std::string reply;
-  if (::connect(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) == 0) {
-    const std::string req = "GET /metrics HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n";
-    if (::write(fd, req.data(), req.size()) == static_cast<ssize_t>(req.size())) {
-      pollfd p{fd, POLLIN, 0};
-      char buf[8192];
-      while (::poll(&p, 1, 2000) > 0) {
-        const ssize_t n = ::read(fd, buf, sizeof buf);
-        if (n <= 0) break;
-        reply.append(buf, static_cast<std::size_t>(n));
-      }
-    }
-  }
-  ::close(fd);
-  return reply;
-}
-
-// The value of `name{region="..."}` in a /metrics reply, or -1.
-double sample(const std::string& text, const std::string& name) {
-  std::smatch m;
-  if (!std::regex_search(text, m, std::regex(name + R"(\{region="[a-z]+"\} ([0-9.e+-]+))"))) {
-    return -1;
-  }
-  return std::stod(m[1].str());
-}
-
-// Two vwservers, west (x < 0) and east, serving `map` over `nats`, each with /metrics.
-struct TwoRegions {
-  vwtest::ServerProcess servers[2];
-  int http[2] = {0, 0};
-  static constexpr const char* kNames[2] = {"west", "east"};
-
-  void start(const std::string& map, const vwtest::NatsServer& nats) {
-    for (int r = 0; r < 2; ++r) {
-      http[r] = free_port();
-      ASSERT_TRUE(servers[r].start(
-          {"--regions", map, "--region", kNames[r], "--nats", nats.url(), "--tcp-port", "0",
-           "--udp-port", "0", "--http-port", std::to_string(http[r]), "--no-db"},
-          true));
-    }
-    for (auto& s : servers) {
-      ASSERT_TRUE(s.wait_line(std::regex("metrics and health on HTTP"), std::chrono::seconds(20)))
-          << s.text;
-    }
-  }
-  // Sum over both regions of a metric; fails the test when one does not answer.
-  double total(const std::string& name) {
-    double sum = 0;
-    for (int r = 0; r < 2; ++r) {
-      const std::string text = metrics(http[r]);
-      const double v = sample(text, name);
-      EXPECT_GE(v, 0) << kNames[r] << " has no " << name << ":\n" << text;
-      sum += v;
-    }
-    return sum;
-  }
-  // Every second for `seconds`: the owned models add up to `movable`, nothing refused.
-  void check_ownership(int seconds, std::size_t movable) {
-    for (int second = 0; second < seconds; ++second) {
-      std::this_thread::sleep_for(std::chrono::seconds(1));
-      // The two processes are read one after the other, so a sample that falls inside a
-      // handoff's few milliseconds may count its body twice or not at all: a loss or a double
-      // lasts, so the sum must come right within five samples 50 ms apart.
-      double owned = -1;
-      for (int sample_no = 0; sample_no < 5 && owned != static_cast<double>(movable); ++sample_no) {
-        if (sample_no > 0) std::this_thread::sleep_for(std::chrono::milliseconds(50));
-        owned = total("vw_region_owned_models");
-      }
-      EXPECT_EQ(owned, static_cast<double>(movable)) << "second " << second;
-      EXPECT_EQ(total("vw_region_bus_connected"), 2.0);
-      EXPECT_EQ(total("vw_region_handoff_refused_total"), 0.0);
-    }
-  }
-};
+using vwtest::kSplitAtZero;
+using vwtest::TwoRegions;
 
 std::filesystem::path temp_dir() {
-  const auto dir =
-      std::filesystem::temp_directory_path() / ("vw-region-servers-" + std::to_string(::getpid()));
-  std::filesystem::create_directories(dir);
-  return dir;
+  return vwtest::region_temp_dir("vw-region-servers-");
 }
-
-constexpr const char* kSplitAtZero = R"(, "margin": 1.0, "regions": [
-    {"name": "west", "min": [-20, -20], "max": [0, 20]},
-    {"name": "east", "min": [0, -20], "max": [20, 20]}]})";
 
 TEST(RegionServers, TwoRegionsOwnEveryMovableModelOnceAndASecondOwnerIsRefused) {
   vwtest::NatsServer nats;

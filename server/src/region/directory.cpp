@@ -100,7 +100,7 @@ Result<void> Directory::acquire(const std::string& region, const std::string& ad
   }
   auto seen = lookup(region, now_ns);
   if (!seen) return std::unexpected(seen.error());
-  if (*seen && !(*seen)->lapsed) {
+  if (*seen && !(*seen)->lapsed && (*seen)->record.owner != instance_) {
     return fail("region " + region + " is already served by " + (*seen)->record.owner + " at " +
                 (*seen)->record.address + " (heartbeat " + std::to_string((*seen)->age) +
                 " s ago): stop that server, or start this one with --standby");

@@ -18,7 +18,16 @@ void HandoffLink::send(std::string_view subject, const std::vector<std::uint8_t>
   if (!bus_.publish(subject, bytes)) ++counters_.publish_failed;
 }
 
-void HandoffLink::pump(HandoffEngine& engine, double now, std::vector<GhostBatch>& ghosts) {
+void HandoffLink::send_avatar(const AvatarMessage& m) {
+  std::visit(
+      [&](const auto& v) {
+        if (v.to < map_.regions.size()) send(handoff_subject(map_.regions[v.to].name), encode(v));
+      },
+      m);
+}
+
+void HandoffLink::pump(HandoffEngine& engine, double now, std::vector<GhostBatch>& ghosts,
+                       std::vector<AvatarMessage>* avatars) {
   for (const BusMessage& m : bus_.drain()) {
     auto decoded = decode(m.data);
     if (!decoded) {
@@ -29,6 +38,18 @@ void HandoffLink::pump(HandoffEngine& engine, double now, std::vector<GhostBatch
     }
     if (auto* h = std::get_if<HandoffMessage>(&*decoded)) {
       engine.receive(now, *h);
+    } else if (auto* r = std::get_if<AvatarRequest>(&*decoded)) {
+      if (r->to != self_ || r->from >= map_.regions.size() || r->from == self_) {
+        ++counters_.malformed;
+      } else if (avatars) {
+        avatars->emplace_back(std::move(*r));
+      }
+    } else if (auto* t = std::get_if<AvatarTicket>(&*decoded)) {
+      if (t->to != self_ || t->from >= map_.regions.size() || t->from == self_) {
+        ++counters_.malformed;
+      } else if (avatars) {
+        avatars->emplace_back(std::move(*t));
+      }
     } else {
       auto& g = std::get<GhostBatch>(*decoded);
       if (g.from >= map_.regions.size() || g.from == self_) {

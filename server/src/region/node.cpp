@@ -2,9 +2,14 @@
 
 #include <unistd.h>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
+#include <map>
 
 #include <spdlog/spdlog.h>
+
+#include "vw/server/core.hpp"
+#include "vw/server/region/standby.hpp"
 
 namespace vw::server::region {
 namespace {
@@ -41,6 +46,18 @@ struct RegionNode::Impl {
   double bus_latency = 0;
   double last_now = 0;
   bool fenced = false;
+  // Avatar crossings in flight: by client id, the request re-sent until its ticket comes.
+  struct Crossing {
+    AvatarRequest request;
+    double sent_at = 0;
+  };
+  std::map<std::uint64_t, Crossing> crossings;
+  std::vector<AvatarMessage> avatar_inbox;
+  std::uint64_t crossing_sequence = 0;
+  std::uint64_t avatars_redirected = 0, tickets_issued = 0, crossings_refused = 0;
+
+  void answer(ServerCore& core, const AvatarRequest& r, double now);
+  void redirect(ServerCore& core, const AvatarTicket& t);
 
   // A model not ours is put where its owner last said, asleep unless it moves there.
   void hold(World& world, std::uint32_t m, const BodyState& s) {
@@ -89,8 +106,7 @@ Result<std::unique_ptr<RegionNode>> RegionNode::create(const RegionNodeConfig& c
   auto bus = Bus::connect(bo);
   if (!bus) return std::unexpected(bus.error());
   impl->bus = std::move(*bus);
-  const std::string instance =
-      config.region + "@" + config.address + "/" + std::to_string(::getpid());
+  const std::string instance = instance_id(config.region, config.address);
   impl->directory = std::make_unique<Directory>(*impl->bus, instance, config.lapse);
   if (auto r = impl->directory->open(); !r) return std::unexpected(r.error());
   impl->engine = std::make_unique<HandoffEngine>(impl->map, impl->self, owners);
@@ -156,7 +172,7 @@ void RegionNode::after_steps(World& world, double now) {
     if (!s.engine->frozen(b.first)) simulated.push_back(b);
   }
   s.link->publish_ghosts(s.tick, simulated);
-  s.link->pump(*s.engine, now, s.ghosts);
+  s.link->pump(*s.engine, now, s.ghosts, &s.avatar_inbox);
   HandoffEvents e = s.engine->take_events();
   for (auto m : e.frozen) {
     for (const auto& b : owned) {
@@ -196,6 +212,115 @@ void RegionNode::after_steps(World& world, double now) {
   }
 }
 
+namespace {
+
+bool valid_pose(const Pose& p) {
+  return valid_state(BodyState{p, Vec3(0.0f), Vec3(0.0f), false});
+}
+
+std::string random_ticket() {
+  const auto key = net::SessionKey::random();  // 128 of its random bits
+  std::string out(net::kArrivalTicketPrefix);
+  for (std::size_t i = 0; i < 16; ++i) {
+    const std::uint8_t b = key.bytes[i];
+    constexpr char kHex[] = "0123456789abcdef";
+    out += kHex[b >> 4];
+    out += kHex[b & 15];
+  }
+  return out;
+}
+
+}  // namespace
+
+// A neighbour's client is walking in: a one-time ticket for this server, and its avatar's poses
+// kept for the Hello that brings it.
+void RegionNode::Impl::answer(ServerCore& core, const AvatarRequest& r, double now) {
+  AvatarTicket t{r.id, self, r.from, r.client_id, config.address, {}, {}};
+  const bool poses_ok = valid_pose(r.head) && valid_pose(r.left) && valid_pose(r.right);
+  if (!poses_ok || map.owner_of(r.head.p) != self) {
+    t.refused = poses_ok ? "the head is not in region " + config.region
+                         : "the avatar's poses are not finite unit poses";
+  } else if (config.auth_key) {
+    const auto wall = static_cast<std::uint64_t>(wall_ns() / 1'000'000'000);
+    auto token =
+        net::mint_token(*config.auth_key, r.user.empty() ? "client" : r.user, config.address, wall,
+                        static_cast<std::uint64_t>(std::ceil(config.ticket_ttl)), r.client_id);
+    if (token) {
+      t.token = net::encode_token(*token);
+      core.expect_arrival(net::private_text(*token), {r.head, r.left, r.right},
+                          now + config.ticket_ttl);
+    } else {
+      t.refused = "cannot mint a token: " + token.error().message;
+    }
+  } else {
+    t.token = random_ticket();
+    core.expect_arrival(t.token, {r.head, r.left, r.right}, now + config.ticket_ttl);
+  }
+  if (t.refused.empty()) {
+    ++tickets_issued;
+  } else {
+    ++crossings_refused;
+    spdlog::warn("region {}: refused the avatar of client {} from region {}: {}", config.region,
+                 r.client_id, map.regions[r.from].name, t.refused);
+  }
+  link->send_avatar(t);
+}
+
+void RegionNode::Impl::redirect(ServerCore& core, const AvatarTicket& t) {
+  const auto it = crossings.find(t.client_id);
+  if (it == crossings.end() || it->second.request.id != t.id) return;  // a repeat, or stale
+  crossings.erase(it);
+  if (!t.refused.empty()) {
+    ++crossings_refused;
+    spdlog::warn("region {}: region {} refused client {}'s avatar: {}", config.region,
+                 map.regions[t.from].name, t.client_id, t.refused);
+    return;
+  }
+  if (core.redirect(t.client_id, t.address, t.token,
+                    "crossed into region " + map.regions[t.from].name, config.redirect_grace)) {
+    ++avatars_redirected;
+  }
+}
+
+void RegionNode::cross_avatars(ServerCore& core, double now) {
+  Impl& s = *impl_;
+  for (const AvatarMessage& m : s.avatar_inbox) {
+    if (const auto* r = std::get_if<AvatarRequest>(&m)) s.answer(core, *r, now);
+    if (const auto* t = std::get_if<AvatarTicket>(&m)) s.redirect(core, *t);
+  }
+  s.avatar_inbox.clear();
+  constexpr double kResend = 0.5;  // s between requests while the neighbour does not answer
+  std::map<std::uint64_t, Impl::Crossing> still;
+  for (const ServerCore::ClientAvatar& a : core.avatars()) {
+    if (a.redirected) continue;
+    const auto to = static_cast<std::uint32_t>(s.map.owner_of(a.poses.head.p));
+    if (to == s.self || s.map.regions[s.self].distance(a.poses.head.p) < s.config.crossing_depth) {
+      continue;  // home, or not far enough across to be handed over (no back and forth)
+    }
+    auto it = s.crossings.find(a.client_id);
+    Impl::Crossing c;
+    if (it != s.crossings.end() && it->second.request.to == to) {
+      c = it->second;
+    } else {
+      c.request.id = (std::uint64_t{s.self} + 1) << 48 | ++s.crossing_sequence;
+      c.request.from = s.self;
+      c.request.to = to;
+      c.request.client_id = a.client_id;
+      c.request.user = a.name;
+      c.sent_at = -1e9;
+    }
+    c.request.head = a.poses.head;
+    c.request.left = a.poses.left;
+    c.request.right = a.poses.right;
+    if (now - c.sent_at >= kResend) {
+      c.sent_at = now;
+      s.link->send_avatar(c.request);
+    }
+    still.emplace(a.client_id, std::move(c));
+  }
+  s.crossings = std::move(still);
+}
+
 RegionStats RegionNode::stats() const {
   const Impl& s = *impl_;
   RegionStats out;
@@ -206,6 +331,9 @@ RegionStats RegionNode::stats() const {
   out.link = s.link->counters();
   out.bus = s.bus->stats();
   out.bus_latency = s.bus_latency;
+  out.avatars_redirected = s.avatars_redirected;
+  out.tickets_issued = s.tickets_issued;
+  out.crossings_refused = s.crossings_refused;
   for (std::uint32_t m = 0; m < s.ids.size(); ++m) {
     out.ghosts += !s.engine->owns(m) && s.last_now - s.ghost_at[m] < 0.5;  // fresh proxies
   }
@@ -237,6 +365,12 @@ std::string render_metrics(const RegionStats& r) {
         r.handoffs.failed);
   count("vw_region_handoff_refused_total", "Peer handoff messages refused here (logged)",
         r.handoffs.refused);
+  count("vw_region_avatars_redirected_total",
+        "Clients redirected to a neighbour their avatar crossed into", r.avatars_redirected);
+  count("vw_region_avatar_tickets_total", "Arrival tickets issued to neighbours' clients",
+        r.tickets_issued);
+  count("vw_region_crossings_refused_total", "Avatar crossings refused, here or there (logged)",
+        r.crossings_refused);
   count("vw_region_bus_malformed_total", "Bus messages that did not decode (logged)",
         r.link.malformed);
   count("vw_region_bus_bytes_out_total", "Bytes published on the bus", r.bus.bytes_out);

@@ -33,6 +33,19 @@ BodyState from_wire(const fb::Body& b) {
   return s;
 }
 
+fb::Pose to_wire(const Pose& p) {
+  return {fb::Quat(p.q.a, p.q.b, p.q.c, p.q.d), fb::Vec3(p.p.x, p.p.y, p.p.z)};
+}
+
+Pose from_wire(const fb::Pose* p) {
+  if (p == nullptr) return Pose{Quat{0, 0, 0, 0}, Vec3(0)};  // not unit: refused by the check
+  return Pose{Quat{p->q().a(), p->q().b(), p->q().c(), p->q().d()}, from_wire(p->p())};
+}
+
+std::string text(const flatbuffers::String* s) {
+  return s == nullptr ? std::string() : s->str();
+}
+
 std::vector<std::uint8_t> finish(flatbuffers::FlatBufferBuilder& fbb, fb::Message type,
                                  flatbuffers::Offset<void> message) {
   fbb.Finish(fb::CreateBusEnvelope(fbb, type, message));
@@ -59,7 +72,27 @@ std::vector<std::uint8_t> encode(const GhostBatch& g) {
   return finish(fbb, fb::Message::Ghosts, fb::CreateGhosts(fbb, g.from, g.tick, v).Union());
 }
 
-Result<std::variant<HandoffMessage, GhostBatch>> decode(std::span<const std::uint8_t> bytes) {
+std::vector<std::uint8_t> encode(const AvatarRequest& m) {
+  flatbuffers::FlatBufferBuilder fbb(256);
+  const auto user = fbb.CreateString(m.user);
+  const fb::Pose head = to_wire(m.head), left = to_wire(m.left), right = to_wire(m.right);
+  const auto r =
+      fb::CreateAvatarRequest(fbb, m.id, m.from, m.to, m.client_id, user, &head, &left, &right);
+  return finish(fbb, fb::Message::AvatarRequest, r.Union());
+}
+
+std::vector<std::uint8_t> encode(const AvatarTicket& m) {
+  flatbuffers::FlatBufferBuilder fbb(512);
+  const auto address = fbb.CreateString(m.address);
+  const auto token = fbb.CreateString(m.token);
+  const auto refused = m.refused.empty() ? 0 : fbb.CreateString(m.refused);
+  const auto t =
+      fb::CreateAvatarTicket(fbb, m.id, m.from, m.to, m.client_id, address, token, refused);
+  return finish(fbb, fb::Message::AvatarTicket, t.Union());
+}
+
+Result<std::variant<HandoffMessage, GhostBatch, AvatarRequest, AvatarTicket>> decode(
+    std::span<const std::uint8_t> bytes) {
   if (bytes.size() > kMaxBusMessage) {
     return fail("bus message of " + std::to_string(bytes.size()) + " bytes (at most " +
                 std::to_string(kMaxBusMessage) + ")");
@@ -91,6 +124,21 @@ Result<std::variant<HandoffMessage, GhostBatch>> decode(std::span<const std::uin
       for (const fb::Body* b : *g->bodies()) out.bodies.emplace_back(b->model(), from_wire(*b));
     }
     return out;
+  }
+  if (const fb::AvatarRequest* r = e->message_as_AvatarRequest()) {
+    return AvatarRequest{r->id(),
+                         r->from(),
+                         r->to(),
+                         r->client_id(),
+                         text(r->user()),
+                         from_wire(r->head()),
+                         from_wire(r->left_hand()),
+                         from_wire(r->right_hand())};
+  }
+  if (const fb::AvatarTicket* t = e->message_as_AvatarTicket()) {
+    return AvatarTicket{t->id(),           t->from(),          t->to(),
+                        t->client_id(),    text(t->address()), text(t->token()),
+                        text(t->refused())};
   }
   return fail("bus message of no known type");
 }

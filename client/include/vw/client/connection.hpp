@@ -85,9 +85,17 @@ class Connection {
   void close(const std::string& reason = "client closing");
   bool closed() const;  // the session ended and the sockets are closed
 
+  // The session shown: after a Redirect (docs/PROTOCOL.md, "Redirect") the connection opens a
+  // second session to the new server with the Redirect's token, feeds it the same head and
+  // hands, and switches to it once it streams and its interpolation buffer covers the render
+  // time; then the old session says Bye. Until then the old one is shown, so nothing stops.
   ClientSession& session();
   const ClientSession& session() const;
   const ServerAddress& server() const { return server_; }
+  std::uint64_t redirects_followed() const { return redirects_; }
+  // Why the last Redirect could not be followed (the new server refused or did not answer);
+  // empty when none failed.
+  const std::string& redirect_failure() const { return redirect_failure_; }
   // Called on the context's thread at the session's input rate, before inputs are sent: bots
   // update their pose source or send commands here.
   void set_on_tick(std::function<void(Connection&, std::int64_t now_us)> fn);
@@ -98,10 +106,17 @@ class Connection {
   struct Impl;
 
  private:
+  void follow_redirect(std::int64_t now_us);  // on the context's thread, from each tick
+
   std::unique_ptr<IoContext> own_io_;  // destroyed after impl_
   IoContext* io_ = nullptr;
   ServerAddress server_;
+  std::shared_ptr<MeshCache> cache_;
   std::shared_ptr<Impl> impl_;
+  std::shared_ptr<Impl> next_;  // following a Redirect, not yet shown
+  std::string followed_token_;  // the Redirect (by its one-time token) already followed
+  std::uint64_t redirects_ = 0;
+  std::string redirect_failure_;
 };
 
 }  // namespace vw::client

@@ -73,6 +73,9 @@ class InterpolationBuffer {
   // snapshot (reordered or repeated datagrams) is ignored and false returned.
   bool push(std::uint32_t tick, std::int64_t server_time_us, std::span<const EntityPose> changed,
             std::int64_t arrival_local_us);
+  // Takes over another buffer's delay and jitter (a session following a Redirect continues the
+  // shown one's render clock, so the switch moves nothing in time).
+  void continue_delay(const InterpolationBuffer& from);
   // The entity is gone (despawned): forget it.
   void erase(EntityId entity);
   void clear();

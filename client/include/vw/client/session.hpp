@@ -108,6 +108,7 @@ enum class EventKind : std::uint8_t {
   Disconnected,  // the session ended (code, reason)
   ModelHidden,   // the server stopped streaming it (out of sight): not drawn until shown
   ModelShown,    // streamed again after ModelHidden
+  Redirected,    // the server sent Redirect (reason); Connection follows it by itself
 };
 struct Event {
   EventKind kind = EventKind::ModelAdded;
@@ -143,6 +144,13 @@ struct SessionStats {
   std::uint64_t corrections = 0, errors = 0, malformed = 0;
   std::uint64_t mesh_requests = 0, meshes_requested = 0, meshes_received = 0, cache_hits = 0;
   AgeHistogram pose_age;  // server tick time to arrival, measured clock offset applied
+};
+
+// Redirect (docs/PROTOCOL.md, "Redirect"): the server this session should move to.
+struct RedirectTarget {
+  std::string address;  // "HOST:PORT"
+  std::string token;    // ClientOptions::auth_token for the new session ("vwt1." or "vwh1.")
+  std::string reason;
 };
 
 class ClientSession {
@@ -186,6 +194,17 @@ class ClientSession {
   void set_head(const Pose& head);
   void set_hands(const Pose& left, const Pose& right);
   const AvatarPose& avatar_pose() const { return own_; }
+  // The pose source and the time its t = 0 stands for (the streaming start unless continued):
+  // a session that follows a Redirect continues the same source on the same clock.
+  std::shared_ptr<PoseSource> pose_source() const { return source_; }
+  std::optional<std::int64_t> pose_source_origin_us() const {
+    return source_origin_ ? source_origin_ : streaming_since_;
+  }
+  void continue_pose_source(std::shared_ptr<PoseSource> source, std::int64_t origin_us);
+  // The shown session's interpolation delay and jitter, taken over by the one replacing it.
+  void continue_interpolation(const ClientSession& shown) { buffer_.continue_delay(shown.buffer_); }
+  // The newest Redirect the server sent, if any.
+  const std::optional<RedirectTarget>& redirect() const { return redirect_; }
 
   // ---- commands (TCP; at most net::kMaxCommandHz, more are refused here) ----
   bool grab(proto::Hand hand, std::uint64_t target, std::int64_t now_us);
@@ -283,6 +302,8 @@ class ClientSession {
   std::vector<EntityPose> changed_;
 
   std::shared_ptr<PoseSource> source_;
+  std::optional<std::int64_t> source_origin_;
+  std::optional<RedirectTarget> redirect_;
   AvatarPose own_{};
   std::uint32_t input_sequence_ = 0, command_sequence_ = 0;
   std::int64_t next_input_us_ = 0, next_ping_us_ = 0;

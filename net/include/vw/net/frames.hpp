@@ -52,15 +52,17 @@ inline constexpr int kVerifierMaxDepth = 16;
 inline constexpr int kVerifierMaxTables = 1 << 17;
 
 // Rate limits a server enforces (docs/PROTOCOL.md, "Limits"); RateLimiter in connection.hpp.
-inline constexpr std::uint32_t kMaxInputHz = 120;        // Input messages per second
-inline constexpr std::uint32_t kMaxCommandHz = 30;       // Command messages per second
-inline constexpr std::uint32_t kMaxPingHz = 10;          // Ping messages per second
-inline constexpr std::size_t kMaxNameBytes = 64;         // Hello.client_name
-inline constexpr std::size_t kMaxTokenBytes = 1024;      // Hello.auth_token
-inline constexpr std::size_t kMaxReasonBytes = 256;      // Error.reason, Bye.reason
-inline constexpr std::size_t kSessionKeyBytes = 32;      // each direction's key
-inline constexpr std::size_t kKeyExchangeBytes = 32;     // Hello/Accept.key_exchange (X25519)
-inline constexpr std::uint32_t kMaxEntities = 1u << 20;  // CatalogueEntry.entity, snapshots
+inline constexpr std::uint32_t kMaxInputHz = 120;            // Input messages per second
+inline constexpr std::uint32_t kMaxCommandHz = 30;           // Command messages per second
+inline constexpr std::uint32_t kMaxPingHz = 10;              // Ping messages per second
+inline constexpr std::size_t kMaxNameBytes = 64;             // Hello.client_name
+inline constexpr std::size_t kMaxTokenBytes = 1024;          // Hello.auth_token
+inline constexpr std::size_t kMaxReasonBytes = 256;          // Error.reason, Bye.reason
+inline constexpr std::size_t kMaxAddressBytes = 255;         // Redirect.address, "HOST:PORT"
+inline constexpr std::size_t kMaxRedirectTokenBytes = 2048;  // Redirect.token (a whole token)
+inline constexpr std::size_t kSessionKeyBytes = 32;          // each direction's key
+inline constexpr std::size_t kKeyExchangeBytes = 32;         // Hello/Accept.key_exchange (X25519)
+inline constexpr std::uint32_t kMaxEntities = 1u << 20;      // CatalogueEntry.entity, snapshots
 
 // ---- Framing ----------------------------------------------------------------------------------
 
@@ -274,6 +276,9 @@ std::vector<std::uint8_t> build_error(proto::ErrorCode code, std::string_view re
 std::vector<std::uint8_t> build_ping(const PingInfo& m);
 std::vector<std::uint8_t> build_pong(const PongInfo& m);
 std::vector<std::uint8_t> build_bye(std::string_view reason);
+// Connect to `address` with `token` (docs/PROTOCOL.md, "Redirect").
+std::vector<std::uint8_t> build_redirect(std::string_view address, std::string_view token,
+                                         std::string_view reason);
 
 // The envelope size of a Snapshot with `data_bytes` bytes of data and `removed` entities
 // removed, an upper bound (the snapshot sender sizes its parts with it).

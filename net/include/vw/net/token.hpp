@@ -32,6 +32,9 @@ inline constexpr std::size_t kTokenIdBytes = 16;
 inline constexpr std::size_t kMaxTokenServerBytes = 255;  // "HOST:PORT"
 inline constexpr std::size_t kMaxTokenUserBytes = 64;
 inline constexpr std::uint64_t kMaxTokenTtl = 24 * 3600;  // s
+// An open region server's one-time arrival ticket (Redirect.token, then Hello.auth_token): it
+// admits nobody (the server is open), it only places a handed-over avatar where it crossed.
+inline constexpr std::string_view kArrivalTicketPrefix = "vwh1.";
 
 // The key a backend and its servers share (a file of 64 hex digits, vwtoken --new-key).
 struct AuthKey {
@@ -62,8 +65,10 @@ struct ConnectToken {
   SessionKeys client_keys() const { return {claims.client_to_server, claims.server_to_client}; }
 };
 
+// client_id 0: a random one (a region's handoff token keeps the client's id across servers).
 Result<ConnectToken> mint_token(const AuthKey& key, std::string_view user, std::string_view server,
-                                std::uint64_t now_unix, std::uint64_t ttl_seconds);
+                                std::uint64_t now_unix, std::uint64_t ttl_seconds,
+                                std::uint64_t client_id = 0);
 // Text for a command line or a web page: "vwt1." ++ base64url (no padding) of the token.
 std::string encode_token(const ConnectToken& token);
 Result<ConnectToken> decode_token(std::string_view text);

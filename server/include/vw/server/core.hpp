@@ -100,6 +100,22 @@ class ServerCore {
   World& world() { return world_; }
   float dt() const;
 
+  // ---- Regions (server/src/region/node.cpp: avatars crossing into a neighbour's box) ----
+  struct ClientAvatar {
+    std::uint64_t client_id = 0;
+    std::string name;
+    AvatarPoses poses;        // as accepted this tick
+    bool redirected = false;  // a Redirect was sent: the session is closing
+  };
+  std::vector<ClientAvatar> avatars() const;
+  // Sends the client Redirect (docs/PROTOCOL.md, "Redirect") and says Bye `grace` seconds later;
+  // false when there is no such client or it was redirected already.
+  bool redirect(std::uint64_t client_id, std::string_view address, std::string_view token,
+                std::string_view reason, double grace);
+  // A client handed over by another region: the first Hello whose auth_token is `ticket`
+  // (before `expires_at`, this core's clock) starts at `poses` instead of a spawn point.
+  void expect_arrival(std::string ticket, const AvatarPoses& poses, double expires_at);
+
   struct Session;
 
  private:
@@ -161,6 +177,11 @@ class ServerCore {
   std::vector<std::uint64_t> catalogue_removed_;
   bool world_changed_ = false;  // models added or removed: commit before queries
   std::size_t next_spawn_ = 0;
+  struct Arrival {
+    AvatarPoses poses;
+    double expires_at = 0;
+  };
+  std::unordered_map<std::string, Arrival> arrivals_;           // by Hello.auth_token (regions)
   std::unordered_map<std::string, std::uint64_t> used_tokens_;  // token id -> expiry (Unix s)
   double tokens_purged_at_ = 0;
   double now_ = 0;

@@ -26,8 +26,12 @@ class HandoffLink {
   HandoffLink(Bus& bus, const RegionMap& map, std::uint32_t self);
   Result<void> start();  // subscribes to this region's handoff and ghost subjects
 
-  // Feeds the engine what has arrived (ghost batches into `ghosts`), then sends its outbox.
-  void pump(HandoffEngine& engine, double now, std::vector<GhostBatch>& ghosts);
+  // Feeds the engine what has arrived (ghost batches into `ghosts`, avatar crossings addressed
+  // to this region into `avatars`, or dropped when it is null), then sends its outbox.
+  void pump(HandoffEngine& engine, double now, std::vector<GhostBatch>& ghosts,
+            std::vector<AvatarMessage>* avatars = nullptr);
+  // An avatar request or ticket to region m.to.
+  void send_avatar(const AvatarMessage& m);
   // Publishes each owned body within the margin of a neighbour to that neighbour, one batch
   // per neighbour.
   void publish_ghosts(std::uint64_t tick, std::span<const IndexedBody> owned);

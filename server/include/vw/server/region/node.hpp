@@ -11,12 +11,17 @@
 #include <string>
 #include <vector>
 
+#include "vw/net/token.hpp"
 #include "vw/server/region/bus.hpp"
 #include "vw/server/region/directory.hpp"
 #include "vw/server/region/handoff.hpp"
 #include "vw/server/region/link.hpp"
 #include "vw/server/region/region_map.hpp"
 #include "vw/world/world.hpp"
+
+namespace vw::server {
+class ServerCore;
+}
 
 namespace vw::server::region {
 
@@ -27,6 +32,13 @@ struct RegionNodeConfig {
   std::string address;     // HOST:PORT of this server's TCP listener, for the directory
   double heartbeat = 1.0;  // s between directory heartbeats
   double lapse = 3.0;      // s without a heartbeat before a standby may take a region
+  // Avatar crossings: the key this server's tokens are sealed with (--auth-key; none: open, it
+  // hands out arrival tickets), how long a ticket is good for, how long a redirected client
+  // is still served, and how far past the border a head must be before it is handed over.
+  std::optional<net::AuthKey> auth_key;
+  double ticket_ttl = 10.0;      // s
+  double redirect_grace = 5.0;   // s
+  float crossing_depth = 0.25f;  // m
 };
 
 struct RegionStats {
@@ -35,7 +47,10 @@ struct RegionStats {
   HandoffCounters handoffs;
   LinkCounters link;
   BusStats bus;
-  double bus_latency = 0;  // s, the last heartbeat's round trip to the directory
+  double bus_latency = 0;                // s, the last heartbeat's round trip to the directory
+  std::uint64_t avatars_redirected = 0;  // clients sent a Redirect to a neighbour
+  std::uint64_t tickets_issued = 0;      // arrivals a neighbour asked for and got
+  std::uint64_t crossings_refused = 0;   // requests refused here or by the neighbour (logged)
 };
 
 class RegionNode {
@@ -45,6 +60,9 @@ class RegionNode {
 
   void before_steps(World& world, double now);  // ghosts and waiting bodies into the World
   void after_steps(World& world, double now);   // handoffs, ghosts out, heartbeat
+  // Avatars: asks the neighbour an avatar's head has crossed into for a ticket and redirects
+  // the client with it; answers the neighbours' requests (docs/OPERATIONS.md "Regions").
+  void cross_avatars(ServerCore& core, double now);
   RegionStats stats() const;
 
   struct Impl;

@@ -4,6 +4,7 @@
 
 #include <cstdint>
 #include <span>
+#include <string>
 #include <utility>
 #include <variant>
 #include <vector>
@@ -20,11 +21,30 @@ struct GhostBatch {
   std::vector<IndexedBody> bodies;
 };
 
+// An avatar crossing: the asking region's request and the asked region's answer (node.cpp).
+struct AvatarRequest {
+  std::uint64_t id = 0;
+  std::uint32_t from = 0, to = 0;
+  std::uint64_t client_id = 0;
+  std::string user;
+  Pose head, left, right;
+};
+struct AvatarTicket {
+  std::uint64_t id = 0;
+  std::uint32_t from = 0, to = 0;
+  std::uint64_t client_id = 0;
+  std::string address, token, refused;
+};
+using AvatarMessage = std::variant<AvatarRequest, AvatarTicket>;
+
 inline constexpr std::size_t kMaxBusMessage = 1 << 20;  // bytes; larger ones are refused
 
 std::vector<std::uint8_t> encode(const HandoffMessage& m);
 std::vector<std::uint8_t> encode(const GhostBatch& g);
-Result<std::variant<HandoffMessage, GhostBatch>> decode(std::span<const std::uint8_t> bytes);
+std::vector<std::uint8_t> encode(const AvatarRequest& m);
+std::vector<std::uint8_t> encode(const AvatarTicket& m);
+Result<std::variant<HandoffMessage, GhostBatch, AvatarRequest, AvatarTicket>> decode(
+    std::span<const std::uint8_t> bytes);
 
 // Subjects: what region `name` listens on.
 std::string handoff_subject(const std::string& region);
