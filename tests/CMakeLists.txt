@@ -29,8 +29,10 @@ target_compile_definitions(vw_tests PRIVATE VW_FUZZ_DIR="${PROJECT_SOURCE_DIR}/f
 file(GLOB VW_REGION_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/region/test_*.cpp)
 add_executable(vw_region_tests ${VW_REGION_TEST_SOURCES})
 target_include_directories(vw_region_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
-target_link_libraries(vw_region_tests PRIVATE vw_server vw_client vw_world vw_options GTest::gtest_main)
+target_link_libraries(vw_region_tests PRIVATE vw_server vw_client vw_world vw_options
+  nlohmann_json::nlohmann_json GTest::gtest_main)
 target_compile_definitions(vw_region_tests PRIVATE VW_TEST_DATA="${CMAKE_CURRENT_SOURCE_DIR}/data"
-  VW_DOCS_DIR="${PROJECT_SOURCE_DIR}/docs" VWSERVER_PATH="$<TARGET_FILE:vwserver>")
-add_dependencies(vw_region_tests vwserver)
-gtest_discover_tests(vw_region_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)
+  VW_DOCS_DIR="${PROJECT_SOURCE_DIR}/docs" VWSERVER_PATH="$<TARGET_FILE:vwserver>"
+  VWBOTS_PATH="$<TARGET_FILE:vwbots>")
+add_dependencies(vw_region_tests vwserver vwbots)
+gtest_discover_tests(vw_region_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120 LABELS region)

@@ -319,10 +319,21 @@ void Connection::follow_redirect(std::int64_t now) {
     next_.reset();
     return;
   }
-  // Shown once its interpolation buffer holds a snapshot at or after the render time.
+  // Shown once its interpolation buffer is current at its render time: the buffer's newest
+  // snapshot, plus the complete ticks since, which changed nothing (so pushed nothing);
+  // without interpolation, once it has a complete snapshot.
   const auto newest = incoming.buffer().newest_server_time_us();
-  const bool warm = incoming.streaming() && newest && incoming.rtt().samples() > 0 &&
-                    *newest >= incoming.server_time(now) - incoming.interpolation_delay_us();
+  const auto newest_tick = incoming.buffer().newest_tick();
+  const auto latest = incoming.latest_tick();
+  bool covered = false;
+  if (newest && newest_tick && latest && *latest >= *newest_tick && incoming.rtt().samples() > 0) {
+    const std::int64_t current = *newest + static_cast<std::int64_t>(*latest - *newest_tick) *
+                                               1'000'000 /
+                                               std::max<std::int64_t>(1, incoming.tick_rate());
+    covered = current >= incoming.server_time(now) - incoming.interpolation_delay_us();
+  }
+  const bool warm =
+      incoming.streaming() && (incoming.options().interpolate ? covered : latest.has_value());
   if (!warm) return;
   std::shared_ptr<Impl> old = std::move(impl_);
   impl_ = std::move(next_);

@@ -8,6 +8,7 @@
 #include <unistd.h>
 
 #include <filesystem>
+#include <memory>
 #include <regex>
 #include <string>
 #include <thread>
@@ -17,6 +18,7 @@
 
 #include "region/nats_process.hpp"
 #include "server_process.hpp"
+#include "vw/world/world.hpp"
 
 namespace vwtest {
 
@@ -65,34 +67,50 @@ inline double sample(const std::string& text, const std::string& name) {
   return std::stod(m[1].str());
 }
 
-// Two vwservers, west (x < 0) and east, serving `map` over `nats`, each with /metrics.
-struct TwoRegions {
-  vwtest::ServerProcess servers[2];
-  int http[2] = {0, 0};
-  int tcp[2] = {0, 0};  // each server's TCP port, from its log
-  static constexpr const char* kNames[2] = {"west", "east"};
+// vwservers, one per region name, serving `map` over `nats`, each with /metrics.
+struct RegionGroup {
+  std::vector<std::string> names;
+  std::vector<std::unique_ptr<vwtest::ServerProcess>> servers;
+  std::vector<int> http, tcp;  // each server's ports (TCP from its log)
 
-  // `extra` is appended to both command lines; `no_db`: --no-db (else each region's database
+  explicit RegionGroup(std::vector<std::string> region_names) : names(std::move(region_names)) {
+    for (std::size_t r = 0; r < names.size(); ++r) {
+      servers.push_back(std::make_unique<vwtest::ServerProcess>());
+    }
+    http.assign(names.size(), 0);
+    tcp.assign(names.size(), 0);
+  }
+
+  // `extra` is appended to every command line; `no_db`: --no-db (else each region's database
   // beside the map).
   void start(const std::string& map, const vwtest::NatsServer& nats,
              const std::vector<std::string>& extra = {}, bool no_db = true) {
-    for (int r = 0; r < 2; ++r) {
+    for (std::size_t r = 0; r < names.size(); ++r) {
       http[r] = free_port();
       std::vector<std::string> args = {
-          "--regions",  map, "--region",   kNames[r], "--nats",      nats.url(),
-          "--tcp-port", "0", "--udp-port", "0",       "--http-port", std::to_string(http[r])};
+          "--regions",  map, "--region",   names[r], "--nats",      nats.url(),
+          "--tcp-port", "0", "--udp-port", "0",      "--http-port", std::to_string(http[r])};
       if (no_db) args.push_back("--no-db");
       args.insert(args.end(), extra.begin(), extra.end());
-      ASSERT_TRUE(servers[r].start(args, true));
+      ASSERT_TRUE(servers[r]->start(args, true));
     }
-    for (int r = 0; r < 2; ++r) {
+    for (std::size_t r = 0; r < names.size(); ++r) {
       auto port =
-          servers[r].wait_line(std::regex(R"(TCP 127\.0\.0\.1:(\d+))"), std::chrono::seconds(20));
-      ASSERT_TRUE(port) << servers[r].text;
+          servers[r]->wait_line(std::regex(R"(TCP 127\.0\.0\.1:(\d+))"), std::chrono::seconds(60));
+      ASSERT_TRUE(port) << servers[r]->text;
       tcp[r] = std::stoi((*port)[1].str());
       ASSERT_TRUE(
-          servers[r].wait_line(std::regex("metrics and health on HTTP"), std::chrono::seconds(20)))
-          << servers[r].text;
+          servers[r]->wait_line(std::regex("metrics and health on HTTP"), std::chrono::seconds(20)))
+          << servers[r]->text;
+    }
+    // The region's lines come with its first tick.
+    for (std::size_t r = 0; r < names.size(); ++r) {
+      const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(20);
+      while (sample(metrics(http[r]), "vw_region_owned_models") < 0) {
+        ASSERT_LT(std::chrono::steady_clock::now(), deadline)
+            << names[r] << " has no region metrics";
+        std::this_thread::sleep_for(std::chrono::milliseconds(20));
+      }
     }
   }
   // Sum of a metric over servers answering /metrics on `ports`; -1 when one does not answer.
@@ -105,35 +123,50 @@ struct TwoRegions {
     }
     return sum;
   }
-  // Sum over both regions of a metric; fails the test when one does not answer.
+  // Sum over every region of a metric; fails the test when one does not answer.
   double total(const std::string& name) {
     double sum = 0;
-    for (int r = 0; r < 2; ++r) {
+    for (std::size_t r = 0; r < names.size(); ++r) {
       const std::string text = metrics(http[r]);
       const double v = sample(text, name);
-      EXPECT_GE(v, 0) << kNames[r] << " has no " << name << ":\n" << text;
+      EXPECT_GE(v, 0) << names[r] << " has no " << name << ":\n" << text;
       sum += v;
     }
     return sum;
+  }
+  // The owned models of every region, summed. The processes are read one after the other, so
+  // a sample that falls inside a handoff's few milliseconds may count its body twice or not at
+  // all: a loss or a double lasts, so the sum must come right within five samples 50 ms apart.
+  double owned_models(std::size_t movable) {
+    double owned = -1;
+    for (int sample_no = 0; sample_no < 5 && owned != static_cast<double>(movable); ++sample_no) {
+      if (sample_no > 0) std::this_thread::sleep_for(std::chrono::milliseconds(50));
+      owned = total("vw_region_owned_models");
+    }
+    return owned;
   }
   // Every second for `seconds`: the owned models add up to `movable`, nothing refused.
   void check_ownership(int seconds, std::size_t movable) {
     for (int second = 0; second < seconds; ++second) {
       std::this_thread::sleep_for(std::chrono::seconds(1));
-      // The two processes are read one after the other, so a sample that falls inside a
-      // handoff's few milliseconds may count its body twice or not at all: a loss or a double
-      // lasts, so the sum must come right within five samples 50 ms apart.
-      double owned = -1;
-      for (int sample_no = 0; sample_no < 5 && owned != static_cast<double>(movable); ++sample_no) {
-        if (sample_no > 0) std::this_thread::sleep_for(std::chrono::milliseconds(50));
-        owned = total("vw_region_owned_models");
-      }
-      EXPECT_EQ(owned, static_cast<double>(movable)) << "second " << second;
-      EXPECT_EQ(total("vw_region_bus_connected"), 2.0);
+      EXPECT_EQ(owned_models(movable), static_cast<double>(movable)) << "second " << second;
+      EXPECT_EQ(total("vw_region_bus_connected"), static_cast<double>(names.size()));
       EXPECT_EQ(total("vw_region_handoff_refused_total"), 0.0);
     }
   }
 };
+
+// West (x < 0) and east.
+struct TwoRegions : RegionGroup {
+  TwoRegions() : RegionGroup({"west", "east"}) {}
+};
+
+// The dynamic models of a world: what the regions' owned models must add up to.
+inline std::size_t movable_models(const vw::World& world) {
+  std::size_t n = 0;
+  for (vw::ModelId id : world.models()) n += world.info(id)->kind == vw::ModelKind::Dynamic;
+  return n;
+}
 
 // A fresh directory for one test process's files: `tag` ++ the PID, under the temp directory.
 inline std::filesystem::path region_temp_dir(const std::string& tag) {

@@ -28,8 +28,7 @@ TEST(RegionServers, TwoRegionsOwnEveryMovableModelOnceAndASecondOwnerIsRefused) 
   VW_REQUIRE_NATS(nats);
   vw::World world;
   ASSERT_TRUE(vw::scenes::build_default_world(world));
-  std::size_t movable = 0;
-  for (vw::ModelId id : world.models()) movable += world.info(id)->kind == vw::ModelKind::Dynamic;
+  const std::size_t movable = vwtest::movable_models(world);
   const auto dir = temp_dir();
   const std::string map = (dir / "split.json").string();
   std::ofstream(map) << R"({"scene": "default")" << kSplitAtZero;
@@ -76,7 +75,7 @@ TEST(RegionServers, ABallRollingAcrossTheBorderIsHandedOverBetweenProcesses) {
   two.check_ownership(4, 3);
   const double in = two.total("vw_region_handoffs_in_total");
   const double out = two.total("vw_region_handoffs_out_total");
-  EXPECT_GE(in, 1.0) << two.servers[0].text;
+  EXPECT_GE(in, 1.0) << two.servers[0]->text;
   EXPECT_GE(out, in - 2);  // a Done or two may still be on its way
   EXPECT_EQ(two.total("vw_region_handoffs_failed_total"), 0.0);
   std::printf("ball handoffs in 4 s: %.0f\n", in);

@@ -48,7 +48,7 @@ TEST(RegionStandby, AKilledRegionIsTakenOverFromItsDatabaseWithEveryModelOwnedOn
   EXPECT_EQ(two.total("vw_region_owned_models"), kMovable);
   std::this_thread::sleep_for(std::chrono::milliseconds(1500));  // west checkpoints (0.5 s)
   const auto killed = std::chrono::steady_clock::now();
-  two.servers[0].kill9();
+  two.servers[0]->kill9();
   ASSERT_TRUE(standby.wait_line(std::regex("metrics and health on HTTP"), std::chrono::seconds(20)))
       << standby.text;
   const double serving =
@@ -65,7 +65,8 @@ TEST(RegionStandby, AKilledRegionIsTakenOverFromItsDatabaseWithEveryModelOwnedOn
     double owned = -1;
     for (int tries = 0; tries < 5 && owned != kMovable; ++tries) {
       if (tries > 0) std::this_thread::sleep_for(std::chrono::milliseconds(50));
-      owned = vwtest::TwoRegions::total_over({standby_http, two.http[1]}, "vw_region_owned_models");
+      owned =
+          vwtest::RegionGroup::total_over({standby_http, two.http[1]}, "vw_region_owned_models");
     }
     EXPECT_EQ(owned, kMovable) << "second " << second << "\n" << standby.text;
   }

@@ -221,6 +221,11 @@ Result<void> Bus::open_bucket(const std::string& bucket, int history) {
     cfg.History = static_cast<std::uint8_t>(history);
     cfg.StorageType = js_FileStorage;
     s = with_retry([&] { return js_CreateKeyValue(&impl_->kv, impl_->js, &cfg); });
+    // Another server created it at the same moment ("subjects overlap"): open theirs.
+    if (s != NATS_OK) {
+      impl_->kv = nullptr;
+      s = with_retry([&] { return js_KeyValue(&impl_->kv, impl_->js, bucket.c_str()); });
+    }
   }
   if (s != NATS_OK) {
     impl_->kv = nullptr;
