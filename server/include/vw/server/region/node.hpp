@@ -37,7 +37,7 @@ struct RegionNodeConfig {
   // is still served, and how far past the border a head must be before it is handed over.
   std::optional<net::AuthKey> auth_key;
   double ticket_ttl = 10.0;      // s
-  double redirect_grace = 5.0;   // s
+  double redirect_grace = 10.0;  // s: a large world loads slowly on a full machine
   float crossing_depth = 0.25f;  // m
 };
 
