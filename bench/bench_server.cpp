@@ -1,6 +1,7 @@
 // Server CPU per tick against clients and bodies: the whole tick of ServerCore (inputs applied,
 // World::step, snapshots encoded for every client) with no sockets, clients fed as NetEvents.
 //   ./build/release/bench/vw_bench --benchmark_filter='ServerTick'
+// `threads` is the worker pool's size (vwserver --threads), the tick's own thread included.
 // Clients run in TCP-only mode here (snapshots as frames; no AEAD per datagram), each sending
 // one Input per tick that also acknowledges the previous tick, so deltas have baselines.
 #include <chrono>
@@ -43,7 +44,7 @@ class CountingTransport : public Transport {
 };
 
 void tick_bench(benchmark::State& state, World& world, const scenes::SceneInfo* scene, int clients,
-                bool interest, int warmup_ticks = 60);
+                bool interest, int warmup_ticks = 60, int threads = 1);
 
 void BM_ServerTick(benchmark::State& state) {
   spdlog::set_level(spdlog::level::warn);  // 800 "joined" lines would drown the figures
@@ -53,7 +54,8 @@ void BM_ServerTick(benchmark::State& state) {
     state.SkipWithError(scene.error().message.c_str());
     return;
   }
-  tick_bench(state, world, &*scene, static_cast<int>(state.range(0)), state.range(2) != 0);
+  tick_bench(state, world, &*scene, static_cast<int>(state.range(0)), state.range(2) != 0, 60,
+             state.range(3) > 0 ? static_cast<int>(state.range(3)) : 1);
 }
 
 // The large world (5,000 bodies in nine rooms, mostly at rest; turntables keep a few moving),
@@ -71,9 +73,12 @@ void BM_ServerTickLarge(benchmark::State& state) {
 }
 
 void tick_bench(benchmark::State& state, World& world, const scenes::SceneInfo* scene, int clients,
-                bool interest, int warmup_ticks) {
+                bool interest, int warmup_ticks, int threads) {
   CountingTransport transport;
   CoreOptions opt;
+  // The tick's workers (vwserver --threads): 1 is the tick's thread alone.
+  WorkerPool pool(static_cast<std::size_t>(threads));
+  opt.workers = &pool;
   opt.config.tcp_only = true;
   opt.config.max_clients = clients + 1;
   opt.config.timeout = 3600;
@@ -149,6 +154,7 @@ void tick_bench(benchmark::State& state, World& world, const scenes::SceneInfo* 
   state.counters["step_ms"] = step_ms / ticks;
   state.counters["moving"] = static_cast<double>(world.moved().size());
   state.counters["snapshots_ms"] = snapshots_ms / ticks;  // interest management included
+  state.counters["threads"] = static_cast<double>(pool.threads());
   // The figure: the whole tick minus the step, per client (wall time, the tick thread).
   state.counters["us_per_client"] = (tick_ms - step_ms) / ticks * 1e3 / std::max(1, clients);
 }
@@ -166,21 +172,22 @@ BENCHMARK(BM_ServerTickLarge)
     ->Unit(benchmark::kMillisecond);
 
 BENCHMARK(BM_ServerTick)
-    ->ArgNames({"clients", "bodies", "interest"})
-    ->Args({50, 1000, 0})
-    ->Args({50, 1000, 1})
-    ->Args({100, 1000, 0})
-    ->Args({100, 1000, 1})
-    ->Args({200, 1000, 0})
-    ->Args({200, 1000, 1})
-    ->Args({400, 1000, 0})
-    ->Args({400, 1000, 1})
-    ->Args({800, 1000, 0})
-    ->Args({800, 1000, 1})
-    ->Args({1000, 1000, 1})
-    ->Args({100, 100, 0})
-    ->Args({100, 100, 1})
-    ->Args({100, 5000, 0})
-    ->Args({100, 5000, 1})
+    ->ArgNames({"clients", "bodies", "interest", "threads"})
+    ->Args({50, 1000, 0, 1})
+    ->Args({50, 1000, 1, 1})
+    ->Args({100, 1000, 0, 1})
+    ->Args({100, 1000, 1, 1})
+    ->Args({200, 1000, 0, 1})
+    ->Args({200, 1000, 1, 1})
+    ->Args({400, 1000, 0, 1})
+    ->Args({400, 1000, 1, 1})
+    ->Args({800, 1000, 0, 1})
+    ->Args({800, 1000, 1, 1})
+    ->Args({1000, 1000, 1, 1})
+    ->Args({1000, 1000, 1, 2})
+    ->Args({100, 100, 0, 1})
+    ->Args({100, 100, 1, 1})
+    ->Args({100, 5000, 0, 1})
+    ->Args({100, 5000, 1, 1})
     ->Iterations(120)
     ->Unit(benchmark::kMillisecond);

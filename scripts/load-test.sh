@@ -7,6 +7,8 @@
 #   bash scripts/load-test.sh build/bots                 # 100 bots, 20 s, 60 Hz
 #   BOTS=300 DURATION=30 bash scripts/load-test.sh build/bots
 #   SERVER_ARGS="--scene large" BOTS_ARGS="--min-grabs 50" bash scripts/load-test.sh build/bots
+#   PIN=1 BOTS=300 MIN_SNAPSHOT_RATE=59.5 MAX_P99_MS=50 MAX_KBPS=256 MAX_LATE=0 \
+#     bash scripts/load-test.sh build/bots   # the server on CPU 0, the bots on CPU 1 (taskset)
 #
 # SERVER_ARGS and BOTS_ARGS (empty by default) are appended to the vwserver and vwbots command
 # lines, split at spaces. The server is closed (a fresh key, --auth-key) and every bot joins with
@@ -18,6 +20,10 @@ BOTS=${BOTS:-100}
 DURATION=${DURATION:-20}
 RATE=${RATE:-60}
 MAX_P99_MS=${MAX_P99_MS:-250}
+MIN_SNAPSHOT_RATE=${MIN_SNAPSHOT_RATE:-}  # vwbots --min-snapshot-rate (the slowest bot)
+MAX_KBPS=${MAX_KBPS:-}                    # vwbots --max-kbps (the busiest bot)
+MAX_LATE=${MAX_LATE:-}                    # late ticks the server may report over the run
+PIN=${PIN:-0}                             # 1: taskset -c 0 vwserver, taskset -c 1 vwbots
 TCP_PORT=${TCP_PORT:-27777}
 UDP_PORT=${UDP_PORT:-27778}
 read -r -a SERVER_EXTRA <<<"${SERVER_ARGS:-}"
@@ -30,6 +36,15 @@ BOTS_BIN="$BUILD/client/vwbots"
 for b in "$SERVER_BIN" "$BOTS_BIN"; do
   [[ -x "$b" ]] || { echo "load-test: $b not found: build the vwserver and vwbots targets" >&2; exit 1; }
 done
+
+SERVER_PIN=() BOTS_PIN=()
+if [[ "$PIN" == 1 ]]; then
+  command -v taskset >/dev/null || { echo "load-test: PIN=1 needs taskset (util-linux)" >&2; exit 1; }
+  SERVER_PIN=(taskset -c 0) BOTS_PIN=(taskset -c 1)
+fi
+BOTS_LIMITS=()
+[[ -n "$MIN_SNAPSHOT_RATE" ]] && BOTS_LIMITS+=(--min-snapshot-rate "$MIN_SNAPSHOT_RATE")
+[[ -n "$MAX_KBPS" ]] && BOTS_LIMITS+=(--max-kbps "$MAX_KBPS")
 
 WORK=$(mktemp -d /tmp/vw-load-test.XXXXXX)
 SERVER_LOG="$WORK/server.log"
@@ -51,7 +66,7 @@ if [[ "${OPEN:-0}" != 1 ]]; then
   AUTH_SERVER=(--auth-key "$WORK/world.key") AUTH_BOTS=(--auth-key "$WORK/world.key")
 fi
 
-"$SERVER_BIN" --tcp-port "$TCP_PORT" --udp-port "$UDP_PORT" --max-clients $((BOTS + 16)) \
+${SERVER_PIN[@]+"${SERVER_PIN[@]}"} "$SERVER_BIN" --tcp-port "$TCP_PORT" --udp-port "$UDP_PORT" --max-clients $((BOTS + 16)) \
   --stats-interval 5 --timeout 10 ${AUTH_SERVER[@]+"${AUTH_SERVER[@]}"} \
   ${SERVER_EXTRA[@]+"${SERVER_EXTRA[@]}"} >"$SERVER_LOG" 2>&1 &
 SERVER_PID=$!
@@ -68,12 +83,21 @@ grep -q "TCP 127.0.0.1:$TCP_PORT" "$SERVER_LOG" || { echo "load-test: vwserver n
 cpu_ticks() { awk '{print $14 + $15}' "/proc/$SERVER_PID/stat" 2>/dev/null || echo 0; }
 CPU0=$(cpu_ticks)
 T0=$(date +%s.%N)
+# The bots' own CPU: this shell's children's user + system seconds, before and after.
+# (`times` redirected, not piped: a pipeline would run it in a subshell with no children.)
+child_cpu() {
+  times >"$WORK/times"
+  tail -1 "$WORK/times" | awk '{ split($1, u, /[ms]/); split($2, s, /[ms]/); printf "%.2f", u[1] * 60 + u[2] + s[1] * 60 + s[2] }'
+}
+BOTS_CPU0=$(child_cpu)
 set +e
-timeout $((DURATION + 60)) "$BOTS_BIN" --server "127.0.0.1:$TCP_PORT" --bots "$BOTS" \
-  --duration "$DURATION" --rate "$RATE" --max-drops 0 --max-p99-ms "$MAX_P99_MS" \
-  --report "$REPORT" ${AUTH_BOTS[@]+"${AUTH_BOTS[@]}"} ${BOTS_EXTRA[@]+"${BOTS_EXTRA[@]}"}
+${BOTS_PIN[@]+"${BOTS_PIN[@]}"} timeout $((DURATION + 60)) "$BOTS_BIN" --server "127.0.0.1:$TCP_PORT" \
+  --bots "$BOTS" --duration "$DURATION" --rate "$RATE" --max-drops 0 --max-p99-ms "$MAX_P99_MS" \
+  --report "$REPORT" ${BOTS_LIMITS[@]+"${BOTS_LIMITS[@]}"} ${AUTH_BOTS[@]+"${AUTH_BOTS[@]}"} \
+  ${BOTS_EXTRA[@]+"${BOTS_EXTRA[@]}"}
 BOTS_STATUS=$?
 set -e
+BOTS_CPU1=$(child_cpu)
 CPU1=$(cpu_ticks)
 T1=$(date +%s.%N)
 SERVER_CPU=$(awk -v c0="$CPU0" -v c1="$CPU1" -v t0="$T0" -v t1="$T1" -v hz="$(getconf CLK_TCK)" \
@@ -84,6 +108,9 @@ python3 -c 'import json,sys; r=json.load(open(sys.argv[1])); r.pop("per_bot",Non
 echo "--- server stats lines"
 grep "stats:" "$SERVER_LOG" || true
 echo "--- server CPU over the bots' run: ${SERVER_CPU}% of one core ($(nproc) cores)"
+BOTS_CPU=$(awk -v c0="$BOTS_CPU0" -v c1="$BOTS_CPU1" -v t0="$T0" -v t1="$T1" \
+  'BEGIN { printf "%.0f", 100 * (c1 - c0) / (t1 - t0) }')
+echo "--- vwbots CPU over its run: ${BOTS_CPU}% of one core${PIN:+ (PIN=$PIN)}"
 
 kill -TERM "$SERVER_PID"
 SERVER_STATUS=-1
@@ -99,6 +126,13 @@ if [[ "$SERVER_STATUS" -ne 0 ]]; then
   echo "load-test: vwserver did not exit 0 on SIGTERM" >&2
   tail -20 "$SERVER_LOG" >&2
   exit 1
+fi
+if [[ -n "$MAX_LATE" ]]; then
+  LATE=$(grep -o ', [0-9]* late,' "$SERVER_LOG" | tail -1 | tr -dc '0-9')
+  if [[ -z "$LATE" || "$LATE" -gt "$MAX_LATE" ]]; then
+    echo "load-test: the server reported ${LATE:-no} late ticks (MAX_LATE=$MAX_LATE)" >&2
+    exit 1
+  fi
 fi
 # Every bot joined: the report must say so in so many words, whatever the thresholds said.
 if ! grep -Eq "\"joined\": $BOTS,?$" "$REPORT"; then

@@ -196,6 +196,7 @@ class TestClient {
   }
   std::uint64_t snapshots_completed() const { return receiver_ ? receiver_->stats().completed : 0; }
   std::uint64_t datagram_snapshots() const { return udp_snapshots_; }
+  float last_time_dilation() const { return last_time_dilation_; }  // the last Snapshot's
   const std::array<std::uint64_t, 3>& avatar() const { return avatar_; }
   const vw::Pose& spawn() const { return spawn_; }
   std::deque<Received>& received() { return received_; }
@@ -268,6 +269,7 @@ class TestClient {
     if (type == vw::proto::Message::Snapshot) {
       if (!receiver_) return;
       if (udp) ++udp_snapshots_;
+      last_time_dilation_ = (*env)->message_as_Snapshot()->time_dilation();
       const auto before = receiver_->latest_complete_tick();
       receiver_->apply(*(*env)->message_as_Snapshot());
       const auto after = receiver_->latest_complete_tick();
@@ -324,6 +326,7 @@ class TestClient {
   std::map<std::uint64_t, CatalogueRow> catalogue_;
   std::deque<Received> received_;
   std::uint64_t udp_snapshots_ = 0, malformed_ = 0;
+  float last_time_dilation_ = 1.0f;
 };
 
 }  // namespace vwtest

@@ -255,7 +255,7 @@ TEST(ProtocolSnapshot, BaselinesAgeOutIntoFullSnapshots) {
   EXPECT_FALSE(sender.acknowledge(1));   // stale ack: ignored
   EXPECT_FALSE(sender.acknowledge(99));  // unknown: ignored
   EXPECT_TRUE(sender.acknowledge(18));
-  EXPECT_EQ(sender.state(17), nullptr);  // history before the ack is dropped
+  EXPECT_FALSE(sender.state(17).has_value());  // history before the ack is dropped
   // Misuse is an error, not a corrupt stream.
   EXPECT_FALSE(sender.encode(18, 0, poses, kMaxDatagramPayload));
   EXPECT_FALSE(sender.encode(0, 0, poses, kMaxDatagramPayload));

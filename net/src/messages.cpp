@@ -142,7 +142,7 @@ std::vector<std::uint8_t> build_snapshot(const SnapshotInfo& m) {
   if (!m.removed.empty()) removed = fbb.CreateVector(m.removed.data(), m.removed.size());
   return finish(fbb, proto::Message::Snapshot,
                 proto::CreateSnapshot(fbb, m.tick, m.baseline_tick, m.server_time_us, m.part,
-                                      m.part_count, m.body_count, data, removed));
+                                      m.part_count, m.body_count, data, removed, m.time_dilation));
 }
 
 std::size_t snapshot_envelope_bytes(std::size_t data_bytes, std::size_t removed) {
@@ -155,7 +155,8 @@ std::size_t snapshot_envelope_bytes(std::size_t data_bytes, std::size_t removed)
                                        .part = 0xffff,
                                        .part_count = 0xffff,
                                        .body_count = 0xffffffffu,
-                                       .data = std::span<const std::uint8_t>(&one, 1)});
+                                       .data = std::span<const std::uint8_t>(&one, 1),
+                                       .time_dilation = 0.5f});
     return bytes.size() - 1;
   }();
   // A removed list adds its vector (length word + entries) and one more vtable slot and offset.

@@ -126,42 +126,170 @@ Result<PoseCodecConfig> codec_from_welcome(const proto::Welcome& w) {
 
 SnapshotSender::SnapshotSender(SenderConfig cfg) : cfg_(cfg) {}
 
-const TickState* SnapshotSender::state(std::uint32_t tick) const {
-  const auto it = history_.find(tick);
-  return it == history_.end() ? nullptr : &it->second;
+const SnapshotSender::Delta* SnapshotSender::pending(std::uint32_t tick) const {
+  const auto it = std::lower_bound(pending_.begin(), pending_.end(), tick,
+                                   [](const Delta& d, std::uint32_t t) { return d.tick < t; });
+  return it != pending_.end() && it->tick == tick ? &*it : nullptr;
 }
 
-bool SnapshotSender::acknowledge(std::uint32_t tick) {
-  if (tick <= acked_ || !history_.contains(tick)) return false;
-  acked_ = tick;
-  prune(last_tick_);
+void SnapshotSender::materialise(const Delta& d, TickState& out) const {
+  if (d.full) {
+    out.poses.clear();
+    out.present.clear();
+    out.count = 0;
+  } else {
+    out = acked_state_;
+  }
+  out.tick = d.tick;
+  out.server_time_us = d.server_time_us;
+  out.removed = d.removed;
+  for (const Entry& e : d.entries) {
+    if (e.present) {
+      out.set(e.entity, e.q);
+    } else {
+      out.erase(e.entity);
+    }
+  }
+}
+
+std::optional<TickState> SnapshotSender::state(std::uint32_t tick) const {
+  if (tick != 0 && tick == acked_) return acked_state_;
+  const Delta* d = pending(tick);
+  if (d == nullptr) return std::nullopt;
+  TickState out;
+  materialise(*d, out);
+  return out;
+}
+
+bool SnapshotSender::settled(std::uint32_t entity, const QuantisedPose& q) const {
+  if (acked_ == 0 || full_pending_ != 0) return false;
+  if (!acked_state_.has(entity) || acked_state_.poses[entity] != q) return false;
+  if (entity >= mentions_.size() || mentions_[entity] == 0) return true;
+  for (const Delta& d : pending_) {
+    const auto it = std::lower_bound(d.entries.begin(), d.entries.end(), entity,
+                                     [](const Entry& e, std::uint32_t v) { return e.entity < v; });
+    if (it != d.entries.end() && it->entity == entity && (!it->present || it->q != q)) {
+      return false;
+    }
+  }
   return true;
 }
 
-void SnapshotSender::unsettled_states(std::vector<const TickState*>& out) const {
-  out.clear();
-  if (acked_ == 0) return;
-  for (auto it = history_.find(acked_); it != history_.end(); ++it) out.push_back(&it->second);
+void SnapshotSender::add_entries(const Delta& d, int sign) {
+  if (d.full) {
+    full_pending_ = sign > 0 ? full_pending_ + 1 : full_pending_ - 1;
+    return;
+  }
+  for (const Entry& e : d.entries) {
+    if (e.entity >= mentions_.size()) mentions_.resize(std::size_t{e.entity} + 1, 0);
+    mentions_[e.entity] = static_cast<std::uint16_t>(mentions_[e.entity] + sign);
+  }
+}
+
+bool SnapshotSender::acknowledge(std::uint32_t tick) {
+  if (tick <= acked_) return false;
+  const auto it = std::lower_bound(pending_.begin(), pending_.end(), tick,
+                                   [](const Delta& d, std::uint32_t t) { return d.tick < t; });
+  if (it == pending_.end() || it->tick != tick) return false;
+  rebase(*it);
+  acked_ = tick;
+  // Ticks up to the acknowledged one will never be a baseline again.
+  const auto end = it + 1;
+  for (auto d = pending_.begin(); d != end; ++d) {
+    add_entries(*d, -1);
+    spare_.push_back(std::move(*d));
+  }
+  pending_.erase(pending_.begin(), end);
+  return true;
+}
+
+void SnapshotSender::rebase(Delta& acked) {
+  add_entries(acked, -1);
+  if (acked.full) {
+    // Rare (no baseline, or it fell out of the window): later ticks are diffed in full.
+    std::vector<TickState> later;
+    for (Delta& d : pending_) {
+      if (d.tick > acked.tick && !d.full) materialise(d, later.emplace_back());
+    }
+    materialise(acked, acked_state_);
+    std::size_t k = 0;
+    for (Delta& d : pending_) {
+      if (d.tick <= acked.tick || d.full) continue;
+      const TickState& target = later[k++];
+      add_entries(d, -1);
+      d.entries.clear();
+      const std::size_t n = std::max(target.present.size(), acked_state_.present.size());
+      for (std::uint32_t e = 0; e < n; ++e) {
+        const bool want = target.has(e), have = acked_state_.has(e);
+        if (want != have || (want && target.poses[e] != acked_state_.poses[e])) {
+          d.entries.push_back(
+              {e, static_cast<std::uint8_t>(want), want ? target.poses[e] : QuantisedPose{}});
+        }
+      }
+      add_entries(d, +1);
+    }
+    add_entries(acked, +1);  // balanced by acknowledge()'s removal
+    return;
+  }
+  // The acknowledged state takes the tick's entries; what it held before (undo_) is what a later
+  // tick that does not list an entity still has for it.
+  undo_.clear();
+  for (const Entry& e : acked.entries) {
+    const bool had = acked_state_.has(e.entity);
+    undo_.push_back({e.entity, static_cast<std::uint8_t>(had),
+                     had ? acked_state_.poses[e.entity] : QuantisedPose{}});
+    if (e.present) {
+      acked_state_.set(e.entity, e.q);
+    } else {
+      acked_state_.erase(e.entity);
+    }
+  }
+  acked_state_.tick = acked.tick;
+  acked_state_.server_time_us = acked.server_time_us;
+  acked_state_.removed = acked.removed;
+  for (Delta& d : pending_) {
+    if (d.tick <= acked.tick || d.full) continue;
+    add_entries(d, -1);
+    merged_.clear();
+    std::size_t i = 0, j = 0;
+    while (i < d.entries.size() || j < undo_.size()) {
+      if (j == undo_.size() || (i < d.entries.size() && d.entries[i].entity < undo_[j].entity)) {
+        merged_.push_back(d.entries[i++]);
+      } else if (i == d.entries.size() || undo_[j].entity < d.entries[i].entity) {
+        merged_.push_back(undo_[j++]);
+      } else {
+        merged_.push_back(d.entries[i++]);
+        ++j;
+      }
+    }
+    std::swap(d.entries, merged_);
+    add_entries(d, +1);
+  }
+  add_entries(acked, +1);  // balanced by acknowledge()'s removal
 }
 
 void SnapshotSender::reset() {
   acked_ = 0;
-  history_.clear();
+  acked_state_ = TickState{};
+  for (Delta& d : pending_) spare_.push_back(std::move(d));
+  pending_.clear();
+  mentions_.clear();
+  full_pending_ = 0;
 }
 
-void SnapshotSender::prune(std::uint32_t newest) {
-  // Ticks before the acknowledged one will never be a baseline again; nor will ticks that fell
-  // out of the history window.
-  for (auto it = history_.begin(); it != history_.end();) {
-    const bool before_ack = acked_ != 0 && it->first < acked_;
-    const bool too_old = newest - it->first >= cfg_.history_ticks && it->first != newest;
-    if (!before_ack && !too_old) {
-      ++it;
-      continue;
-    }
-    if (spare_.size() < kSpareStates) spare_.push_back(std::move(it->second));
-    it = history_.erase(it);
+void SnapshotSender::drop_pending(std::uint32_t newest) {
+  // Ticks that fell out of the history window can no longer be acknowledged.
+  std::size_t n = 0;
+  while (n < pending_.size() && newest - pending_[n].tick >= cfg_.history_ticks &&
+         pending_[n].tick != newest) {
+    ++n;
   }
+  for (std::size_t k = 0; k < n; ++k) {
+    add_entries(pending_[k], -1);
+    spare_.push_back(std::move(pending_[k]));
+  }
+  pending_.erase(pending_.begin(), pending_.begin() + static_cast<std::ptrdiff_t>(n));
+  if (spare_.size() > 8) spare_.resize(8);
 }
 
 std::vector<EntityCode> quantise_all(const PoseCodecConfig& cfg,
@@ -210,8 +338,7 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
   }
 
   // Baseline: the acknowledged tick, if still held and inside the window.
-  const TickState* base = nullptr;
-  if (acked_ != 0 && tick - acked_ <= cfg_.history_ticks) base = state(acked_);
+  const TickState* base = full_at(tick) ? nullptr : &acked_state_;
   const std::uint32_t baseline_tick = base ? acked_ : 0;
 
   // Changed entities, in the caller's (priority) order, within the budget.
@@ -221,7 +348,8 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
   };
   std::vector<Change> changes;
   changes.reserve(current.size());
-  std::vector<std::uint8_t> seen;
+  std::vector<std::uint8_t>& seen = seen_;  // kept across calls: no allocation per tick
+  std::fill(seen.begin(), seen.end(), std::uint8_t{0});
   for (const auto& ep : current) {
     if (ep.entity >= cfg_.max_entities) {
       return fail("snapshot: entity " + std::to_string(ep.entity) + " is past the limit of " +
@@ -265,31 +393,28 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
   std::sort(changes.begin(), changes.begin() + static_cast<std::ptrdiff_t>(selected),
             [](const Change& a, const Change& b) { return a.entity < b.entity; });
 
-  // The client's state once every part arrives: the baseline plus what is sent now.
-  // A pruned state's buffers are reused: no allocation (nor fresh pages) per client per tick.
-  TickState next;
+  // What the client will hold once every part arrives: the baseline plus what is sent now.
+  Delta next;
   if (!spare_.empty()) {
     next = std::move(spare_.back());
     spare_.pop_back();
   }
-  if (base) {
-    next.poses.assign(base->poses.begin(), base->poses.end());
-    next.present.assign(base->present.begin(), base->present.end());
-    next.count = base->count;
-  } else {
-    next.poses.clear();
-    next.present.clear();
-    next.count = 0;
-  }
   next.tick = tick;
   next.server_time_us = server_time_us;
+  next.full = base == nullptr;
   next.removed.assign(removed.begin(), removed.end());
-  for (std::uint32_t e : removed) next.erase(e);
+  next.entries.clear();
   last_sent_.clear();
+  std::size_t r = 0;
   for (std::size_t i = 0; i < selected; ++i) {
-    next.set(changes[i].entity, changes[i].q);
+    for (; r < removed.size() && removed[r] < changes[i].entity; ++r) {
+      next.entries.push_back({removed[r], 0, {}});
+    }
+    next.entries.push_back({changes[i].entity, 1, changes[i].q});
     last_sent_.push_back(changes[i].entity);
   }
+  for (; r < removed.size(); ++r) next.entries.push_back({removed[r], 0, {}});
+  last_removed_.assign(removed.begin(), removed.end());
 
   // Records into parts, each part restarting the index chain so that it decodes on its own.
   struct PartBits {
@@ -333,13 +458,15 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
                                   .part_count = static_cast<std::uint16_t>(parts.size()),
                                   .body_count = parts[i].bodies,
                                   .data = parts[i].data,
-                                  .removed = i == 0 ? removed : std::span<const std::uint32_t>()}));
+                                  .removed = i == 0 ? removed : std::span<const std::uint32_t>(),
+                                  .time_dilation = time_dilation_}));
     bytes += out.back().size();
   }
 
-  history_[tick] = std::move(next);
+  add_entries(next, +1);
+  pending_.push_back(std::move(next));
   last_tick_ = tick;
-  prune(tick);
+  drop_pending(tick);
   stats_ = EncodeStats{.tick = tick,
                        .baseline_tick = baseline_tick,
                        .changed = changes.size(),

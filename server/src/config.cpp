@@ -106,6 +106,12 @@ std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const c
                  "comes into view")
       ->check(CLI::Range(0.0, 10.0))
       ->capture_default_str();
+  app.add_option("--threads", c.threads,
+                 "Threads for each tick's per-client interest and snapshot encoding, the tick's "
+                 "own included (0: one per core of this machine). Snapshots are the same "
+                 "whatever the count; more threads only finish the tick sooner")
+      ->check(CLI::Range(0, 256))
+      ->capture_default_str();
   // Metrics and health (docs/OPERATIONS.md).
   std::uint16_t http_port = 0;
   auto* http = app.add_option("--http-port", http_port,

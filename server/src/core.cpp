@@ -123,6 +123,10 @@ struct ServerCore::Session {
 
   std::unique_ptr<net::SnapshotSender> sender;
   std::unique_ptr<ClientInterest> interest;
+  // This tick's choice and encoding, made on a worker, sent from the tick's thread.
+  InterestSelection selection;
+  Result<std::vector<std::vector<std::uint8_t>>> parts;
+  double interest_seconds = 0;
   std::unordered_set<std::uint64_t> meshes_sent;
   std::deque<std::size_t> meshes_pending;  // indices into meshes_, sent as the backlog allows
   std::shared_ptr<const std::atomic<std::size_t>> backlog;
@@ -559,8 +563,10 @@ void ServerCore::apply_inputs() {
     s.has_input = false;
     const std::uint64_t steps = std::max<std::uint64_t>(1, world_.tick() - s.judged_step);
     s.judged_step = world_.tick();
-    const InputVerdict v = check_input(world_, s.avatar, s.accepted, s.proposed,
-                                       static_cast<float>(steps) * dt, opt_.limits);
+    // A head moves in wall time: under time dilation each step stands for 1 / factor as long.
+    const InputVerdict v = check_input(
+        world_, s.avatar, s.accepted, s.proposed,
+        static_cast<float>(steps) * dt / static_cast<float>(time_dilation_), opt_.limits);
     s.accepted = v.accepted;
     (void)world_.set_kinematic_target(s.avatar.head, s.accepted.head);
     (void)world_.set_kinematic_target(s.avatar.left, s.accepted.left);
@@ -737,11 +743,11 @@ void ServerCore::send_snapshots_interest(double now) {
   im_index_.build(im_entities_, im_units_, max_entity, interest_.cell_size, interest_.far_every);
   t.index = &im_index_;
   double im_seconds = clock_or_zero(opt_.clock) - t_start;
+  im_active_.clear();
   for (auto& [conn, sp] : sessions_) {
     Session& s = *sp;
     if (!s.slot.active() || !s.slot.stream_open(now)) continue;
-    const bool exact = s.sender->config().codec.exact;
-    if (exact && !have_exact) {
+    if (s.sender->config().codec.exact && !have_exact) {
       codes_exact = net::quantise_all(s.sender->config().codec, poses);
       have_exact = true;
       // Exact poses are a debug mode: every entity counts as changed (the settle check against
@@ -750,9 +756,6 @@ void ServerCore::send_snapshots_interest(double now) {
       im_index_exact_.build(im_entities_, im_units_, max_entity, interest_.cell_size,
                             interest_.far_every);
     }
-    t.codes = exact ? std::span<const net::EntityCode>(codes_exact)
-                    : std::span<const net::EntityCode>(codes);
-    t.index = exact ? &im_index_exact_ : &im_index_;
     if (!s.interest) {
       s.interest = std::make_unique<ClientInterest>(interest_, s.slot.client_id());
       if (s.display) {
@@ -760,21 +763,42 @@ void ServerCore::send_snapshots_interest(double now) {
                              s.display->fov_down);
       }
     }
+    im_active_.push_back(&s);
+  }
+  // Each client's choice and encoding touch only its own state and the tick's shared, read-only
+  // data: spread over the workers, then sent in session order whatever the thread count.
+  InterestTick exact_tick = t;
+  exact_tick.codes = codes_exact;
+  exact_tick.index = &im_index_exact_;
+  t.codes = codes;
+  const auto work = [&](std::size_t k) {
+    Session& s = *im_active_[k];
+    const bool exact = s.sender->config().codec.exact;
+    const InterestTick& ct = exact ? exact_tick : t;
     const double t0 = clock_or_zero(opt_.clock);
-    s.interest->select(t, s.accepted.head, *s.sender, world_, opt_.snapshot_bytes_per_tick,
-                       im_selection_);
-    im_seconds += clock_or_zero(opt_.clock) - t0;
-    if (im_selection_.skip) continue;
+    s.sender->set_time_dilation(static_cast<float>(time_dilation_));
+    s.interest->select(ct, s.accepted.head, *s.sender, world_, opt_.snapshot_bytes_per_tick,
+                       s.selection);
+    s.interest_seconds = clock_or_zero(opt_.clock) - t0;
+    if (s.selection.skip) return;
     net::SnapshotLimits limits;
-    limits.max_bytes = im_selection_.max_bytes;
-    auto parts = s.sender->encode(tick, micros(now), im_selection_.send,
-                                  s.slot.tcp_only() ? kTcpSnapshotPart : net::kMaxDatagramPayload,
-                                  limits, im_selection_.removed);
-    if (parts) {
-      s.interest->sent(t, *s.sender,
+    limits.max_bytes = s.selection.max_bytes;
+    s.parts = s.sender->encode(tick, micros(now), s.selection.send,
+                               s.slot.tcp_only() ? kTcpSnapshotPart : net::kMaxDatagramPayload,
+                               limits, s.selection.removed);
+    if (s.parts) {
+      s.interest->sent(ct, *s.sender,
                        s.slot.tcp_only() ? 4 : net::kDatagramHeaderBytes + net::kDatagramTagBytes);
     }
-    send_parts(s, tick, parts);
+  };
+  if (opt_.workers != nullptr) {
+    opt_.workers->run(im_active_.size(), work);
+  } else {
+    for (std::size_t k = 0; k < im_active_.size(); ++k) work(k);
+  }
+  for (Session* sp : im_active_) {
+    im_seconds += sp->interest_seconds;
+    if (!sp->selection.skip) send_parts(*sp, tick, sp->parts);
   }
   phases_.interest = im_seconds * 1e3;
 }
@@ -824,6 +848,7 @@ void ServerCore::send_snapshots(double now) {
       for (std::uint32_t i : by_distance) ordered.push_back(codes[i]);
       view = ordered;
     }
+    s.sender->set_time_dilation(static_cast<float>(time_dilation_));
     auto parts =
         s.sender->encode(tick, micros(now), view,
                          s.slot.tcp_only() ? kTcpSnapshotPart : net::kMaxDatagramPayload, limits);

@@ -345,13 +345,8 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
 
   // Rank the dirty, relevant entities of the near cells and of this tick's far ones; forget the
   // ones the client holds already.
-  sender.unsettled_states(states_);
   auto settled = [&](std::uint32_t ent, const net::QuantisedPose& q) {
-    if (states_.empty()) return false;
-    for (const net::TickState* st : states_) {
-      if (!st->has(ent) || st->poses[ent] != q) return false;
-    }
-    return true;
+    return sender.settled(ent, q);
   };
   const Vec3 eye = head.p;
   const double floor_period = cfg_.floor_hz > 0 ? 1.0 / cfg_.floor_hz : 1e30;
@@ -440,11 +435,9 @@ void ClientInterest::sent(const InterestTick& t, const net::SnapshotSender& send
     es.last_sent = t.now;
     es.held = 1;
   }
-  if (const net::TickState* st = sender.state(t.tick)) {
-    for (std::uint32_t ent : st->removed) {
-      if (ent < entities_.size() && entities_[ent].removing && entities_[ent].removed_tick == 0) {
-        entities_[ent].removed_tick = t.tick;
-      }
+  for (std::uint32_t ent : sender.last_removed()) {
+    if (ent < entities_.size() && entities_[ent].removing && entities_[ent].removed_tick == 0) {
+      entities_[ent].removed_tick = t.tick;
     }
   }
   // Positions for the motion term: where the client was last told each entity is.

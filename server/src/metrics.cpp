@@ -128,6 +128,10 @@ std::string render_metrics(const ServerStats& s) {
   Writer w;
   w.gauge("vw_clients", "Welcomed client sessions", s.clients);
   w.gauge("vw_connections", "Open TCP connections (including those before Hello)", s.connections);
+  w.gauge("vw_time_dilation",
+          "World seconds per wall second: below 1 the tick cannot keep up and the world slows "
+          "uniformly",
+          s.time_dilation);
   w.counter("vw_joins_total", "Sessions welcomed", c.joined);
   w.counter("vw_leaves_total", "Sessions ended by the client (Bye or closed)", c.left);
 

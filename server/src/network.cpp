@@ -7,13 +7,19 @@
 
 #include <algorithm>
 #include <array>
+#include <cerrno>
 #include <chrono>
 #include <csignal>
+#include <cstring>
 #include <deque>
 #include <list>
 #include <map>
 #include <mutex>
 #include <thread>
+
+#ifdef __linux__
+#include <sys/socket.h>
+#endif
 
 #include <spdlog/spdlog.h>
 #include <asio.hpp>
@@ -266,11 +272,11 @@ class AsioNetwork final : public Network, public Transport {
       items.swap(outbox_);
       posted_ = false;
     }
+    // Datagrams first (snapshots are what is late-sensitive), in one batch; frames go to their
+    // connections' queues.
+    send_datagrams(items);
     for (OutItem& item : items) {
-      if (item.kind == OutItem::Kind::Datagram) {
-        send_datagram_now(item);
-        continue;
-      }
+      if (item.kind == OutItem::Kind::Datagram) continue;
       auto it = connections_.find(item.conn);
       if (it == connections_.end()) continue;
       Connection& c = *it->second;
@@ -305,6 +311,57 @@ class AsioNetwork final : public Network, public Transport {
           break;
       }
     }
+  }
+
+  // The pump's datagrams in order: sendmmsg in batches on Linux (one system call for up to
+  // kBatch datagrams; the headers' arrays are kept across pumps, so nothing is allocated per
+  // datagram here), send_to one by one elsewhere. A full socket buffer drops the rest of a batch.
+  void send_datagrams(const std::vector<OutItem>& items) {
+    if (!udp_ || stopping_) return;
+#ifdef __linux__
+    constexpr std::size_t kBatch = 64;
+    if (mmsg_.size() < kBatch) {
+      mmsg_.resize(kBatch);
+      iov_.resize(kBatch);
+      addr_.resize(kBatch);
+    }
+    const int fd = udp_->native_handle();
+    std::size_t n = 0;
+    auto send_batch = [&] {
+      std::size_t at = 0;
+      while (at < n) {
+        const int sent = ::sendmmsg(fd, mmsg_.data() + at, static_cast<unsigned>(n - at), 0);
+        if (sent <= 0) {
+          if (sent < 0 && errno == EINTR) continue;
+          counters_.datagrams_send_failed += n - at;  // EAGAIN: the socket buffer is full
+          break;
+        }
+        for (std::size_t k = at; k < at + static_cast<std::size_t>(sent); ++k) {
+          counters_.bytes_out += mmsg_[k].msg_len;
+        }
+        counters_.datagrams_out += static_cast<std::uint64_t>(sent);
+        at += static_cast<std::size_t>(sent);
+      }
+      n = 0;
+    };
+    for (const OutItem& item : items) {
+      if (item.kind != OutItem::Kind::Datagram) continue;
+      const udp::endpoint to = from_endpoint(item.to);
+      std::memcpy(&addr_[n], to.data(), to.size());
+      iov_[n] = {const_cast<std::uint8_t*>(item.datagram.data()), item.datagram.size()};
+      mmsg_[n] = {};
+      mmsg_[n].msg_hdr.msg_name = &addr_[n];
+      mmsg_[n].msg_hdr.msg_namelen = static_cast<socklen_t>(to.size());
+      mmsg_[n].msg_hdr.msg_iov = &iov_[n];
+      mmsg_[n].msg_hdr.msg_iovlen = 1;
+      if (++n == kBatch) send_batch();
+    }
+    send_batch();
+#else
+    for (const OutItem& item : items) {
+      if (item.kind == OutItem::Kind::Datagram) send_datagram_now(item);
+    }
+#endif
   }
 
   void send_datagram_now(const OutItem& item) {
@@ -624,6 +681,60 @@ class AsioNetwork final : public Network, public Transport {
            std::size_t{b[at + 3]} << 24;
   }
 
+  // One arrived datagram of n bytes (n may exceed the buffer: the kernel's real length).
+  void on_udp(const udp::endpoint& from, const std::uint8_t* data, std::size_t n) {
+    counters_.bytes_in += n;
+    if (n > net::kMaxDatagramBytes) {
+      ++counters_.datagrams_oversize;
+      return;
+    }
+    NetEvent e;
+    e.kind = NetEvent::Kind::Datagram;
+    e.from = to_endpoint(from);
+    e.received_at = arrival_seconds();
+    e.bytes.assign(data, data + n);
+    if (!inbox_.push(std::move(e))) ++counters_.datagrams_dropped_inbox;
+  }
+
+#ifdef __linux__
+  // Wait until the socket is readable, then drain it with recvmmsg, kBatch datagrams a call,
+  // into buffers kept for the server's life.
+  asio::awaitable<void> udp_loop() {
+    constexpr std::size_t kBatch = 32, kSlot = net::kMaxDatagramBytes + 1;
+    std::vector<std::uint8_t> bufs(kBatch * kSlot);
+    std::vector<mmsghdr> msgs(kBatch);
+    std::vector<iovec> iov(kBatch);
+    std::vector<sockaddr_storage> from(kBatch);
+    const int fd = udp_->native_handle();
+    for (;;) {
+      auto [ec] = co_await udp_->async_wait(udp::socket::wait_read, use_nothrow);
+      if (stopping_ || ec == asio::error::operation_aborted) co_return;
+      if (ec) continue;
+      for (;;) {
+        for (std::size_t k = 0; k < kBatch; ++k) {
+          iov[k] = {bufs.data() + k * kSlot, kSlot};
+          msgs[k] = {};
+          msgs[k].msg_hdr.msg_name = &from[k];
+          msgs[k].msg_hdr.msg_namelen = sizeof(sockaddr_storage);
+          msgs[k].msg_hdr.msg_iov = &iov[k];
+          msgs[k].msg_hdr.msg_iovlen = 1;
+        }
+        // MSG_TRUNC: msg_len is the datagram's real length, so oversize ones are still seen.
+        const int got = ::recvmmsg(fd, msgs.data(), static_cast<unsigned>(kBatch),
+                                   MSG_DONTWAIT | MSG_TRUNC, nullptr);
+        if (got < 0 && errno == EINTR) continue;
+        if (got <= 0) break;  // EAGAIN: drained (or an ICMP error reported on the socket)
+        for (std::size_t k = 0; k < static_cast<std::size_t>(got); ++k) {
+          udp::endpoint ep;
+          std::memcpy(ep.data(), &from[k], msgs[k].msg_hdr.msg_namelen);
+          ep.resize(msgs[k].msg_hdr.msg_namelen);
+          on_udp(ep, bufs.data() + k * kSlot, msgs[k].msg_len);
+        }
+        if (static_cast<std::size_t>(got) < kBatch) break;
+      }
+    }
+  }
+#else
   asio::awaitable<void> udp_loop() {
     std::vector<std::uint8_t> buf(65536);  // the largest UDP payload: oversize ones are seen
     udp::endpoint from;
@@ -631,19 +742,10 @@ class AsioNetwork final : public Network, public Transport {
       auto [ec, n] = co_await udp_->async_receive_from(asio::buffer(buf), from, use_nothrow);
       if (stopping_ || ec == asio::error::operation_aborted) co_return;
       if (ec) continue;  // e.g. ICMP errors reported on the socket
-      counters_.bytes_in += n;
-      if (n > net::kMaxDatagramBytes) {
-        ++counters_.datagrams_oversize;
-        continue;
-      }
-      NetEvent e;
-      e.kind = NetEvent::Kind::Datagram;
-      e.from = to_endpoint(from);
-      e.received_at = arrival_seconds();
-      e.bytes.assign(buf.begin(), buf.begin() + static_cast<std::ptrdiff_t>(n));
-      if (!inbox_.push(std::move(e))) ++counters_.datagrams_dropped_inbox;
+      on_udp(from, buf.data(), n);
     }
   }
+#endif
 
   // ---- HTTP: GET /metrics and /healthz (http.hpp) ----
   // Each request is bounded (kMaxHeaderBytes; kHeaderTimeoutSeconds from accept to the blank
@@ -833,6 +935,11 @@ class AsioNetwork final : public Network, public Transport {
   asio::io_context io_;
   tcp::acceptor acceptor_;
   std::optional<udp::socket> udp_;
+#ifdef __linux__
+  std::vector<mmsghdr> mmsg_;  // send_datagrams()' batch, reused
+  std::vector<iovec> iov_;
+  std::vector<sockaddr_storage> addr_;
+#endif
   asio::signal_set signals_;
   asio::steady_timer sweep_;
   bool handle_signals_ = false;

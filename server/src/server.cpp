@@ -37,6 +37,8 @@ struct Server::Impl {
   ServerConfig config;
   ServerOptions options;
   std::unique_ptr<World> world;
+  // Declared before the core, so that it outlives the core's use of it.
+  std::unique_ptr<WorkerPool> workers;
   Inbox inbox;
   std::unique_ptr<Network> net;
   std::unique_ptr<ServerCore> core;
@@ -143,6 +145,11 @@ Result<std::unique_ptr<Server>> Server::create(const ServerConfig& config,
   co.config = config;
   co.udp_port = impl->net->udp_port();
   co.clock = &clock_seconds;
+  impl->workers = std::make_unique<WorkerPool>(
+      config.threads > 0 ? static_cast<std::size_t>(config.threads) : default_threads());
+  co.workers = impl->workers.get();
+  spdlog::info("vwserver: {} thread(s) for per-client interest and encoding",
+               impl->workers->threads());
   co.wall_clock = [] {
     return static_cast<std::uint64_t>(std::chrono::duration_cast<std::chrono::seconds>(
                                           std::chrono::system_clock::now().time_since_epoch())
@@ -231,8 +238,8 @@ void Server::Impl::run() {
         "the web client's WebSocket at /ws)",
         config.http_bind, net->http_port());
   }
-  const auto period = std::chrono::duration_cast<Clock::duration>(
-      std::chrono::duration<double>(1.0 / config.tick_rate));
+  const double period_seconds = 1.0 / config.tick_rate;
+  TimeDilation dilation;
   const auto t0 = Clock::now();
   auto next = t0;
   auto stats_due = t0 + std::chrono::duration_cast<Clock::duration>(
@@ -254,8 +261,14 @@ void Server::Impl::run() {
   while (!inbox.wait_until(next)) {
     const auto wake = Clock::now();
     const auto behind = wake - next;
-    const TickPlan plan = plan_tick(std::chrono::duration<double>(behind).count(),
-                                    1.0 / config.tick_rate, config.max_catch_up);
+    // Under time dilation the schedule is the dilated one, and one step per pump: catching up
+    // would only add to the load.
+    const double factor = dilation.factor();
+    const double dilated = dilation.dilated_period(period_seconds);
+    const auto period =
+        std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(dilated));
+    const TickPlan plan = plan_tick(std::chrono::duration<double>(behind).count(), dilated,
+                                    factor < 1 ? 1 : config.max_catch_up);
     const std::uint64_t due = plan.due, steps = plan.run;
     ++s.pumps;
     if (plan.late()) {
@@ -285,7 +298,17 @@ void Server::Impl::run() {
     net->flush();
     const auto handled = Clock::now();
     if (region) region->before_steps(*world, now);
-    for (std::uint64_t i = 0; i < steps; ++i) core->tick(now, i + 1 == steps);
+    core->set_time_dilation(factor);
+    for (std::uint64_t i = 0; i < steps; ++i) {
+      core->tick(now, i + 1 == steps);
+      if (options.extra_tick_seconds > 0) {
+        const auto until =
+            Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                               std::chrono::duration<double>(options.extra_tick_seconds));
+        while (Clock::now() < until) {
+        }
+      }
+    }
     if (region) {
       region->after_steps(*world, now);
       s.region_metrics = region::render_metrics(region->stats());
@@ -294,6 +317,10 @@ void Server::Impl::run() {
     const auto done = Clock::now();
     next += period * static_cast<Clock::rep>(due);
 
+    dilation.observe(
+        std::chrono::duration<double>(done - wake).count() / static_cast<double>(steps),
+        period_seconds);
+    s.time_dilation = dilation.factor();
     pump_ms.push_back(std::chrono::duration<double, std::milli>(done - wake).count());
     s.clients = core->client_count();
     s.connections = net->connection_count();
@@ -337,10 +364,10 @@ void Server::Impl::run() {
       const double p50 = percentile(pump_ms, 0.5), p99 = percentile(pump_ms, 0.99);
       spdlog::info(
           "stats: {} clients, tick p50 {:.2f} ms p99 {:.2f} ms (period {:.1f} ms), {} late, {} "
-          "dropped steps, in {:.1f} KiB/s, out {:.1f} KiB/s, {} datagrams rejected, {} "
-          "corrections",
+          "dropped steps, time dilation {:.2f}, in {:.1f} KiB/s, out {:.1f} KiB/s, {} datagrams "
+          "rejected, {} corrections",
           s.clients, p50, p99, 1000.0 / config.tick_rate, s.late_ticks, s.dropped_steps,
-          static_cast<double>(s.bytes_in - last_in) / 1024.0 / secs,
+          s.time_dilation, static_cast<double>(s.bytes_in - last_in) / 1024.0 / secs,
           static_cast<double>(s.bytes_out - last_out) / 1024.0 / secs, s.datagrams_rejected,
           s.core.corrections);
       last_in = s.bytes_in;

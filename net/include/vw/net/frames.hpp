@@ -215,6 +215,7 @@ struct SnapshotInfo {
   std::uint32_t body_count = 0;
   std::span<const std::uint8_t> data{};      // the bit-packed records (snapshot.hpp)
   std::span<const std::uint32_t> removed{};  // entities to forget (part 0 only), ascending
+  float time_dilation = 1.0f;                // world seconds per wall second
 };
 
 struct InputInfo {

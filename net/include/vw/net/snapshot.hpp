@@ -116,34 +116,64 @@ class SnapshotSender {
   bool acknowledge(std::uint32_t tick);
   // Forget every acknowledgement: the next encode is a full snapshot.
   void reset();
+  // Snapshot.time_dilation of the following encodes (the server's time dilation factor).
+  void set_time_dilation(float factor) { time_dilation_ = factor; }
 
   std::uint32_t acknowledged_tick() const { return acked_; }  // 0: none
   const EncodeStats& last_stats() const { return stats_; }
   // The entities the last encode() sent, ascending.
   std::span<const std::uint32_t> last_sent() const { return last_sent_; }
-  // The acknowledged tick's state, then every state encoded since (empty without an
-  // acknowledged baseline). An entity that all of them hold with the same pose is settled:
-  // whichever of them the client acknowledges next, it has that pose, so the entity need not
-  // be listed again until it changes (interest management checks many entities at once).
-  void unsettled_states(std::vector<const TickState*>& out) const;
+  // An entity is settled at `q` when the acknowledged state and every state encoded since hold
+  // it with that pose: whichever of them the client acknowledges next, it has that pose, so the
+  // entity need not be listed again until it changes (interest management checks many entities
+  // at once). Never settled without an acknowledged baseline.
+  bool settled(std::uint32_t entity, const QuantisedPose& q) const;
   // The next encode() at `tick` has no baseline (none acknowledged, or too old): a full snapshot.
   bool full_at(std::uint32_t tick) const {
-    return acked_ == 0 || tick - acked_ > cfg_.history_ticks || !history_.contains(acked_);
+    return acked_ == 0 || tick - acked_ > cfg_.history_ticks;
   }
-  // What the client will hold for `tick` once it has every part (tests, debugging).
-  const TickState* state(std::uint32_t tick) const;
+  // What the client will hold for `tick` once it has every part (tests, debugging); empty for a
+  // tick neither acknowledged nor pending.
+  std::optional<TickState> state(std::uint32_t tick) const;
+  // The entities the last encode() removed, ascending.
+  std::span<const std::uint32_t> last_removed() const { return last_removed_; }
   const SenderConfig& config() const { return cfg_; }
 
  private:
-  void prune(std::uint32_t newest);
+  // The history is the acknowledged state, materialised once, and per tick encoded since only
+  // what it changed: each client's cost per tick follows what it is sent, not the world's size.
+  struct Entry {
+    std::uint32_t entity = 0;
+    std::uint8_t present = 0;  // 0: the tick removed it (or, after a rebase, the client lacks it)
+    QuantisedPose q{};
+  };
+  struct Delta {
+    std::uint32_t tick = 0;
+    std::uint64_t server_time_us = 0;
+    bool full = false;           // the state is `entries` alone (no baseline)
+    std::vector<Entry> entries;  // ascending entity; otherwise the acknowledged state's value
+    std::vector<std::uint32_t> removed;
+  };
+  const Delta* pending(std::uint32_t tick) const;
+  void materialise(const Delta& d, TickState& out) const;
+  void add_entries(const Delta& d, int sign);
+  void drop_pending(std::uint32_t newest);
+  // The acknowledged tick became `d`'s: the state takes its entries, later ticks are re-expressed
+  // against it.
+  void rebase(Delta& d);
   SenderConfig cfg_;
-  std::map<std::uint32_t, TickState> history_;
+  TickState acked_state_;                // what the client holds at acked_ (empty before any ack)
+  std::vector<Delta> pending_;           // encoded after acked_, ascending tick
+  std::vector<std::uint16_t> mentions_;  // per entity: the non-full pending deltas listing it
+  std::size_t full_pending_ = 0;
   std::uint32_t last_tick_ = 0;
   std::uint32_t acked_ = 0;
+  float time_dilation_ = 1.0f;
   EncodeStats stats_;
-  std::vector<std::uint32_t> last_sent_;
-  static constexpr std::size_t kSpareStates = 4;
-  std::vector<TickState> spare_;  // pruned states whose buffers the next encodes reuse
+  std::vector<std::uint32_t> last_sent_, last_removed_;
+  std::vector<Delta> spare_;  // dropped deltas whose buffers the next encodes reuse
+  std::vector<std::uint8_t> seen_;
+  std::vector<Entry> undo_, merged_;
 };
 
 // Snapshot.removed holds at most this many entities per tick; more wait for the next tick.

@@ -50,6 +50,7 @@ struct ServerConfig {
   double floor_hz = 1.0;            // every relevant changed entity at least this often
   bool cull_bodies = false;         // bodies out of sight are culled like avatars
   float visibility_margin = 0.75f;  // m
+  int threads = 0;  // the tick's worker threads for interest and encoding (0: the machine's cores)
   // Regions (docs/OPERATIONS.md, "Regions"): without --regions, one server serves one world.
   std::string regions_file;                        // --regions FILE: the region map
   std::string region;                              // --region NAME: the region served

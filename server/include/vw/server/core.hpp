@@ -24,6 +24,7 @@
 #include "vw/server/config.hpp"
 #include "vw/server/events.hpp"
 #include "vw/server/interest.hpp"
+#include "vw/server/workers.hpp"
 #include "vw/world/scenes.hpp"
 #include "vw/world/world.hpp"
 
@@ -65,6 +66,8 @@ struct CoreOptions {
   // Every slot's rates, bounds and timeouts; built from `config` by default (client_budget()).
   std::optional<net::ClientBudget> budget;
   CoreClock clock = nullptr;
+  // Per-client interest and encoding run on these threads (null: on the tick's thread alone).
+  WorkerPool* workers = nullptr;
   // Closed server: only connect tokens sealed with this key, for one of `server_names`
   // ("HOST:PORT"), get in. Without a key the server is open (X25519 key agreement).
   std::optional<net::AuthKey> auth_key;
@@ -99,6 +102,9 @@ class ServerCore {
   const TickPhases& phases() const { return phases_; }
   World& world() { return world_; }
   float dt() const;
+  // The pump's time dilation factor (dilation.hpp), told to clients in every snapshot.
+  void set_time_dilation(double factor) { time_dilation_ = factor; }
+  double time_dilation() const { return time_dilation_; }
 
   struct Session;
 
@@ -143,6 +149,7 @@ class ServerCore {
   Transport& transport_;
   AvatarMeshes avatar_meshes_;
   double tick_dt_ = 1.0 / 60.0;
+  double time_dilation_ = 1.0;
 
   struct MeshEntry {
     std::uint64_t hash = 0;
@@ -178,7 +185,7 @@ class ServerCore {
   std::vector<InterestEntity> im_entities_;
   std::vector<InterestUnit> im_units_;
   std::vector<std::uint32_t> unit_of_entity_;
-  InterestSelection im_selection_;
+  std::vector<Session*> im_active_;  // this tick's clients with an open stream, in map order
   InterestIndex im_index_, im_index_exact_;
 };
 

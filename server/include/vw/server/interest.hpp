@@ -215,7 +215,6 @@ class ClientInterest {
     std::uint32_t index;
   };
   std::vector<Ranked> ranked_;
-  std::vector<const net::TickState*> states_;
 };
 
 }  // namespace vw::server

@@ -19,6 +19,7 @@
 #include "vw/geometry/types.hpp"
 #include "vw/server/config.hpp"
 #include "vw/server/core.hpp"
+#include "vw/server/dilation.hpp"
 #include "vw/server/metrics.hpp"
 #include "vw/world/scenes.hpp"
 #include "vw/world/world.hpp"
@@ -49,10 +50,13 @@ struct ServerStats {
   std::uint64_t slow_clients = 0, http_requests = 0, http_refused = 0;
   std::uint64_t connections_refused = 0;  // at accept: over the handshake pool or its address
   std::string region_metrics;  // --regions: the region's /metrics lines (region/node.hpp)
+  double time_dilation = 1;    // world seconds per wall second (dilation.hpp)
 };
 
 struct ServerOptions {
   bool handle_signals = true;  // SIGINT/SIGTERM -> Bye to every client, exit
+  // Overload tests: this many seconds of busy work added to every tick.
+  double extra_tick_seconds = 0;
 };
 
 class Server {
