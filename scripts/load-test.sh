@@ -83,13 +83,12 @@ grep -q "TCP 127.0.0.1:$TCP_PORT" "$SERVER_LOG" || { echo "load-test: vwserver n
 cpu_ticks() { awk '{print $14 + $15}' "/proc/$SERVER_PID/stat" 2>/dev/null || echo 0; }
 CPU0=$(cpu_ticks)
 T0=$(date +%s.%N)
-# The bots' own CPU: this shell's children's user + system seconds, before and after.
-# (`times` redirected, not piped: a pipeline would run it in a subshell with no children.)
+# The bots' own CPU: this shell's children's user + system seconds, before and after (`times`
+# run in this shell, not in a pipeline or $(...), whose subshell has no children).
 child_cpu() {
-  times >"$WORK/times"
-  tail -1 "$WORK/times" | awk '{ split($1, u, /[ms]/); split($2, s, /[ms]/); printf "%.2f", u[1] * 60 + u[2] + s[1] * 60 + s[2] }'
+  tail -1 "$1" | awk '{ split($1, u, /[ms]/); split($2, s, /[ms]/); printf "%.2f", u[1] * 60 + u[2] + s[1] * 60 + s[2] }'
 }
-BOTS_CPU0=$(child_cpu)
+times >"$WORK/times0"
 set +e
 ${BOTS_PIN[@]+"${BOTS_PIN[@]}"} timeout $((DURATION + 60)) "$BOTS_BIN" --server "127.0.0.1:$TCP_PORT" \
   --bots "$BOTS" --duration "$DURATION" --rate "$RATE" --max-drops 0 --max-p99-ms "$MAX_P99_MS" \
@@ -97,7 +96,8 @@ ${BOTS_PIN[@]+"${BOTS_PIN[@]}"} timeout $((DURATION + 60)) "$BOTS_BIN" --server 
   ${BOTS_EXTRA[@]+"${BOTS_EXTRA[@]}"}
 BOTS_STATUS=$?
 set -e
-BOTS_CPU1=$(child_cpu)
+times >"$WORK/times1"
+BOTS_CPU0=$(child_cpu "$WORK/times0") BOTS_CPU1=$(child_cpu "$WORK/times1")
 CPU1=$(cpu_ticks)
 T1=$(date +%s.%N)
 SERVER_CPU=$(awk -v c0="$CPU0" -v c1="$CPU1" -v t0="$T0" -v t1="$T1" -v hz="$(getconf CLK_TCK)" \
