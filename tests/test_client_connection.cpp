@@ -204,6 +204,44 @@ TEST(ClientConnection, TooFastHeadIsCorrected) {
   EXPECT_LT(glm::length(s.avatar_pose().head.p - spawn.p), 1.0f) << "the server's pose applied";
 }
 
+TEST(ClientConnection, RefusedCommandsComeBackTypedWithTheirSequence) {
+  auto server = start_server();
+  ASSERT_TRUE(server);
+  auto c = join(*server);
+  ASSERT_TRUE(c);
+  auto& s = c->session();
+  const auto now = [] {
+    return std::chrono::duration_cast<std::chrono::microseconds>(
+               std::chrono::steady_clock::now().time_since_epoch())
+        .count();
+  };
+  // Our own head is kinematic: not a body to grab. Nothing is held: nothing to release.
+  ASSERT_TRUE(s.grab(proto::Hand::Right, s.avatar_ids()[0], now()));
+  const std::uint32_t grab_seq = s.last_command_sequence();
+  ASSERT_TRUE(s.release(proto::Hand::Left, Vec3(0), now()));
+  const std::uint32_t release_seq = s.last_command_sequence();
+  std::vector<client::CommandResult> got;
+  ASSERT_TRUE(c->poll_until(
+      [&] {
+        for (auto& r : s.take_command_results()) got.push_back(std::move(r));
+        return got.size() >= 2;
+      },
+      3s));
+  ASSERT_EQ(got.size(), 2u);
+  EXPECT_EQ(got[0].sequence, grab_seq);
+  EXPECT_EQ(got[0].kind, proto::CommandKind::Grab);
+  EXPECT_EQ(got[0].code, proto::CommandCode::NotDynamic) << got[0].reason;
+  EXPECT_EQ(got[0].target, s.avatar_ids()[0]);
+  EXPECT_EQ(got[1].sequence, release_seq);
+  EXPECT_EQ(got[1].code, proto::CommandCode::HandEmpty) << got[1].reason;
+  EXPECT_EQ(s.stats().commands_refused, 2u);
+  EXPECT_EQ(s.stats().errors, 0u);  // a refusal is not an Error
+  bool event = false;
+  for (const auto& e : s.take_events())
+    event = event || e.kind == client::EventKind::CommandRefused;
+  EXPECT_TRUE(event);
+}
+
 TEST(ClientConnection, RefusedConnectionSaysSo) {
   std::uint16_t port;
   {

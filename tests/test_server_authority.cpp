@@ -6,6 +6,7 @@
 #include <gtest/gtest.h>
 
 #include "vw/geometry/primitives.hpp"
+#include "vw/geometry/quaternion.hpp"
 #include "vw/server/authority.hpp"
 #include "vw/world/scenes.hpp"
 #include "vw/world/world.hpp"
@@ -150,19 +151,39 @@ TEST(ServerAuthority, GrabNeedsReachSightAndNoOtherHolder) {
   const CommandVerdict second = command_grab(r.world, r.other, Part::LeftHand, r.ball);
   EXPECT_FALSE(second.ok);
   EXPECT_NE(second.reason.find("already held"), std::string::npos) << second.reason;
+  EXPECT_EQ(second.code, proto::CommandCode::HeldByAnother);
   // Out of reach.
   const CommandVerdict far = command_grab(r.world, r.me, Part::LeftHand, r.hidden_ball);
   EXPECT_FALSE(far.ok);
   EXPECT_NE(far.reason.find("out of reach"), std::string::npos) << far.reason;
+  EXPECT_EQ(far.code, proto::CommandCode::OutOfReach);
   // In reach of a hand through the wall, but the head cannot see it.
   ASSERT_TRUE(r.world.set_pose(r.me.left, Pose::translation({1.3f, 1.25f, -0.3f})));
   r.world.commit();
   const CommandVerdict hidden = command_grab(r.world, r.me, Part::LeftHand, r.hidden_ball);
   EXPECT_FALSE(hidden.ok);
   EXPECT_NE(hidden.reason.find("not in sight"), std::string::npos) << hidden.reason;
+  EXPECT_EQ(hidden.code, proto::CommandCode::NotInSight);
   // Stationary models and heads are refused.
-  EXPECT_FALSE(command_grab(r.world, r.me, Part::RightHand, *r.world.find("wall")).ok);
-  EXPECT_FALSE(command_grab(r.world, r.me, Part::Head, r.ball).ok);
+  EXPECT_EQ(command_grab(r.world, r.me, Part::RightHand, *r.world.find("wall")).code,
+            proto::CommandCode::NotDynamic);
+  EXPECT_EQ(command_grab(r.world, r.me, Part::Head, r.ball).code, proto::CommandCode::NoHand);
+  EXPECT_EQ(command_grab(r.world, r.me, Part::RightHand, ModelId{}).code,
+            proto::CommandCode::UnknownModel);
+  // Another avatar's head around ours (two clients at one spawn point) hides nothing: only
+  // stationary models do.
+  {
+    Room r2;
+    ASSERT_TRUE(r2.world.set_pose(r2.other.head, r2.spawn.head));
+    r2.world.commit();
+    const CommandVerdict v = command_grab(r2.world, r2.me, Part::RightHand, r2.ball);
+    EXPECT_TRUE(v.ok) << v.reason;
+  }
+  // The right hand holds the ball: it cannot take a second body, even one in reach and sight.
+  ASSERT_TRUE(r.world.set_pose(r.hidden_ball, Pose::translation({0.45f, 1.25f, -0.3f})));
+  r.world.commit();
+  const CommandVerdict full = command_grab(r.world, r.me, Part::RightHand, r.hidden_ball);
+  EXPECT_EQ(full.code, proto::CommandCode::HandFull) << full.reason;
 }
 
 TEST(ServerAuthority, ReleaseCapsTheThrow) {
@@ -176,7 +197,100 @@ TEST(ServerAuthority, ReleaseCapsTheThrow) {
   EXPECT_NEAR(glm::length(info->linear_velocity), 4.0f, 1e-4f);
   EXPECT_GT(info->linear_velocity.x, 0);
   // Nothing held: refused.
-  EXPECT_FALSE(command_release(r.world, r.me, Part::RightHand, {}, limits).ok);
+  EXPECT_EQ(command_release(r.world, r.me, Part::RightHand, {}, limits).code,
+            proto::CommandCode::HandEmpty);
+}
+
+// The throw spike: inputs that arrive unevenly (none for three ticks, then four at once, as a
+// busy browser or a congested link delivers them) move the kinematic hand four ticks' worth in
+// one step, so the simulation's hand velocity, which a Release without a velocity used to
+// throw with, is four times the hand's real speed. The estimate from the inputs' own
+// timestamps is the real speed.
+TEST(ServerAuthority, ReleaseThrowsWithTheTimestampedHandSpeedNotTheStepsSpike) {
+  const float dt = 1.0f / 60;
+  const Vec3 speed{0.5f, 0, 0};  // the hand really moves at 0.5 m/s
+  auto carry = [&](Room& r, HandVelocity& hv) {
+    EXPECT_TRUE(command_grab(r.world, r.me, Part::RightHand, r.ball).ok);
+    Vec3 hand = r.spawn.right.p;
+    for (int tick = 1; tick <= 24; ++tick) {
+      hand += speed * dt;
+      hv.add(1'000'000 + static_cast<std::uint64_t>(tick) * 16'667, hand);
+      // The inputs of ticks 1-3 arrive with tick 4's: the server sees the hand only then.
+      if (tick % 4 == 0) {
+        EXPECT_TRUE(r.world.set_kinematic_target(r.me.right, Pose{r.spawn.right.q, hand}));
+      }
+      r.world.step(dt);
+    }
+  };
+  {
+    Room r;
+    HandVelocity hv;
+    carry(r, hv);
+    ASSERT_TRUE(command_release(r.world, r.me, Part::RightHand, {}).ok);
+    const float v = glm::length(r.world.info(r.ball)->linear_velocity);
+    EXPECT_GT(v, 3 * glm::length(speed)) << "the simulation's step velocity should show the spike";
+  }
+  Room r;
+  HandVelocity hv;
+  carry(r, hv);
+  const Vec3 estimate = hv.estimate(10.0f);
+  EXPECT_NEAR(estimate.x, speed.x, 1e-3f);
+  ASSERT_TRUE(command_release(r.world, r.me, Part::RightHand, {}, {}, estimate).ok);
+  const Vec3 v = r.world.info(r.ball)->linear_velocity;
+  EXPECT_NEAR(v.x, speed.x, 1e-3f);
+  EXPECT_NEAR(v.y, 0.0f, 1e-3f);
+}
+
+TEST(ServerAuthority, StepTowardsGoesAtMostTheStep) {
+  const Pose from = Pose::translation({0, 1, 0});
+  const Pose near_goal{Quat::identity(), {0.1f, 1, 0}};
+  EXPECT_EQ(step_towards(from, near_goal, 0.2f).p, near_goal.p);
+  const Quat turned = *normalize(Quat{0.7071068f, 0, 0.7071068f, 0});
+  const Pose far{turned, {2, 1, 0}};
+  const Pose s = step_towards(from, far, 0.5f);
+  EXPECT_NEAR(s.p.x, 0.5f, 1e-6f);
+  EXPECT_NEAR(s.p.y, 1.0f, 1e-6f);
+  EXPECT_NEAR(glm::length(glm::vec4(s.q.a, s.q.b, s.q.c, s.q.d)), 1.0f, 1e-6f);
+  EXPECT_GT(s.q.c, 0.0f);  // a quarter of the way round, by nlerp
+  EXPECT_LT(s.q.c, turned.c);
+}
+
+TEST(HandVelocity, SmoothsJitterIgnoresStaleSamplesAndCaps) {
+  HandVelocity hv;  // 100 ms window
+  EXPECT_EQ(hv.estimate(10), Vec3(0));
+  // A tracker at 90 Hz with +-2 ms of timestamp jitter and 1 mm of position noise, moving at
+  // (1, 2, 0) m/s: the estimate is within 3 % of the speed.
+  const Vec3 vel{1, 2, 0};
+  std::uint64_t rng = 7;
+  auto noise = [&rng] {
+    rng = rng * 6364136223846793005ull + 1442695040888963407ull;
+    return static_cast<float>((rng >> 40) & 0xffff) / 65535.0f * 2 - 1;  // [-1, 1]
+  };
+  for (int i = 0; i < 90; ++i) {
+    const double t = i / 90.0 + 0.002 * noise();
+    hv.add(static_cast<std::uint64_t>(5e6 + t * 1e6),
+           vel * static_cast<float>(i / 90.0) + 0.001f * Vec3(noise(), noise(), noise()));
+  }
+  EXPECT_LE(hv.samples(), 10u);  // only the last 100 ms
+  EXPECT_NEAR(glm::length(hv.estimate(10) - vel), 0, 0.03f * glm::length(vel));
+  // A reordered or repeated input changes nothing.
+  const Vec3 before = hv.estimate(10);
+  hv.add(5'500'000, Vec3(100, 0, 0));
+  EXPECT_EQ(hv.estimate(10), before);
+  // A burst of one position stamped far apart: still, whatever the arrival.
+  HandVelocity still;
+  for (int i = 0; i < 10; ++i) still.add(1000 + static_cast<std::uint64_t>(i) * 11'111, {1, 1, 1});
+  EXPECT_LT(glm::length(still.estimate(10)), 1e-6f);
+  // 50 m/s is capped at the limit given.
+  HandVelocity fast;
+  fast.add(0, Vec3(0));
+  fast.add(20'000, Vec3(1, 0, 0));
+  EXPECT_NEAR(glm::length(fast.estimate(10)), 10.0f, 1e-4f);
+  // Samples closer than 5 ms say nothing.
+  HandVelocity close;
+  close.add(0, Vec3(0));
+  close.add(1'000, Vec3(1, 0, 0));
+  EXPECT_EQ(close.estimate(10), Vec3(0));
 }
 
 TEST(ServerAuthority, PushCapsTheImpulse) {
@@ -189,8 +303,10 @@ TEST(ServerAuthority, PushCapsTheImpulse) {
   const auto info = r.world.info(r.ball);
   EXPECT_NEAR(glm::length(info->linear_velocity), 0.5f / mass, 1e-3f * (0.5f / mass));
   const Vec3 nan{std::numeric_limits<float>::quiet_NaN(), 0, 0};
-  EXPECT_FALSE(command_push(r.world, r.me, Part::RightHand, r.ball, nan, limits).ok);
-  EXPECT_FALSE(command_push(r.world, r.me, Part::LeftHand, r.hidden_ball, {1, 0, 0}, limits).ok);
+  EXPECT_EQ(command_push(r.world, r.me, Part::RightHand, r.ball, nan, limits).code,
+            proto::CommandCode::NotFinite);
+  EXPECT_EQ(command_push(r.world, r.me, Part::LeftHand, r.hidden_ball, {1, 0, 0}, limits).code,
+            proto::CommandCode::OutOfReach);
 }
 
 TEST(ServerAuthority, AvatarComesAndGoes) {

@@ -374,6 +374,9 @@ TEST(ServerCore, AMoveThroughAWallIsCorrected) {
   f.frame(1, input(2, {0.5f, 0.1f, 0}));
   f.tick();
   EXPECT_EQ(f.transport.of(1, M::Correction).size(), 1u);
+  // The head gets there at its speed limit (10 m/s, 1/6 m a step: step_towards), in 4 steps.
+  EXPECT_LT(f.world.info(ModelId::unpack(w->avatar_head()))->pose.p.x, 0.5f);
+  for (int i = 0; i < 3; ++i) f.tick();
   EXPECT_NEAR(f.world.info(ModelId::unpack(w->avatar_head()))->pose.p.x, 0.5f, 1e-4f);
   // A stale (reordered) input is ignored.
   f.frame(1, input(1, {0, 0, 0}));
@@ -411,6 +414,37 @@ TEST(ServerCore, AFlightThroughTheCeilingIsCorrected) {
       << c->reason()->str();
   EXPECT_NEAR(c->head()->p().y(), spawn.head.p.y, 1e-5f);
   EXPECT_NEAR(f.world.info(ModelId::unpack(w->avatar_head()))->pose.p.y, spawn.head.p.y, 1e-5f);
+}
+
+// Inputs that arrive after a gap: the jump is accepted (the gap's time is credited), but the
+// kinematic hand covers it at the speed limit, over several steps, not in one: its velocity,
+// with which it hits and throws bodies, never exceeds max_hand_speed (20 m/s).
+TEST(ServerCore, AJumpAfterAGapIsDrivenAtTheSpeedLimit) {
+  Fixture f;
+  const proto::Welcome* w = f.join(1);
+  ASSERT_NE(w, nullptr);
+  for (int i = 0; i < 12; ++i) f.tick();  // 0.2 s without an input
+  const AvatarPoses spawn = spawn_poses(net::from_proto(*w->spawn()));
+  const ModelId right = ModelId::unpack(w->avatar_right_hand());
+  net::InputInfo in;
+  in.sequence = 1;
+  in.head = spawn.head;
+  in.left_hand = spawn.left;
+  in.right_hand = spawn.right;
+  in.right_hand.p.y += 0.8f;  // 0.8 m up in 0.2 s: 4 m/s, inside the limits
+  f.frame(1, net::build_input(in));
+  f.tick();
+  EXPECT_TRUE(f.transport.of(1, M::Correction).empty());
+  const float per_step = 20.0f / 60;
+  EXPECT_NEAR(f.world.info(right)->pose.p.y, spawn.right.p.y + per_step, 1e-4f);
+  EXPECT_LE(glm::length(f.world.info(right)->linear_velocity), 20.0f + 1e-3f);
+  f.tick();
+  EXPECT_NEAR(f.world.info(right)->pose.p.y, spawn.right.p.y + 2 * per_step, 1e-4f);
+  f.tick();  // the rest, 0.133 m
+  EXPECT_NEAR(f.world.info(right)->pose.p.y, spawn.right.p.y + 0.8f, 1e-5f);
+  f.tick();  // there: still
+  EXPECT_NEAR(f.world.info(right)->pose.p.y, spawn.right.p.y + 0.8f, 1e-5f);
+  EXPECT_LT(glm::length(f.world.info(right)->linear_velocity), 1e-5f);
 }
 
 TEST(ServerCore, AnInputFloodGetsOneRateLimitedErrorASecond) {
@@ -485,11 +519,15 @@ TEST(ServerCore, CommandsAreJudgedAndFloodsDropped) {
   grab.target = f.world.find("ball")->pack();  // 2 m away: out of reach
   f.frame(1, net::build_command(grab));
   f.tick();
-  ASSERT_EQ(f.last_error(1), proto::ErrorCode::Rejected);
-  const auto errors = f.transport.of(1, M::Error);
-  EXPECT_FALSE(errors.back().env()->message_as_Error()->fatal());
-  EXPECT_NE(errors.back().env()->message_as_Error()->reason()->str().find("out of reach"),
-            std::string::npos);
+  // A refusal is a CommandResult naming the command, never an Error.
+  EXPECT_EQ(f.last_error(1), proto::ErrorCode::None);
+  ASSERT_EQ(f.transport.of(1, M::CommandResult).size(), 1u);
+  const auto* r = f.transport.of(1, M::CommandResult)[0].env()->message_as_CommandResult();
+  EXPECT_EQ(r->sequence(), 1u);
+  EXPECT_EQ(r->kind(), proto::CommandKind::Grab);
+  EXPECT_EQ(r->code(), proto::CommandCode::OutOfReach);
+  EXPECT_EQ(r->target(), grab.target);
+  EXPECT_NE(r->reason()->str().find("out of reach"), std::string::npos);
   EXPECT_FALSE(f.transport.was_closed(1));
   // Hundreds of commands at once: over the 30/s budget, the client is dropped.
   for (std::uint32_t i = 0; i < 200 && !f.transport.was_closed(1); ++i) {
@@ -499,6 +537,65 @@ TEST(ServerCore, CommandsAreJudgedAndFloodsDropped) {
   EXPECT_TRUE(f.transport.was_closed(1));
   EXPECT_EQ(f.last_error(1), proto::ErrorCode::RateLimited);
   EXPECT_FALSE(f.world.valid(ModelId::unpack(w->avatar_head())));
+}
+
+// Each refusal the core can see on the wire, with its code and the command's sequence (the
+// judgements behind them: ServerAuthority's tests).
+TEST(ServerCore, RefusedCommandsGetTheirCodeAndSequence) {
+  Fixture f;
+  ASSERT_NE(f.join(1), nullptr);
+  f.tick();
+  struct Case {
+    proto::CommandKind kind;
+    std::uint64_t target;
+    proto::CommandCode code;
+  };
+  const std::uint64_t unknown = ModelId{9999, 7}.pack();
+  const std::vector<Case> cases{
+      {proto::CommandKind::Grab, f.world.find("ball")->pack(), proto::CommandCode::OutOfReach},
+      {proto::CommandKind::Grab, f.world.find("wall")->pack(), proto::CommandCode::NotDynamic},
+      {proto::CommandKind::Grab, unknown, proto::CommandCode::UnknownModel},
+      {proto::CommandKind::Push, f.world.find("ball")->pack(), proto::CommandCode::OutOfReach},
+      {proto::CommandKind::Push, unknown, proto::CommandCode::UnknownModel},
+      {proto::CommandKind::Release, 0, proto::CommandCode::HandEmpty},
+  };
+  std::uint32_t seq = 40;  // any start: the result echoes what the client sent
+  for (const Case& c : cases) {
+    net::CommandInfo cmd;
+    cmd.sequence = ++seq;
+    cmd.kind = c.kind;
+    cmd.hand = proto::Hand::Left;
+    cmd.target = c.target;
+    cmd.impulse = {0, 0, -1};
+    f.frame(1, net::build_command(cmd));
+    f.tick();
+    const auto results = f.transport.of(1, M::CommandResult);
+    ASSERT_FALSE(results.empty());
+    const auto* r = results.back().env()->message_as_CommandResult();
+    EXPECT_EQ(r->sequence(), seq) << proto::EnumNameCommandCode(c.code);
+    EXPECT_EQ(r->kind(), c.kind) << proto::EnumNameCommandCode(c.code);
+    EXPECT_EQ(r->code(), c.code) << "expected " << proto::EnumNameCommandCode(c.code) << ", got "
+                                 << proto::EnumNameCommandCode(r->code()) << ": "
+                                 << r->reason()->str();
+    EXPECT_EQ(r->target(), c.target);
+  }
+  EXPECT_EQ(f.transport.of(1, M::CommandResult).size(), cases.size());
+  // More than max_commands_per_tick (8) in one tick: the ninth and tenth are RateLimited,
+  // before they are judged, each with its own sequence.
+  for (std::uint32_t i = 0; i < 10; ++i) {
+    net::CommandInfo cmd;
+    cmd.sequence = 100 + i;
+    cmd.kind = proto::CommandKind::Release;
+    f.frame(1, net::build_command(cmd));
+  }
+  std::vector<std::uint32_t> limited;
+  for (const Sent& s : f.transport.of(1, M::CommandResult)) {
+    const auto* r = s.env()->message_as_CommandResult();
+    if (r->code() == proto::CommandCode::RateLimited) limited.push_back(r->sequence());
+  }
+  EXPECT_EQ(limited, (std::vector<std::uint32_t>{108, 109}));
+  EXPECT_FALSE(f.transport.was_closed(1));
+  EXPECT_EQ(f.last_error(1), proto::ErrorCode::None);
 }
 
 TEST(ServerCore, SilentClientsTimeOut) {

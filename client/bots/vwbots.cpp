@@ -67,7 +67,7 @@ struct Args {
 // the head walks at 1.4 m/s and turns at 2 rad/s, the hands move at most 3 m/s, and a body is
 // only chosen when the walk, the reach and the line of sight miss every stationary model's box.
 //
-// The server answers a refused command with Error{Rejected, "command N: grab: ..."} and says
+// The server answers a refused command with a CommandResult (its sequence and a code) and says
 // nothing when it obeys (docs/PROTOCOL.md); commands go over TCP, so a grab not refused by the
 // time the bot throws (a second later) was accepted. The held body also follows the hand in
 // the snapshots, which the bot checks ("carried").
@@ -204,14 +204,15 @@ struct Bot {
   std::string error;
   vw::client::SessionStats stats;
   std::uint64_t commands_rejected = 0, corrections = 0;
-  std::map<std::string, std::uint64_t> refusals, correction_reasons;  // by reason, shortened
+  std::map<std::string, std::uint64_t> refusals;            // by CommandResult code
+  std::map<std::string, std::uint64_t> correction_reasons;  // by reason, shortened
   // The grab-and-throw script.
   Grab grab = Grab::Idle;
   GrabCounts counts;
   std::int64_t grab_since_us = 0, next_grab_us = 0;
   std::uint64_t rng = 0;      // picks among the candidate bodies
   bool last_thrown = false;   // the last walk ended in a throw (else: try again soon)
-  bool grab_refused = false;  // an Error{Rejected} about the outstanding grab arrived
+  bool grab_refused = false;  // a CommandResult about the outstanding grab arrived
   std::uint64_t target = 0;
   float target_radius = 0;
   vw::Vec3 target_start{0}, grab_at{0};
@@ -408,17 +409,18 @@ std::optional<Plan> choose_target(Bot& b, const vw::client::ClientSession& s) {
 }
 
 void note_events(Bot& b, vw::client::ClientSession& s) {
-  for (const auto& e : s.take_events()) {
-    if (e.kind == vw::client::EventKind::ServerError && e.code == vw::proto::ErrorCode::Rejected) {
-      ++b.commands_rejected;
-      ++b.refusals[reason_key(e.reason)];
-      if (e.reason.find("grab:") != std::string::npos) {
-        ++b.counts.refused;
-        b.grab_refused = true;
-      } else if (e.reason.find("release:") != std::string::npos) {
-        ++b.counts.throws_refused;
-      }
+  for (const auto& r : s.take_command_results()) {
+    ++b.commands_rejected;
+    const char* code = vw::proto::EnumNameCommandCode(r.code);
+    ++b.refusals[*code != 0 ? code : "unknown code " + std::to_string(static_cast<int>(r.code))];
+    if (r.kind == vw::proto::CommandKind::Grab) {
+      ++b.counts.refused;
+      b.grab_refused = true;
+    } else if (r.kind == vw::proto::CommandKind::Release) {
+      ++b.counts.throws_refused;
     }
+  }
+  for (const auto& e : s.take_events()) {
     if (e.kind == vw::client::EventKind::Corrected) {
       ++b.corrections;
       ++b.correction_reasons[reason_key(e.reason)];
@@ -852,8 +854,8 @@ int main(int argc, char** argv) {
   std::printf("  %-22s mean %.1f  max %.1f\n", "kbit/s down per bot", sm.down_mean, sm.down_max);
   std::printf("  %-22s mean %.1f  max %.1f\n", "kbit/s up per bot", sm.up_mean, sm.up_max);
   std::printf("  %-22s %llu\n", "corrections", static_cast<unsigned long long>(sm.corrections));
-  std::printf("  %-22s %llu (%llu commands, %llu refused)\n", "server errors",
-              static_cast<unsigned long long>(sm.errors),
+  std::printf("  %-22s %llu\n", "server errors", static_cast<unsigned long long>(sm.errors));
+  std::printf("  %-22s %llu sent, %llu refused\n", "commands",
               static_cast<unsigned long long>(sm.commands),
               static_cast<unsigned long long>(sm.rejected));
   const GrabCounts& g = sm.grabs;

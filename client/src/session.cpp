@@ -120,6 +120,8 @@ const char* event_name(EventKind k) {
       return "model_hidden";
     case EventKind::ModelShown:
       return "model_shown";
+    case EventKind::CommandRefused:
+      return "command_refused";
   }
   return "?";
 }
@@ -301,16 +303,31 @@ void ClientSession::finish(proto::ErrorCode code, const std::string& reason) {
   emit({EventKind::Disconnected, 0, code, reason});
 }
 
+namespace {
+
+// Appends, dropping the oldest beyond `max`.
+template <class T>
+void push_bounded(std::deque<T>& q, T v, std::size_t max) {
+  if (q.size() >= max) q.pop_front();
+  q.push_back(std::move(v));
+}
+
+// Everything queued, oldest first; the queue is left empty.
+template <class T>
+std::vector<T> drain(std::deque<T>& q) {
+  std::vector<T> out(std::make_move_iterator(q.begin()), std::make_move_iterator(q.end()));
+  q.clear();
+  return out;
+}
+
+}  // namespace
+
 void ClientSession::emit(Event e) {
-  if (events_.size() >= opt_.max_events) events_.pop_front();
-  events_.push_back(std::move(e));
+  push_bounded(events_, std::move(e), opt_.max_events);
 }
 
 std::vector<Event> ClientSession::take_events() {
-  std::vector<Event> out(std::make_move_iterator(events_.begin()),
-                         std::make_move_iterator(events_.end()));
-  events_.clear();
-  return out;
+  return drain(events_);
 }
 
 std::vector<std::uint8_t> ClientSession::take_tcp_bytes() {
@@ -399,6 +416,8 @@ void ClientSession::on_envelope(std::span<const std::uint8_t> bytes, bool udp,
       return on_correction(*(*env)->message_as_Correction());
     case proto::Message::Error:
       return on_error(*(*env)->message_as_Error(), now_us);
+    case proto::Message::CommandResult:
+      return on_command_result(*(*env)->message_as_CommandResult());
     case proto::Message::Pong: {
       const auto* p = (*env)->message_as_Pong();
       if (rtt_.add(p->client_time_us(), p->server_time_us(), static_cast<std::uint64_t>(now_us),
@@ -646,6 +665,18 @@ void ClientSession::on_error(const proto::Error& m, std::int64_t) {
                                 ": " + reason);
   }
   emit({EventKind::ServerError, 0, m.code(), reason});
+}
+
+void ClientSession::on_command_result(const proto::CommandResult& m) {
+  ++stats_.commands_refused;
+  CommandResult r{m.sequence(), m.kind(), m.code(), m.target(),
+                  m.reason() ? m.reason()->str() : std::string()};
+  emit({EventKind::CommandRefused, r.target, proto::ErrorCode::None, r.reason});
+  push_bounded(command_results_, std::move(r), opt_.max_events);
+}
+
+std::vector<CommandResult> ClientSession::take_command_results() {
+  return drain(command_results_);
 }
 
 void ClientSession::advance(std::int64_t now_us) {

@@ -198,6 +198,13 @@ std::vector<std::uint8_t> build_error(proto::ErrorCode code, std::string_view re
   return finish(fbb, proto::Message::Error, proto::CreateError(fbb, code, r, fatal));
 }
 
+std::vector<std::uint8_t> build_command_result(const CommandResultInfo& m) {
+  fb::FlatBufferBuilder fbb(128 + m.reason.size());
+  const auto r = string_or_null(fbb, m.reason);
+  return finish(fbb, proto::Message::CommandResult,
+                proto::CreateCommandResult(fbb, m.sequence, m.kind, m.code, m.target, r));
+}
+
 std::vector<std::uint8_t> build_ping(const PingInfo& m) {
   fb::FlatBufferBuilder fbb(64);
   return finish(fbb, proto::Message::Ping, proto::CreatePing(fbb, m.client_time_us));
@@ -466,6 +473,11 @@ Result<void> check_accept(const proto::Accept& m) {
   return {};
 }
 
+Result<void> check_command_result(const proto::CommandResult& m) {
+  // An unknown code is accepted like an Error's (codes are appended: treat as Failed).
+  return check_string(m.reason(), "CommandResult.reason", kMaxReasonBytes);
+}
+
 Result<void> check_envelope(const proto::Envelope& env) {
   using M = proto::Message;
   switch (env.message_type()) {
@@ -502,6 +514,8 @@ Result<void> check_envelope(const proto::Envelope& env) {
     case M::Challenge:
     case M::ChallengeResponse:
       return {};
+    case M::CommandResult:
+      return check_command_result(*env.message_as_CommandResult());
     case M::NONE:
       return fail("envelope: carries no message");
   }

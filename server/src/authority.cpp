@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdio>
 #include <limits>
+#include <utility>
 #include <vector>
 
 #include "vw/geometry/primitives.hpp"
@@ -17,6 +18,12 @@ bool finite(const Vec3& v) {
 }
 bool finite(const Quat& q) {
   return std::isfinite(q.a) && std::isfinite(q.b) && std::isfinite(q.c) && std::isfinite(q.d);
+}
+
+using C = proto::CommandCode;
+
+CommandVerdict refuse(proto::CommandCode code, std::string reason) {
+  return {false, std::move(reason), code};
 }
 
 ModelId hand_id(const AvatarIds& a, Part hand) {
@@ -33,23 +40,29 @@ float bounding_radius(const World& world, const ModelInfo& info) {
 // from the head.
 CommandVerdict check_reach(const World& world, const AvatarIds& avatar, Part hand, ModelId target,
                            const AuthorityLimits& limits, const char* what) {
-  if (hand == Part::Head) return {false, std::string(what) + ": a head has no hand to use"};
+  if (hand == Part::Head)
+    return refuse(C::NoHand, std::string(what) + ": a head has no hand to use");
   const auto h = world.info(hand_id(avatar, hand));
   const auto head = world.info(avatar.head);
-  if (!h || !head) return {false, std::string(what) + ": the avatar is gone"};
+  if (!h || !head) return refuse(C::AvatarGone, std::string(what) + ": the avatar is gone");
   const auto t = world.info(target);
-  if (!t) return {false, std::string(what) + ": no such model"};
+  if (!t) return refuse(C::UnknownModel, std::string(what) + ": no such model");
   if (t->kind != ModelKind::Dynamic) {
-    return {false, std::string(what) + ": model '" + std::string(t->name) + "' is " +
-                       to_string(t->kind) + ", not dynamic"};
+    return refuse(C::NotDynamic, std::string(what) + ": model '" + std::string(t->name) + "' is " +
+                                     to_string(t->kind) + ", not dynamic");
   }
   const float dist = glm::length(t->pose.p - h->pose.p) - bounding_radius(world, *t);
   if (dist > limits.grab_reach) {
-    return {false, std::string(what) + ": model '" + std::string(t->name) + "' is out of reach"};
+    return refuse(C::OutOfReach,
+                  std::string(what) + ": model '" + std::string(t->name) + "' is out of reach");
   }
-  std::array<ModelId, 4> ignore{avatar.head, avatar.left, avatar.right, target};
-  if (!world.line_of_sight(head->pose.p, t->pose.p, {ignore})) {
-    return {false, std::string(what) + ": model '" + std::string(t->name) + "' is not in sight"};
+  // Only stationary models hide a body: another avatar (two pages joining at one spawn point
+  // stand inside each other's heads) or another body in the way does not.
+  std::array<std::uint8_t, 1> seen{0};
+  world.visibility(head->pose.p, std::span<const Vec3>(&t->pose.p, 1), seen, QueryFilter{{}, true});
+  if (seen[0] == 0) {
+    return refuse(C::NotInSight,
+                  std::string(what) + ": model '" + std::string(t->name) + "' is not in sight");
   }
   return {true, {}};
 }
@@ -232,19 +245,31 @@ CommandVerdict command_grab(World& world, const AvatarIds& avatar, Part hand, Mo
                             const AuthorityLimits& limits) {
   CommandVerdict v = check_reach(world, avatar, hand, target, limits, "grab");
   if (!v.ok) return v;
-  if (auto r = world.grab(hand_id(avatar, hand), target); !r) return {false, r.error().message};
+  const ModelId h = hand_id(avatar, hand);
+  if (auto held = world.held_by(h); held && *held != target) {
+    const auto info = world.info(*held);
+    return refuse(C::HandFull, "grab: the " + std::string(to_string(hand)) + " already holds '" +
+                                   std::string(info ? info->name : "?") + "'");
+  }
+  // Reach, kind and the hand are checked above: what World::grab still refuses is another
+  // holder.
+  if (auto r = world.grab(h, target); !r) return refuse(C::HeldByAnother, r.error().message);
   return {true, {}};
 }
 
 CommandVerdict command_release(World& world, const AvatarIds& avatar, Part hand,
-                               const Vec3& throw_velocity, const AuthorityLimits& limits) {
-  if (hand == Part::Head) return {false, "release: a head has no hand to use"};
+                               const Vec3& throw_velocity, const AuthorityLimits& limits,
+                               std::optional<Vec3> hand_velocity) {
+  if (hand == Part::Head) return refuse(C::NoHand, "release: a head has no hand to use");
   const ModelId h = hand_id(avatar, hand);
   const auto body = world.held_by(h);
-  if (!body) return {false, "release: the hand holds nothing"};
-  if (auto r = world.release(h, limits.max_throw_speed); !r) return {false, r.error().message};
-  if (finite(throw_velocity) && glm::length(throw_velocity) > 0) {
-    Vec3 v = throw_velocity;
+  if (!body) return refuse(C::HandEmpty, "release: the hand holds nothing");
+  if (auto r = world.release(h, limits.max_throw_speed); !r) {
+    return refuse(C::Failed, r.error().message);
+  }
+  const bool thrown = finite(throw_velocity) && glm::length(throw_velocity) > 0;
+  if (thrown || (hand_velocity && finite(*hand_velocity))) {
+    Vec3 v = thrown ? throw_velocity : *hand_velocity;
     const float speed = glm::length(v);
     if (speed > limits.max_throw_speed) v *= limits.max_throw_speed / speed;
     const auto info = world.info(*body);
@@ -255,7 +280,7 @@ CommandVerdict command_release(World& world, const AvatarIds& avatar, Part hand,
 
 CommandVerdict command_push(World& world, const AvatarIds& avatar, Part hand, ModelId target,
                             const Vec3& impulse, const AuthorityLimits& limits) {
-  if (!finite(impulse)) return {false, "push: impulse is not finite"};
+  if (!finite(impulse)) return refuse(C::NotFinite, "push: impulse is not finite");
   CommandVerdict v = check_reach(world, avatar, hand, target, limits, "push");
   if (!v.ok) return v;
   Vec3 j = impulse;
@@ -263,9 +288,59 @@ CommandVerdict command_push(World& world, const AvatarIds& avatar, Part hand, Mo
   if (m > limits.max_push_impulse) j *= limits.max_push_impulse / m;
   const auto info = world.info(target);
   if (auto r = world.apply_impulse(target, j, info->pose.p); !r) {
-    return {false, r.error().message};
+    return refuse(C::Failed, r.error().message);
   }
   return {true, {}};
+}
+
+Pose step_towards(const Pose& current, const Pose& goal, float max_step) {
+  const float d = glm::length(goal.p - current.p);
+  if (!(d > max_step)) return goal;
+  const float t = max_step / d;
+  return Pose{nlerp(current.q, goal.q, t), current.p + (goal.p - current.p) * t};
+}
+
+void HandVelocity::add(std::uint64_t client_time_us, const Vec3& p) {
+  if (!finite(p)) return;
+  if (n_ > 0 && client_time_us <= ring_[(head_ + n_ - 1) % kMax].t_us) return;
+  if (n_ == kMax) {
+    head_ = (head_ + 1) % kMax;
+    --n_;
+  }
+  ring_[(head_ + n_) % kMax] = {client_time_us, p};
+  ++n_;
+  // Keep the window (and the newest sample whatever its age).
+  while (n_ > 1 && static_cast<float>(client_time_us - ring_[head_].t_us) > window_us_) {
+    head_ = (head_ + 1) % kMax;
+    --n_;
+  }
+}
+
+Vec3 HandVelocity::estimate(float max_speed) const {
+  if (n_ < 2) return Vec3{0.0f};
+  const Sample& first = ring_[head_];
+  const Sample& last = ring_[(head_ + n_ - 1) % kMax];
+  if (last.t_us - first.t_us < 5000) return Vec3{0.0f};
+  // Least squares p = a + v t, t in seconds from the first sample (doubles: microsecond
+  // clocks in the 1e12 range do not fit a float).
+  double st = 0, stt = 0;
+  glm::dvec3 sp{0.0}, stp{0.0};
+  for (std::size_t i = 0; i < n_; ++i) {
+    const Sample& s = ring_[(head_ + i) % kMax];
+    const double t = static_cast<double>(s.t_us - first.t_us) * 1e-6;
+    const glm::dvec3 p{s.p};
+    st += t;
+    stt += t * t;
+    sp += p;
+    stp += t * p;
+  }
+  const double n = static_cast<double>(n_);
+  const double den = n * stt - st * st;
+  if (den <= 0) return Vec3{0.0f};
+  Vec3 v{(n * stp - st * sp) / den};
+  const float speed = glm::length(v);
+  if (speed > max_speed) v *= max_speed / speed;
+  return v;
 }
 
 }  // namespace vw::server

@@ -119,6 +119,7 @@ struct ServerCore::Session {
   std::uint64_t judged_step = 0;  // world tick when the last input was judged
   bool has_input = false;
   AvatarPoses proposed;
+  std::array<HandVelocity, 2> hand_velocity;  // left, right: what a Release without one throws
   std::vector<PendingCommand> commands;
 
   std::unique_ptr<net::SnapshotSender> sender;
@@ -369,14 +370,17 @@ void ServerCore::on_input(Session& s, const proto::Input& m) {
   s.has_input = true;
   s.proposed = {net::from_proto(*m.head()), net::from_proto(*m.left_hand()),
                 net::from_proto(*m.right_hand())};
+  s.hand_velocity[0].add(m.client_time_us(), s.proposed.left.p);
+  s.hand_velocity[1].add(m.client_time_us(), s.proposed.right.p);
 }
 
 void ServerCore::on_command(Session& s, const proto::Command& m) {
   if (s.commands.size() >= opt_.max_commands_per_tick) {
     ++counters_.commands_rejected;
-    send(s, net::build_error(proto::ErrorCode::RateLimited,
-                             "command " + std::to_string(m.sequence()) + ": too many this tick",
-                             false));
+    send(s, net::build_command_result(
+                {m.sequence(), m.kind(), proto::CommandCode::RateLimited, m.target(),
+                 "command " + std::to_string(m.sequence()) + ": more than " +
+                     std::to_string(opt_.max_commands_per_tick) + " this tick"}));
     return;
   }
   Session::PendingCommand c;
@@ -555,28 +559,42 @@ void ServerCore::apply_inputs() {
   const float dt = static_cast<float>(tick_dt_);
   for (auto& [conn, sp] : sessions_) {
     Session& s = *sp;
-    if (!s.slot.active() || !s.has_input) continue;
-    s.has_input = false;
-    const std::uint64_t steps = std::max<std::uint64_t>(1, world_.tick() - s.judged_step);
-    s.judged_step = world_.tick();
-    const InputVerdict v = check_input(world_, s.avatar, s.accepted, s.proposed,
-                                       static_cast<float>(steps) * dt, opt_.limits);
-    s.accepted = v.accepted;
-    (void)world_.set_kinematic_target(s.avatar.head, s.accepted.head);
-    (void)world_.set_kinematic_target(s.avatar.left, s.accepted.left);
-    (void)world_.set_kinematic_target(s.avatar.right, s.accepted.right);
-    if (!v.ok()) {
-      ++counters_.corrections;
-      spdlog::debug("client {}: input {} corrected: {}", s.slot.client_id(),
-                    s.slot.input_sequence(), v.reason);
-      net::CorrectionInfo c;
-      c.input_sequence = s.slot.input_sequence();
-      c.reason = clip(v.reason);
-      c.head = s.accepted.head;
-      c.left_hand = s.accepted.left;
-      c.right_hand = s.accepted.right;
-      send(s, net::build_correction(c));
+    if (!s.slot.active()) continue;
+    if (s.has_input) judge_input(s, dt);
+    // Towards what is accepted, at most the speed limits' worth per step (step_towards).
+    const std::array<std::pair<ModelId, const Pose*>, 3> parts{
+        {{s.avatar.head, &s.accepted.head},
+         {s.avatar.left, &s.accepted.left},
+         {s.avatar.right, &s.accepted.right}}};
+    for (std::size_t i = 0; i < parts.size(); ++i) {
+      const auto info = world_.info(parts[i].first);
+      if (!info) continue;
+      const Pose& goal = *parts[i].second;
+      if (info->pose.p == goal.p && info->pose.q == goal.q) continue;
+      const float speed = i == 0 ? opt_.limits.max_head_speed : opt_.limits.max_hand_speed;
+      (void)world_.set_kinematic_target(parts[i].first, step_towards(info->pose, goal, speed * dt));
     }
+  }
+}
+
+void ServerCore::judge_input(Session& s, float dt) {
+  s.has_input = false;
+  const std::uint64_t steps = std::max<std::uint64_t>(1, world_.tick() - s.judged_step);
+  s.judged_step = world_.tick();
+  const InputVerdict v = check_input(world_, s.avatar, s.accepted, s.proposed,
+                                     static_cast<float>(steps) * dt, opt_.limits);
+  s.accepted = v.accepted;
+  if (!v.ok()) {
+    ++counters_.corrections;
+    spdlog::debug("client {}: input {} corrected: {}", s.slot.client_id(), s.slot.input_sequence(),
+                  v.reason);
+    net::CorrectionInfo c;
+    c.input_sequence = s.slot.input_sequence();
+    c.reason = clip(v.reason);
+    c.head = s.accepted.head;
+    c.left_hand = s.accepted.left;
+    c.right_hand = s.accepted.right;
+    send(s, net::build_correction(c));
   }
 }
 
@@ -591,7 +609,9 @@ void ServerCore::apply_commands() {
           v = command_grab(world_, s.avatar, c.hand, c.target, opt_.limits);
           break;
         case proto::CommandKind::Release:
-          v = command_release(world_, s.avatar, c.hand, c.release_velocity, opt_.limits);
+          v = command_release(world_, s.avatar, c.hand, c.release_velocity, opt_.limits,
+                              s.hand_velocity[c.hand == Part::LeftHand ? 0 : 1].estimate(
+                                  opt_.limits.max_throw_speed));
           break;
         case proto::CommandKind::Push:
           v = command_push(world_, s.avatar, c.hand, c.target, c.impulse, opt_.limits);
@@ -599,9 +619,9 @@ void ServerCore::apply_commands() {
       }
       if (!v.ok) {
         ++counters_.commands_rejected;
-        send(s, net::build_error(proto::ErrorCode::Rejected,
-                                 clip("command " + std::to_string(c.sequence) + ": " + v.reason),
-                                 false));
+        send(s, net::build_command_result(
+                    {c.sequence, c.kind, v.code, c.target.pack(),
+                     clip("command " + std::to_string(c.sequence) + ": " + v.reason)}));
       }
     }
     s.commands.clear();

@@ -103,11 +103,13 @@ struct ModelPose {
 enum class EventKind : std::uint8_t {
   ModelAdded,
   ModelRemoved,
-  Corrected,     // the server overrode our own head or hands (reason)
-  ServerError,   // a non-fatal Error (code, reason), e.g. a refused command
-  Disconnected,  // the session ended (code, reason)
-  ModelHidden,   // the server stopped streaming it (out of sight): not drawn until shown
-  ModelShown,    // streamed again after ModelHidden
+  Corrected,       // the server overrode our own head or hands (reason)
+  ServerError,     // a non-fatal Error (code, reason), e.g. a refused command
+  Disconnected,    // the session ended (code, reason)
+  ModelHidden,     // the server stopped streaming it (out of sight): not drawn until shown
+  ModelShown,      // streamed again after ModelHidden
+  CommandRefused,  // the server refused one of our commands (model_id: its target; reason);
+                   // the typed result is in take_command_results()
 };
 struct Event {
   EventKind kind = EventKind::ModelAdded;
@@ -116,6 +118,15 @@ struct Event {
   std::string reason{};
 };
 const char* event_name(EventKind k);
+
+// A refused command, as the server's CommandResult told it (docs/PROTOCOL.md, "Commands").
+struct CommandResult {
+  std::uint32_t sequence = 0;  // the command's, as last_command_sequence() gave it
+  proto::CommandKind kind = proto::CommandKind::Grab;
+  proto::CommandCode code = proto::CommandCode::Failed;
+  std::uint64_t target = 0;
+  std::string reason{};
+};
 
 // Pose age at receipt, in milliseconds: 0.05 ms buckets to 50 ms, then 1 ms buckets to 1050 ms,
 // then one overflow bucket. Fixed size (8 KiB), mergeable.
@@ -140,7 +151,7 @@ struct SessionStats {
   std::uint64_t snapshot_parts = 0, ticks_completed = 0, snapshot_drops = 0;
   std::uint64_t acks_sent = 0, inputs_sent = 0, pings_sent = 0, pongs = 0;
   std::uint64_t commands_sent = 0, commands_refused_locally = 0;
-  std::uint64_t corrections = 0, errors = 0, malformed = 0;
+  std::uint64_t corrections = 0, errors = 0, malformed = 0, commands_refused = 0;
   std::uint64_t mesh_requests = 0, meshes_requested = 0, meshes_received = 0, cache_hits = 0;
   AgeHistogram pose_age;  // server tick time to arrival, measured clock offset applied
 };
@@ -191,6 +202,10 @@ class ClientSession {
   bool grab(proto::Hand hand, std::uint64_t target, std::int64_t now_us);
   bool release(proto::Hand hand, const Vec3& throw_velocity, std::int64_t now_us);
   bool push(proto::Hand hand, std::uint64_t target, const Vec3& impulse, std::int64_t now_us);
+  // The sequence of the last command sent (0 before any): what a CommandResult names.
+  std::uint32_t last_command_sequence() const { return command_sequence_; }
+  // Refusals received since the last call, oldest first (at most max_events are kept).
+  std::vector<CommandResult> take_command_results();
 
   // ---- the world ----
   const std::map<std::uint64_t, Model>& models() const { return models_; }
@@ -230,6 +245,7 @@ class ClientSession {
   void on_snapshot(const proto::Snapshot& m, std::int64_t now_us);
   void on_correction(const proto::Correction& m);
   void on_error(const proto::Error& m, std::int64_t now_us);
+  void on_command_result(const proto::CommandResult& m);
   void check_loaded(std::int64_t now_us);
   void send_tcp(const std::vector<std::uint8_t>& envelope);
   void send_fast(const std::vector<std::uint8_t>& envelope);  // UDP, or TCP when TCP only
@@ -291,6 +307,7 @@ class ClientSession {
   net::RateLimiter command_limit_{net::kMaxCommandHz, net::kMaxCommandHz / 4.0};
 
   std::deque<Event> events_;
+  std::deque<CommandResult> command_results_;
   SessionStats stats_;
 };
 

@@ -127,6 +127,7 @@ Result<void> check_ping(const proto::Ping& m);
 Result<void> check_pong(const proto::Pong& m);
 Result<void> check_bye(const proto::Bye& m);
 Result<void> check_accept(const proto::Accept& m);
+Result<void> check_command_result(const proto::CommandResult& m);
 // A pose on the wire: finite, |q| within 1e-3 of 1. `what` names it in the error.
 Result<void> check_pose(const proto::Pose& pose, std::string_view what);
 
@@ -243,6 +244,15 @@ struct CorrectionInfo {
   Pose right_hand{};
 };
 
+// The answer to a refused Command (docs/PROTOCOL.md, "Commands").
+struct CommandResultInfo {
+  std::uint32_t sequence = 0;
+  proto::CommandKind kind = proto::CommandKind::Grab;
+  proto::CommandCode code = proto::CommandCode::Failed;
+  std::uint64_t target = 0;
+  std::string reason{};
+};
+
 struct PingInfo {
   std::uint64_t client_time_us = 0;
 };
@@ -271,6 +281,7 @@ std::vector<std::uint8_t> build_input(const InputInfo& m);
 std::vector<std::uint8_t> build_command(const CommandInfo& m);
 std::vector<std::uint8_t> build_correction(const CorrectionInfo& m);
 std::vector<std::uint8_t> build_error(proto::ErrorCode code, std::string_view reason, bool fatal);
+std::vector<std::uint8_t> build_command_result(const CommandResultInfo& m);
 std::vector<std::uint8_t> build_ping(const PingInfo& m);
 std::vector<std::uint8_t> build_pong(const PongInfo& m);
 std::vector<std::uint8_t> build_bye(std::string_view reason);

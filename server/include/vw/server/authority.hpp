@@ -13,6 +13,7 @@
 #include "vw/geometry/pose.hpp"
 #include "vw/geometry/types.hpp"
 #include "vw/ids.hpp"
+#include "vw/schema/vw_generated.h"
 #include "vw/world/scenes.hpp"
 #include "vw/world/world.hpp"
 
@@ -105,23 +106,59 @@ InputVerdict check_input(const World& world, const AvatarIds& avatar, const Avat
                          const AvatarPoses& proposed, float elapsed,
                          const AuthorityLimits& limits = {});
 
+// One step of a kinematic avatar part towards its accepted pose: all the way when that is
+// within max_step metres, else max_step along the way (the rotation by the same fraction,
+// normalised lerp). Inputs that arrive unevenly (none for k ticks, then a jump k ticks long)
+// would otherwise move the part k ticks' worth in one step: its velocity, with which it hits
+// and throws bodies, would spike k times over the client's real speed.
+Pose step_towards(const Pose& current, const Pose& goal, float max_step);
+
 // The first stationary model on the segment from a to b (ignoring `ignore`), if any.
 std::optional<RayHit> stationary_between(const World& world, const Vec3& a, const Vec3& b,
                                          std::span<const ModelId> ignore);
 
 struct CommandVerdict {
   bool ok = false;
-  std::string reason;  // why not, for the client
+  std::string reason;                                // why not, for people
+  proto::CommandCode code = proto::CommandCode::Ok;  // why not, for programs (CommandResult)
 };
 
-// Grab: the target is dynamic, within grab_reach of the hand, in line of sight of the head, and
-// held by no one else (World::grab refuses a second holder).
+// Grab: the target is dynamic, within grab_reach of the hand, in line of sight of the head (no
+// stationary model between), and held by no one else (World::grab refuses a second holder).
 CommandVerdict command_grab(World& world, const AvatarIds& avatar, Part hand, ModelId target,
                             const AuthorityLimits& limits = {});
 // Release: lets go of what the hand holds, with the client's throw velocity capped at
-// max_throw_speed (zero velocity keeps the hand's own, also capped).
+// max_throw_speed. A zero velocity keeps the hand's own, also capped: `hand_velocity` when
+// given (the server's HandVelocity estimate), else the simulation's last step of the hand
+// (which a burst of inputs after a gap makes several ticks' motion in one step: a spike).
 CommandVerdict command_release(World& world, const AvatarIds& avatar, Part hand,
-                               const Vec3& throw_velocity, const AuthorityLimits& limits = {});
+                               const Vec3& throw_velocity, const AuthorityLimits& limits = {},
+                               std::optional<Vec3> hand_velocity = std::nullopt);
+
+// A hand's velocity for a throw, from the inputs' own clocks (Input.client_time_us) rather than
+// from when they arrived or which tick judged them: the least-squares slope of position over
+// time across the samples of the last `window_s` seconds of client time (smoothing the jitter
+// of a 60-90 Hz tracker), capped at max_speed. A client can lie about its clock, but no more
+// than it can about Release.release_velocity, which has the same cap.
+class HandVelocity {
+ public:
+  explicit HandVelocity(float window_s = 0.1f) : window_us_(window_s * 1e6f) {}
+  // A sample; one not newer than the newest (reordered, duplicated) or not finite is ignored.
+  void add(std::uint64_t client_time_us, const Vec3& p);
+  // Zero with fewer than two samples, or when they span less than 5 ms.
+  Vec3 estimate(float max_speed) const;
+  std::size_t samples() const { return n_; }
+
+ private:
+  static constexpr std::size_t kMax = 32;  // 100 ms at 120 Hz, with room
+  struct Sample {
+    std::uint64_t t_us;
+    Vec3 p;
+  };
+  float window_us_;
+  std::array<Sample, kMax> ring_{};
+  std::size_t head_ = 0, n_ = 0;  // ring_[(head_ + i) % kMax], i < n_, oldest first
+};
 // Push: an impulse (capped at max_push_impulse) on a dynamic target within reach and in sight.
 CommandVerdict command_push(World& world, const AvatarIds& avatar, Part hand, ModelId target,
                             const Vec3& impulse, const AuthorityLimits& limits = {});

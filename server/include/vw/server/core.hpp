@@ -129,6 +129,7 @@ class ServerCore {
   void send_catalogue(Session& s);
   void broadcast_catalogue_changes();
   void apply_inputs();
+  void judge_input(Session& s, float dt);
   void apply_commands();
   void send_snapshots(double now);
   void send_snapshots_interest(double now);
