@@ -102,7 +102,8 @@ TEST(ProtocolToken, EveryTruncationAndEveryFlippedBitIsRefused) {
 }
 
 TEST(ProtocolToken, KeyFilesAndBadArguments) {
-  const std::string path = ::testing::TempDir() + "vw_auth_key_test-" + std::to_string(::getpid()) + ".key";
+  const std::string path =
+      ::testing::TempDir() + "vw_auth_key_test-" + std::to_string(::getpid()) + ".key";
   std::remove(path.c_str());
   const auto key = net::AuthKey::random();
   ASSERT_TRUE(key.save_new(path));
