@@ -49,10 +49,21 @@ if(VW_BUILD_TESTS)
   target_link_libraries(vw_web_vectors PRIVATE vw_net vw_options)
   add_dependencies(vw_web vw_web_vectors)
   add_test(NAME web_unit COMMAND ${VW_NODE} --test ${VW_WEB_DIR}/test/decode.test.mjs
-    ${VW_WEB_DIR}/test/view.test.mjs ${VW_WEB_DIR}/test/interpolation.test.mjs)
+    ${VW_WEB_DIR}/test/view.test.mjs ${VW_WEB_DIR}/test/interpolation.test.mjs
+    ${VW_WEB_DIR}/test/xr.test.mjs)
   set_tests_properties(web_unit PROPERTIES LABELS web TIMEOUT 120
     ENVIRONMENT "VW_WEB_VECTORS=$<TARGET_FILE:vw_web_vectors>;VWCLIENT=$<TARGET_FILE:vwclient>")
+  # Reported, not asserted: the snapshot decode + update cost with 1,000 bodies (docs/PERFORMANCE.md).
+  add_custom_target(vw_web_bench
+    COMMAND ${CMAKE_COMMAND} -E env VW_WEB_VECTORS=$<TARGET_FILE:vw_web_vectors>
+            ${VW_NODE} ${VW_WEB_DIR}/test/bench.mjs
+    DEPENDS vw_web vw_web_vectors
+    COMMENT "the web client's snapshot cost (client/web/test/bench.mjs)"
+    VERBATIM USES_TERMINAL)
   add_test(NAME web_browser COMMAND ${VW_NODE} ${VW_WEB_DIR}/test/browser.mjs)
   set_tests_properties(web_browser PROPERTIES LABELS web TIMEOUT 180 SKIP_RETURN_CODE 77
     ENVIRONMENT "VWSERVER=$<TARGET_FILE:vwserver>;VW_WEB_ROOT=${VW_WEB_OUT};VW_TEST_WORLD=${VW_WEB_DIR}/test/render_world.json")
+  add_test(NAME web_crowd COMMAND ${VW_NODE} ${VW_WEB_DIR}/test/crowd.mjs)
+  set_tests_properties(web_crowd PROPERTIES LABELS web TIMEOUT 150 SKIP_RETURN_CODE 77
+    ENVIRONMENT "VWSERVER=$<TARGET_FILE:vwserver>;VWBOTS=$<TARGET_FILE:vwbots>;VWTOKEN=$<TARGET_FILE:vwtoken>;VW_WEB_ROOT=${VW_WEB_OUT};VW_CROWD_WORLD=${VW_WEB_DIR}/test/crowd_world.json")
 endif()

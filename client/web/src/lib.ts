@@ -3,3 +3,4 @@
 export * from "./codec.js";
 export * from "./interpolation.js";
 export * from "./view.js";
+export * from "./xr.js";

@@ -8,6 +8,7 @@ import { IndexedDbMeshes } from "./meshcache.js";
 import { P } from "./protocol.js";
 import { Session, type Entry, type Mesh } from "./session.js";
 import { canonical, eyeTransform, poseMatrix, symmetricFrustum, toColumnMajor, yawPitch } from "./view.js";
+import { VelocityTracker, xrEyeTransform, xrInputs, xrOrigin as xrOriginOf, xrProjection, xrVelocity } from "./xr.js";
 
 const params = new URLSearchParams(location.search);
 const statusEl = document.getElementById("vw-status")!;
@@ -51,6 +52,7 @@ let handTarget: [number, number, number] | null = null;
 let rightHand: [number, number, number] = [0, 0, 0];
 let rightHandPrev: [number, number, number] = [0, 0, 0];
 let grabbing: bigint | null = null, grabPending: bigint | null = null;
+let grabSequence = 0; // the outstanding Grab's, so that its refusal lets go
 
 const head = (): Pose => ({ q: yawPitch(yaw, pitch), p: headPos });
 // A point given in the head's frame, in the world.
@@ -70,6 +72,9 @@ canvas.addEventListener("mousemove", (e) => {
 canvas.addEventListener("dblclick", () => canvas.requestPointerLock?.());
 
 const raycaster = new THREE.Raycaster();
+// Metres between the hand's centre and the surface it reaches for: more than the hand's half
+// diagonal (kHandHalf, 0.094 m), less than the grab reach (0.3 m).
+const kHandStandoff = 0.15;
 canvas.addEventListener("mousedown", (e) => {
   if (e.button !== 0) return;
   const locked = document.pointerLockElement === canvas;
@@ -80,20 +85,27 @@ canvas.addEventListener("mousedown", (e) => {
   const hits = raycaster.intersectObjects([...dynamicObjects.values()], false);
   const hit = hits.find((h) => h.distance < 1.4);
   if (!hit) return;
+  // The hand stops short of the body, on the line from the eye: within the server's reach
+  // (0.3 m of the body's bounding sphere) but not touching it. Reaching into it at the hand's
+  // speed would knock it away before the Grab arrives (it did: the Grab came back OutOfReach).
   const local = new THREE.Vector3().copy(hit.point).applyMatrix4(camera.matrixWorldInverse);
+  local.multiplyScalar(Math.max(0, 1 - kHandStandoff / local.length()));
   handTarget = [local.x, local.y, local.z];
   grabPending = hit.object.userData.modelId as bigint;
 });
 window.addEventListener("mouseup", (e) => {
   if (e.button !== 0) return;
-  const dt = 1 / 60;
-  const v: [number, number, number] = [0, 1, 2].map((i) => (rightHand[i] - rightHandPrev[i]) / dt) as [number, number, number];
+  // The hand's last frame over that frame's real length (a fixed 1/60 s overstated it on a slow
+  // frame); zero when still, and the server then throws with its own estimate of the hand.
+  const v: [number, number, number] = [0, 1, 2].map((i) => (rightHand[i] - rightHandPrev[i]) / lastStepDt) as [number, number, number];
   if (grabbing !== null) session.release(P.Hand.Right, v);
   grabbing = grabPending = null;
   handTarget = null;
 });
 
+let lastStepDt = 1 / 60;
 function step(dt: number) {
+  lastStepDt = Math.max(dt, 1e-3);
   const speed = keys.has("ShiftLeft") ? 3 : 1.5;
   const f = (keys.has("KeyW") || keys.has("ArrowUp") ? 1 : 0) - (keys.has("KeyS") || keys.has("ArrowDown") ? 1 : 0);
   const s = (keys.has("KeyD") ? 1 : 0) - (keys.has("KeyA") ? 1 : 0);
@@ -110,7 +122,7 @@ function step(dt: number) {
   const k = len > 8 * dt ? (8 * dt) / len : 1;
   rightHand = [0, 1, 2].map((i) => rightHand[i] + k * d[i]) as [number, number, number];
   if (grabPending !== null && grabbing === null && len < 0.05) {
-    session.grab(P.Hand.Right, grabPending);
+    grabSequence = session.grab(P.Hand.Right, grabPending);
     grabbing = grabPending;
   }
 }
@@ -178,6 +190,16 @@ const session = new Session(
       for (const e of added) addEntry(e);
     },
     mesh: onMesh,
+    refused: (r) => {
+      // The server says why, typed: a refused grab holds nothing (the hand goes back to rest).
+      if (r.kind === P.CommandKind.Grab && r.sequence === grabSequence) {
+        grabbing = grabPending = null;
+        handTarget = null;
+      }
+      for (const h of Object.values(xrHands)) if (r.kind === P.CommandKind.Grab && r.sequence === h.seq) h.holding = null;
+      lastRefusal = `${P.CommandKind[r.kind] ?? r.kind} refused: ${r.codeName}`;
+      lastRefusalAt = performance.now();
+    },
     correction: (h) => {
       ++corrections;
       headPos = [h.p[0], h.p[1], h.p[2]];
@@ -187,6 +209,7 @@ const session = new Session(
 );
 
 let statusText = "starting";
+let lastRefusal = "", lastRefusalAt = -Infinity;
 let corrections = 0;
 let joined = false;
 const wsUrl = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`;
@@ -205,14 +228,26 @@ function stats(now: number) {
     lastSnapshots = session.snapshots;
     lastBytes = session.bytesIn;
   }
-  let bodies = 0;
-  for (const o of objects.values()) if (o.visible) ++bodies;
-  const s = { connected: session.connected, snapshots: session.snapshots, bodies, rtt_ms: +session.rttMs.toFixed(2), kbps: +kbps.toFixed(1) };
+  let bodies = 0, avatars = 0;
+  for (const [entity, o] of objects) {
+    if (!o.visible) continue;
+    ++bodies;
+    if (isAvatarHead(session.entries.get(entity)?.name ?? "")) ++avatars; // others': ours is not drawn
+  }
+  const refused = [...session.refusedByCode.values()].reduce((a, b) => a + b, 0);
+  const s = {
+    connected: session.connected, snapshots: session.snapshots, bodies, avatars, rtt_ms: +session.rttMs.toFixed(2),
+    kbps: +kbps.toFixed(1), refused, error: session.error || undefined,
+  };
   statsEl.textContent = JSON.stringify(s);
+  const recent = now - lastRefusalAt < 3000 ? ` · ${lastRefusal}` : "";
   statusEl.textContent = session.connected
-    ? `connected · ${s.rtt_ms.toFixed(1)} ms RTT · ${snapshotsPerSecond.toFixed(0)} snapshots/s · ${s.kbps} kbit/s · ${bodies} bodies`
+    ? `connected · ${s.rtt_ms.toFixed(1)} ms RTT · ${snapshotsPerSecond.toFixed(0)} snapshots/s · ${s.kbps} kbit/s · ${bodies} bodies · ${avatars} others${recent}`
     : statusText;
 }
+
+// Another client's avatar head: the server names avatar parts "avatar_<client id>/<part>".
+const isAvatarHead = (name: string) => /^avatar_\d+\/head$/.test(name);
 
 // ---- the frame ----
 let lastFrame = performance.now(), lastInput = 0;
@@ -226,9 +261,16 @@ function drawWorld(serverNowUs: number) {
   }
 }
 
-function frame(now: number) {
+function frame(now: number, xr?: XRFrame) {
   const dt = Math.min(0.1, (now - lastFrame) / 1000);
   lastFrame = now;
+  if (xr && xrSession && joined) {
+    xrFrame(xr, now);
+    drawWorld(session.serverTimeUs());
+    renderer.render(scene, camera);
+    stats(now);
+    return;
+  }
   if (session.connected && !joined) {
     joined = true;
     const s = session.spawn;
@@ -255,17 +297,106 @@ function frame(now: number) {
 renderer.setAnimationLoop(frame);
 
 // ---- WebXR: immersive-vr when offered ----
+// Head and both controllers go out as the desktop's Input (xr.ts maps the poses into the world);
+// a trigger grabs the nearest dynamic body within the server's reach of that hand and releases
+// it with the controller's velocity. Each eye is drawn with our matrices: T_eye from its
+// XRView.transform, T_can its XRView.projectionMatrix (three.js's camera update is off).
+let xrSession: XRSession | null = null;
+let xrOrigin: Pose = { q: [1, 0, 0, 0], p: [0, 0, 0] };
+const xrHands: Record<"left" | "right", { pose: Pose | null; grip: XRPose | null; holding: bigint | null; seq: number; v: VelocityTracker }> = {
+  left: { pose: null, grip: null, holding: null, seq: 0, v: new VelocityTracker() },
+  right: { pose: null, grip: null, holding: null, seq: 0, v: new VelocityTracker() },
+};
+const kGrabReach = 0.3; // AuthorityLimits::grab_reach (docs/PROTOCOL.md, section 13)
+
+function xrSelect(source: XRInputSource, start: boolean) {
+  const side = source.handedness === "left" ? "left" : source.handedness === "right" ? "right" : null;
+  if (!side) return;
+  const h = xrHands[side];
+  const hand = side === "left" ? P.Hand.Left : P.Hand.Right;
+  if (!start) {
+    if (h.holding === null) return;
+    const v = (h.grip && xrVelocity(xrOrigin, h.grip)) ?? h.v.velocity();
+    session.release(hand, v);
+    h.holding = null;
+    return;
+  }
+  if (!h.pose) return;
+  let best: { id: bigint; d: number } | null = null;
+  for (const obj of dynamicObjects.values()) {
+    const r = obj.geometry.boundingSphere?.radius ?? 0;
+    const e = obj.matrix.elements;
+    const d = Math.hypot(e[12] - h.pose.p[0], e[13] - h.pose.p[1], e[14] - h.pose.p[2]) - r;
+    if (d <= kGrabReach && (!best || d < best.d)) best = { id: obj.userData.modelId as bigint, d };
+  }
+  if (!best) return;
+  h.holding = best.id;
+  h.seq = session.grab(hand, best.id);
+}
+
+// One XR frame: poses in, Input out, our matrices on three.js's per-eye cameras.
+function xrFrame(frame: XRFrame, now: number) {
+  const ref = renderer.xr.getReferenceSpace();
+  if (!ref) return;
+  const viewer = frame.getViewerPose(ref);
+  if (!viewer) return;
+  const grips: { left?: XRPose | null; right?: XRPose | null } = {};
+  for (const source of frame.session.inputSources) {
+    if (!source.gripSpace || (source.handedness !== "left" && source.handedness !== "right")) continue;
+    grips[source.handedness] = frame.getPose(source.gripSpace, ref) ?? null;
+  }
+  const rest = { left: xrHands.left.pose ?? { q: head().q, p: restHand(-1) }, right: xrHands.right.pose ?? { q: head().q, p: rightHand } };
+  const inp = xrInputs(xrOrigin, viewer, grips, rest);
+  for (const side of ["left", "right"] as const) {
+    xrHands[side].grip = grips[side] ?? null;
+    xrHands[side].pose = inp[side];
+    xrHands[side].v.add(now / 1000, inp[side].p);
+  }
+  headPos = inp.head.p;
+  if (now - lastInput >= 1000 / 90) {
+    lastInput = now;
+    session.sendInput(inp.head, inp.left, inp.right);
+  }
+  const cameras = renderer.xr.getCamera().cameras;
+  viewer.views.forEach((view, i) => {
+    const cam = cameras[i];
+    if (!cam) return;
+    cam.matrixWorldInverse.fromArray(toColumnMajor(xrEyeTransform(xrOrigin, view.transform)));
+    cam.matrixWorld.copy(cam.matrixWorldInverse).invert();
+    cam.projectionMatrix.fromArray(toColumnMajor(xrProjection(view.projectionMatrix)));
+    cam.projectionMatrixInverse.copy(cam.projectionMatrix).invert();
+  });
+  // The array camera (culling, lights) as the first eye; culling is off in XR (see enterXr).
+  const xrCam = renderer.xr.getCamera();
+  if (cameras[0]) {
+    xrCam.matrixWorld.copy(cameras[0].matrixWorld);
+    xrCam.matrixWorldInverse.copy(cameras[0].matrixWorldInverse);
+    xrCam.projectionMatrix.copy(cameras[0].projectionMatrix);
+  }
+}
+
 async function offerXr() {
   const xr = (navigator as Navigator & { xr?: XRSystem }).xr;
   if (!xr || !(await xr.isSessionSupported("immersive-vr").catch(() => false))) return;
   const button = document.getElementById("vw-xr") as HTMLButtonElement;
   button.hidden = false;
   button.onclick = async () => {
-    const xrSession = await xr.requestSession("immersive-vr", { optionalFeatures: ["local-floor"] });
+    const s = await xr.requestSession("immersive-vr", { optionalFeatures: ["local-floor"] });
+    xrOrigin = xrOriginOf(head(), yaw);
     renderer.xr.enabled = true;
+    renderer.xr.cameraAutoUpdate = false; // our matrices, per eye (xrFrame)
     renderer.xr.setReferenceSpaceType("local-floor");
-    await renderer.xr.setSession(xrSession);
-    xrSession.addEventListener("end", () => (renderer.xr.enabled = false));
+    await renderer.xr.setSession(s);
+    xrSession = s;
+    for (const o of objects.values()) o.frustumCulled = false;
+    s.addEventListener("selectstart", (e) => xrSelect(e.inputSource, true));
+    s.addEventListener("selectend", (e) => xrSelect(e.inputSource, false));
+    s.addEventListener("end", () => {
+      renderer.xr.enabled = false;
+      xrSession = null;
+      for (const o of objects.values()) o.frustumCulled = true;
+      xrHands.left.pose = xrHands.right.pose = null;
+    });
   };
 }
 void offerXr();

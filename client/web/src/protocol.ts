@@ -191,6 +191,8 @@ export function parseToken(text: string): ConnectToken {
   if (!text.startsWith("vwt1.")) throw new Error("token: a connect token starts with vwt1. (vwtoken prints one)");
   const raw = base64urlDecode(text.slice(5));
   const v = new DataView(raw.buffer);
+  // magic, token id, client id, created, expires, the server's length: 45 bytes before the rest.
+  if (raw.length < 45) throw new Error(`token: ${raw.length} bytes, too short for a connect token`);
   const magic = String.fromCharCode(...raw.subarray(0, 4));
   if (magic !== "VWT1") throw new Error("token: not a VWT1 token");
   let at = 4 + 16;
@@ -200,6 +202,7 @@ export function parseToken(text: string): ConnectToken {
   at += 1 + serverLen;
   const userLen = raw[at];
   at += 1 + userLen;
+  if (at + 64 > raw.length) throw new Error("token: truncated");
   const clientToServer = raw.slice(at, at + 32);
   const serverToClient = raw.slice(at + 32, at + 64);
   at += 64;

@@ -31,6 +31,17 @@ export interface SessionEvents {
   catalogue?(added: Entry[], removedModelIds: bigint[]): void;
   mesh?(mesh: Mesh): void;
   correction?(head: Pose): void;
+  refused?(result: CommandRefusal): void;
+}
+
+// A command the server refused: its CommandResult (docs/PROTOCOL.md, "Commands").
+export interface CommandRefusal {
+  sequence: number;
+  kind: P.CommandKind;
+  code: P.CommandCode;
+  codeName: string; // "OutOfReach", ...; "code N" for a code newer than this page
+  target: bigint;
+  reason: string;
 }
 
 export interface MeshStore {
@@ -54,6 +65,8 @@ export class Session {
   clientId = 0n;
   avatar: bigint[] = [];
   spawn: Pose = { q: [1, 0, 0, 0], p: [0, 1.6, 0] };
+  readonly refusals: CommandRefusal[] = []; // the newest 64
+  readonly refusedByCode = new Map<string, number>();
   readonly entries = new Map<number, Entry>(); // by entity
   readonly buffer = new InterpolationBuffer();
   private receiver = new SnapshotReceiver(defaultCodec);
@@ -75,8 +88,19 @@ export class Session {
 
   async connect(url: string, opts: { name: string; token?: string; width: number; height: number; fovY: number }) {
     await ready();
-    if (opts.token) this.token = parseToken(opts.token);
-    else this.kx = sodium.crypto_kx_keypair();
+    if (opts.token) {
+      try {
+        this.token = parseToken(opts.token);
+      } catch (e) {
+        // Nothing to connect with: say so where people look (the status line), not only the console.
+        this.error = `the page's ?token= is not a connect token (${(e as Error).message}); mint one with vwtoken`;
+        this.closed = true;
+        this.events.status?.(`error: ${this.error}`);
+        return;
+      }
+    } else {
+      this.kx = sodium.crypto_kx_keypair();
+    }
     const ws = new WebSocket(url);
     ws.binaryType = "arraybuffer";
     this.ws = ws;
@@ -121,11 +145,19 @@ export class Session {
     this.send(buildInput(this.inputSeq++, nowUs(), head, left, right, this.receiver.latestComplete));
   }
 
-  grab(hand: P.Hand, target: bigint) {
-    if (this.connected) this.send(buildCommand(this.commandSeq++, P.CommandKind.Grab, hand, target));
+  // Each returns the command's sequence (what a refusal names), or 0 when not connected.
+  grab(hand: P.Hand, target: bigint): number {
+    return this.command(P.CommandKind.Grab, hand, target);
   }
-  release(hand: P.Hand, velocity: [number, number, number]) {
-    if (this.connected) this.send(buildCommand(this.commandSeq++, P.CommandKind.Release, hand, 0n, velocity));
+  release(hand: P.Hand, velocity: [number, number, number]): number {
+    return this.command(P.CommandKind.Release, hand, 0n, velocity);
+  }
+
+  private command(kind: P.CommandKind, hand: P.Hand, target: bigint, velocity?: [number, number, number]): number {
+    if (!this.connected) return 0;
+    const seq = this.commandSeq++;
+    this.send(buildCommand(seq, kind, hand, target, velocity));
+    return seq;
   }
 
   private send(envelope: Uint8Array) {
@@ -215,6 +247,18 @@ export class Session {
         const text = `${P.ErrorCode[e.code()] ?? e.code()}: ${e.reason() ?? ""}`;
         if (e.fatal()) this.error = text;
         this.events.status?.(`server error ${text}`);
+        break;
+      }
+      case P.Message.CommandResult: {
+        const r = env.message(new P.CommandResult()) as P.CommandResult;
+        const codeName = P.CommandCode[r.code()] ?? `code ${r.code()}`;
+        const refusal: CommandRefusal = {
+          sequence: r.sequence(), kind: r.kind(), code: r.code(), codeName, target: r.target(), reason: r.reason() ?? "",
+        };
+        this.refusals.push(refusal);
+        if (this.refusals.length > 64) this.refusals.shift();
+        this.refusedByCode.set(codeName, (this.refusedByCode.get(codeName) ?? 0) + 1);
+        this.events.refused?.(refusal);
         break;
       }
       default:

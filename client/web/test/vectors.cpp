@@ -1,7 +1,8 @@
 // Test vectors for the web client's decoder, from the C++ encoder (net/snapshot.hpp): a session of
 // snapshots of random bodies, the first full, the rest deltas against an acknowledged tick, as
 // JSON: the codec, each part's envelope fields (data as hex) and, per complete tick, the poses a
-// C++ SnapshotReceiver decodes (exact floats, %.9g). `vw_web_vectors [SEED] [exact]`.
+// C++ SnapshotReceiver decodes (exact floats, %.9g). `vw_web_vectors [SEED] [exact|quantised]
+// [BODIES]` (300 bodies unless given; bench.mjs asks for 1,000).
 #include <cstdio>
 #include <cstdlib>
 #include <random>
@@ -32,7 +33,12 @@ int main(int argc, char** argv) {
   codec.exact = argc > 2 && std::string(argv[2]) == "exact";
   std::mt19937 rng(seed);
   std::uniform_real_distribution<float> pos(-50.0f, 50.0f), small(-0.02f, 0.02f), unit(-1, 1);
-  constexpr std::uint32_t kBodies = 300;
+  const std::uint32_t kBodies =
+      argc > 3 ? static_cast<std::uint32_t>(std::strtoul(argv[3], nullptr, 10)) : 300;
+  if (kBodies == 0 || kBodies > 100000) {
+    std::fprintf(stderr, "vw_web_vectors: BODIES must be 1..100000 (got '%s')\n", argv[3]);
+    return 2;
+  }
   std::vector<vw::net::EntityPose> poses(kBodies);
   for (std::uint32_t e = 0; e < kBodies; ++e) {
     vw::Quat q{unit(rng), unit(rng), unit(rng), unit(rng)};

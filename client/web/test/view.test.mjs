@@ -1,32 +1,14 @@
 // The web client's matrices against `vwclient matrices` on random poses, fields of view, sizes,
 // IPDs and conventions: every entry of T_eye, T_can, T_vp, T_left, T_right and the three chains
-// within 1e-6, relative to the entry's magnitude bound when that exceeds 1: vwclient computes in
-// float, so an entry that is a sum of large cancelling terms (a chain's translation in pixels)
-// carries float rounding of those terms; the bound is the same product over |entries|.
+// within 1e-6 (matrices.mjs: relative to the entry's magnitude bound, as vwclient is float).
 import { test } from "node:test";
 import assert from "node:assert/strict";
 import { execFileSync } from "node:child_process";
 import * as V from "./dist/lib.mjs";
+import { abs, close, rng, rows } from "./matrices.mjs";
 
 const vwclient = process.env.VWCLIENT;
-
-function rng(seed) {
-  let s = seed >>> 0;
-  return () => ((s = (Math.imul(s, 1664525) + 1013904223) >>> 0) / 2 ** 32);
-}
-const rows = (m) => [0, 1, 2, 3].map((i) => m.slice(4 * i, 4 * i + 4));
 const f = Math.fround;
-
-const abs = (m) => m.map(Math.abs);
-function close(got, want, what, bound) {
-  for (let i = 0; i < 4; ++i) {
-    for (let j = 0; j < 4; ++j) {
-      const a = got[i][j], b = want[i][j];
-      const scale = Math.max(1, Math.abs(b), bound ? bound[4 * i + j] : 0);
-      assert.ok(Math.abs(a - b) <= 1e-6 * scale, `${what}[${i}][${j}]: ${a} vs vwclient ${b}`);
-    }
-  }
-}
 
 test("matrices equal vwclient's on 40 random inputs", { skip: !vwclient && "VWCLIENT unset (run through ctest)" }, () => {
   const r = rng(12345);
