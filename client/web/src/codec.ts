@@ -236,6 +236,25 @@ interface Pending {
 
 // The client's rules of section 7: parts applied against a held baseline, ticks complete when
 // every part is in, the newest 128 complete states kept; Ack the latest complete tick.
+// What a completed tick changed, as the C++ client's pushed_/changed_ do: the entities whose
+// quantised pose differs from the one last taken, dequantised (a delta carries the bodies that
+// moved since its baseline, and unchanged ones share their baseline's array: most of 1,000 still
+// bodies cost one comparison, not a dequantise). Removed entities are forgotten.
+export class ChangedPoses {
+  private pushed = new Map<number, Quantised>();
+  take(cfg: CodecConfig, state: TickState, removed: Iterable<number>): Array<[number, Pose]> {
+    for (const e of removed) this.pushed.delete(e);
+    const out: Array<[number, Pose]> = [];
+    for (const [e, q] of state) {
+      const last = this.pushed.get(e);
+      if (last === q || (last && last.length === q.length && last.every((x, i) => x === q[i]))) continue;
+      this.pushed.set(e, q);
+      out.push([e, dequantise(cfg, q)]);
+    }
+    return out;
+  }
+}
+
 export class SnapshotReceiver {
   private complete = new Map<number, TickState>();
   private pending = new Map<number, Pending>();

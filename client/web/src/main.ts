@@ -50,7 +50,6 @@ const keys = new Set<string>();
 // Where the right hand reaches, in the head's frame (so a held body comes along as one walks).
 let handTarget: [number, number, number] | null = null;
 let rightHand: [number, number, number] = [0, 0, 0];
-let rightHandPrev: [number, number, number] = [0, 0, 0];
 let grabbing: bigint | null = null, grabPending: bigint | null = null;
 let grabSequence = 0; // the outstanding Grab's, so that its refusal lets go
 
@@ -95,17 +94,16 @@ canvas.addEventListener("mousedown", (e) => {
 });
 window.addEventListener("mouseup", (e) => {
   if (e.button !== 0) return;
-  // The hand's last frame over that frame's real length (a fixed 1/60 s overstated it on a slow
-  // frame); zero when still, and the server then throws with its own estimate of the hand.
-  const v: [number, number, number] = [0, 1, 2].map((i) => (rightHand[i] - rightHandPrev[i]) / lastStepDt) as [number, number, number];
-  if (grabbing !== null) session.release(P.Hand.Right, v);
+  // The hand's velocity over its last 100 ms of frames by their timestamps (the last frame over
+  // a fixed 1/60 s overstated it on a slow frame, and threw with the walk's speed after frames
+  // stalled); zero when still, and the server then throws with its own estimate.
+  if (grabbing !== null) session.release(P.Hand.Right, rightHandVelocity.velocity(performance.now() / 1000));
   grabbing = grabPending = null;
   handTarget = null;
 });
 
-let lastStepDt = 1 / 60;
+const rightHandVelocity = new VelocityTracker();
 function step(dt: number) {
-  lastStepDt = Math.max(dt, 1e-3);
   const speed = keys.has("ShiftLeft") ? 3 : 1.5;
   const f = (keys.has("KeyW") || keys.has("ArrowUp") ? 1 : 0) - (keys.has("KeyS") || keys.has("ArrowDown") ? 1 : 0);
   const s = (keys.has("KeyD") ? 1 : 0) - (keys.has("KeyA") ? 1 : 0);
@@ -115,12 +113,12 @@ function step(dt: number) {
   headPos = [headPos[0] + dt * speed * (-Math.sin(yaw) * f + Math.cos(yaw) * s), headPos[1],
              headPos[2] + dt * speed * (-Math.cos(yaw) * f - Math.sin(yaw) * s)];
   // The hand moves towards its target at most 8 m/s (the server allows 20).
-  rightHandPrev = rightHand;
   const goal = handTarget ? fromHead(handTarget) : restHand(1);
   const d = [0, 1, 2].map((i) => goal[i] - rightHand[i]);
   const len = Math.hypot(d[0], d[1], d[2]);
   const k = len > 8 * dt ? (8 * dt) / len : 1;
   rightHand = [0, 1, 2].map((i) => rightHand[i] + k * d[i]) as [number, number, number];
+  rightHandVelocity.add(performance.now() / 1000, rightHand);
   if (grabPending !== null && grabbing === null && len < 0.05) {
     grabSequence = session.grab(P.Hand.Right, grabPending);
     grabbing = grabPending;
@@ -278,7 +276,7 @@ function frame(now: number, xr?: XRFrame) {
     // The spawn's yaw (R_y's quaternion is (cos, 0, sin, 0) of half the angle), unless asked.
     yaw = params.has("yaw") ? Number(params.get("yaw")) : 2 * Math.atan2(s.q[2], s.q[0]);
     pitch = params.has("pitch") ? Number(params.get("pitch")) : 0;
-    rightHand = rightHandPrev = restHand(1);
+    rightHand = restHand(1);
   }
   if (joined) step(dt);
   if (joined && now - lastInput >= 1000 / 60) {
@@ -316,7 +314,7 @@ function xrSelect(source: XRInputSource, start: boolean) {
   const hand = side === "left" ? P.Hand.Left : P.Hand.Right;
   if (!start) {
     if (h.holding === null) return;
-    const v = (h.grip && xrVelocity(xrOrigin, h.grip)) ?? h.v.velocity();
+    const v = (h.grip && xrVelocity(xrOrigin, h.grip)) ?? h.v.velocity(performance.now() / 1000);
     session.release(hand, v);
     h.holding = null;
     return;

@@ -2,7 +2,7 @@
 // Hello (plain) -> Accept (plain) -> sealed frames both ways; the TCP-only mode, so snapshots
 // arrive as frames and inputs leave as frames. No drawing here: the page reads the state.
 import sodium from "libsodium-wrappers";
-import { SnapshotReceiver, dequantise, defaultCodec, type CodecConfig, type Pose } from "./codec.js";
+import { ChangedPoses, SnapshotReceiver, defaultCodec, type CodecConfig, type Pose } from "./codec.js";
 import { InterpolationBuffer } from "./interpolation.js";
 import {
   FrameOpener, FrameReader, FrameSealer, P, buildAck, buildBye, buildCommand, buildHello, buildInput,
@@ -70,6 +70,7 @@ export class Session {
   readonly entries = new Map<number, Entry>(); // by entity
   readonly buffer = new InterpolationBuffer();
   private receiver = new SnapshotReceiver(defaultCodec);
+  private changed = new ChangedPoses();
   private reader = new FrameReader();
   private sealer?: FrameSealer;
   private opener?: FrameOpener;
@@ -203,6 +204,7 @@ export class Session {
           exact: w.exactPoses(),
         };
         this.receiver = new SnapshotReceiver(codec);
+        this.changed = new ChangedPoses();
         this.offsetUs = Number(w.serverTimeUs()) - nowUs();
         this.connected = true;
         this.events.status?.(`joined as client ${this.clientId}, ${this.tickRate} Hz`);
@@ -304,10 +306,7 @@ export class Session {
     if (result.status !== "completed") return;
     ++this.snapshots;
     const tick = s.tick();
-    const state = this.receiver.state(tick)!;
-    const cfg = this.receiver.cfg;
-    const poses: Array<[number, Pose]> = [];
-    for (const [e, q] of state) poses.push([e, dequantise(cfg, q)]);
+    const poses = this.changed.take(this.receiver.cfg, this.receiver.state(tick)!, removed);
     this.buffer.push(tick, Number(s.serverTimeUs()), poses);
     for (const e of removed) this.buffer.remove(e);
     if (!this.haveOffset) this.offsetUs = Number(s.serverTimeUs()) - nowUs();

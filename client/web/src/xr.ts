@@ -101,9 +101,12 @@ export class VelocityTracker {
     this.samples.push({ t: tSeconds, p: [...p] });
     while (this.samples.length > 2 && tSeconds - this.samples[0].t > this.window) this.samples.shift();
   }
-  velocity(): [number, number, number] {
+  // At time `now` (seconds, the samples' clock): zero when nothing came for the window (frames
+  // that stalled while the hand stood still must not throw with the speed from before).
+  velocity(now?: number): [number, number, number] {
     if (this.samples.length < 2) return [0, 0, 0];
     const a = this.samples[0], b = this.samples[this.samples.length - 1];
+    if (now !== undefined && now - b.t > this.window) return [0, 0, 0];
     const dt = b.t - a.t;
     if (dt < 0.005) return [0, 0, 0];
     return [0, 1, 2].map((i) => (b.p[i] - a.p[i]) / dt) as [number, number, number];

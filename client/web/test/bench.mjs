@@ -1,11 +1,11 @@
 // The web client's snapshot cost with 1,000 bodies (reported, not asserted): the C++ encoder's
 // session (vw_web_vectors SEED quantised 1000: a full tick, then 11 deltas against acknowledged
 // ticks) replayed through what Session.onSnapshot does per tick: SnapshotReceiver.apply on each
-// part, dequantise of every body of the completed tick, InterpolationBuffer.push, and one
+// part, ChangedPoses.take (dequantise of what changed), InterpolationBuffer.push, and one
 // render-time sample of every body (what drawWorld asks per frame). Node, no browser: the figure
 // is the JavaScript cost alone; `node bench.mjs [REPEATS]` (the vw_web_bench target runs it).
 import { execFileSync } from "node:child_process";
-import { InterpolationBuffer, SnapshotReceiver, dequantise } from "./dist/lib.mjs";
+import { ChangedPoses, InterpolationBuffer, SnapshotReceiver } from "./dist/lib.mjs";
 
 const tool = process.env.VW_WEB_VECTORS;
 if (!tool) {
@@ -31,17 +31,16 @@ let sink = 0;
 for (let r = 0; r < repeats; ++r) {
   const receiver = new SnapshotReceiver(cfg);
   const buffer = new InterpolationBuffer();
+  const changed = new ChangedPoses();
   for (const parts of ticks) {
     const t0 = performance.now();
     let done = false;
     for (const p of parts) done = receiver.apply(p).status === "completed";
     if (!done) throw new Error(`tick ${parts[0].tick} did not complete`);
-    const state = receiver.state(parts[0].tick);
-    const poses = [];
-    for (const [e, q] of state) poses.push([e, dequantise(cfg, q)]);
+    const poses = changed.take(cfg, receiver.state(parts[0].tick), []);
     buffer.push(parts[0].tick, parts[0].serverTimeUs, poses);
     const t1 = performance.now();
-    for (const [e] of poses) sink += buffer.sample(e, parts[0].serverTimeUs - 8000)?.p[0] ?? 0;
+    for (const e of buffer.entities()) sink += buffer.sample(e, parts[0].serverTimeUs - 8000)?.p[0] ?? 0;
     const t2 = performance.now();
     (parts[0].baselineTick === 0 ? cost.full : cost.delta).push(t1 - t0);
     cost.sample.push(t2 - t1);

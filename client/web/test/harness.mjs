@@ -131,6 +131,7 @@ export async function grabAndCarry(page, checks, { pixel, ballAt, walkMs = 600 }
   await sleep(walkMs);
   await page.keyboard.up("KeyS");
   await sleep(500); // standing still: the hand has no speed, the ball drops where it is
+  const released = await positionOf(page, "grab_ball");
   await page.mouse.up();
   let after = await positionOf(page, "grab_ball");
   for (let i = 0; i < 20; ++i) {
@@ -142,7 +143,8 @@ export async function grabAndCarry(page, checks, { pixel, ballAt, walkMs = 600 }
   }
   const moved = dist(after, ballAt);
   console.log(`grab: ball from ${ballAt} to ${after.map((x) => x.toFixed(3))}, ${moved.toFixed(2)} m; ` +
-              `${await world(() => window.vwWorld.corrections())} corrections`);
+              `${await world(() => window.vwWorld.corrections())} corrections; ${(await stats(page)).refused} commands refused; ` +
+              `released at ${JSON.stringify(released)}`);
   return { after, moved };
 }
 export { dist };

@@ -109,4 +109,6 @@ test("the velocity tracker reads timestamps, not arrival", () => {
   closeV(t.velocity(), [1.5, 0, 0], "velocity", 1e-9);
   t.add(time, [100, 0, 0]); // a repeated timestamp is ignored
   closeV(t.velocity(), [1.5, 0, 0], "after a repeat", 1e-9);
+  closeV(t.velocity(time + 0.05), [1.5, 0, 0], "50 ms later", 1e-9);
+  closeV(t.velocity(time + 0.2), [0, 0, 0], "nothing for 200 ms: stalled, not moving", 0);
 });
