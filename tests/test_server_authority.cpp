@@ -214,7 +214,8 @@ TEST(ServerAuthority, ReleaseThrowsWithTheTimestampedHandSpeedNotTheStepsSpike) 
     Vec3 hand = r.spawn.right.p;
     for (int tick = 1; tick <= 24; ++tick) {
       hand += speed * dt;
-      hv.add(1'000'000 + static_cast<std::uint64_t>(tick) * 16'667, hand);
+      hv.add(1'000'000 + static_cast<std::uint64_t>(tick) * 16'667, hand,
+             static_cast<float>(tick) * dt);
       // The inputs of ticks 1-3 arrive with tick 4's: the server sees the hand only then.
       if (tick % 4 == 0) {
         EXPECT_TRUE(r.world.set_kinematic_target(r.me.right, Pose{r.spawn.right.q, hand}));
@@ -233,7 +234,7 @@ TEST(ServerAuthority, ReleaseThrowsWithTheTimestampedHandSpeedNotTheStepsSpike) 
   Room r;
   HandVelocity hv;
   carry(r, hv);
-  const Vec3 estimate = hv.estimate(10.0f);
+  const Vec3 estimate = hv.estimate(10.0f, 24.0 * dt);
   EXPECT_NEAR(estimate.x, speed.x, 1e-3f);
   ASSERT_TRUE(command_release(r.world, r.me, Part::RightHand, {}, {}, estimate).ok);
   const Vec3 v = r.world.info(r.ball)->linear_velocity;
@@ -257,7 +258,7 @@ TEST(ServerAuthority, StepTowardsGoesAtMostTheStep) {
 
 TEST(HandVelocity, SmoothsJitterIgnoresStaleSamplesAndCaps) {
   HandVelocity hv;  // 100 ms window
-  EXPECT_EQ(hv.estimate(10), Vec3(0));
+  EXPECT_EQ(hv.estimate(10, 1.0), Vec3(0));
   // A tracker at 90 Hz with +-2 ms of timestamp jitter and 1 mm of position noise, moving at
   // (1, 2, 0) m/s: the estimate is within 3 % of the speed.
   const Vec3 vel{1, 2, 0};
@@ -269,28 +270,32 @@ TEST(HandVelocity, SmoothsJitterIgnoresStaleSamplesAndCaps) {
   for (int i = 0; i < 90; ++i) {
     const double t = i / 90.0 + 0.002 * noise();
     hv.add(static_cast<std::uint64_t>(5e6 + t * 1e6),
-           vel * static_cast<float>(i / 90.0) + 0.001f * Vec3(noise(), noise(), noise()));
+           vel * static_cast<float>(i / 90.0) + 0.001f * Vec3(noise(), noise(), noise()), 1.0);
   }
   EXPECT_LE(hv.samples(), 10u);  // only the last 100 ms
-  EXPECT_NEAR(glm::length(hv.estimate(10) - vel), 0, 0.03f * glm::length(vel));
+  EXPECT_NEAR(glm::length(hv.estimate(10, 1.0) - vel), 0, 0.03f * glm::length(vel));
   // A reordered or repeated input changes nothing.
-  const Vec3 before = hv.estimate(10);
-  hv.add(5'500'000, Vec3(100, 0, 0));
-  EXPECT_EQ(hv.estimate(10), before);
+  const Vec3 before = hv.estimate(10, 1.0);
+  hv.add(5'500'000, Vec3(100, 0, 0), 1.0);
+  EXPECT_EQ(hv.estimate(10, 1.0), before);
   // A burst of one position stamped far apart: still, whatever the arrival.
   HandVelocity still;
-  for (int i = 0; i < 10; ++i) still.add(1000 + static_cast<std::uint64_t>(i) * 11'111, {1, 1, 1});
-  EXPECT_LT(glm::length(still.estimate(10)), 1e-6f);
+  for (int i = 0; i < 10; ++i)
+    still.add(1000 + static_cast<std::uint64_t>(i) * 11'111, {1, 1, 1}, 1.0);
+  EXPECT_LT(glm::length(still.estimate(10, 1.0)), 1e-6f);
   // 50 m/s is capped at the limit given.
   HandVelocity fast;
-  fast.add(0, Vec3(0));
-  fast.add(20'000, Vec3(1, 0, 0));
-  EXPECT_NEAR(glm::length(fast.estimate(10)), 10.0f, 1e-4f);
+  fast.add(0, Vec3(0), 1.0);
+  fast.add(20'000, Vec3(1, 0, 0), 1.0);
+  EXPECT_NEAR(glm::length(fast.estimate(10, 1.0)), 10.0f, 1e-4f);
+  // Nothing arrived for more than the window (the client's frames stalled): no speed known.
+  EXPECT_NEAR(glm::length(fast.estimate(10, 1.09)), 10.0f, 1e-4f);
+  EXPECT_EQ(fast.estimate(10, 1.2), Vec3(0));
   // Samples closer than 5 ms say nothing.
   HandVelocity close;
-  close.add(0, Vec3(0));
-  close.add(1'000, Vec3(1, 0, 0));
-  EXPECT_EQ(close.estimate(10), Vec3(0));
+  close.add(0, Vec3(0), 1.0);
+  close.add(1'000, Vec3(1, 0, 0), 1.0);
+  EXPECT_EQ(close.estimate(10, 1.0), Vec3(0));
 }
 
 TEST(ServerAuthority, PushCapsTheImpulse) {

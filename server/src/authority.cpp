@@ -300,9 +300,10 @@ Pose step_towards(const Pose& current, const Pose& goal, float max_step) {
   return Pose{nlerp(current.q, goal.q, t), current.p + (goal.p - current.p) * t};
 }
 
-void HandVelocity::add(std::uint64_t client_time_us, const Vec3& p) {
+void HandVelocity::add(std::uint64_t client_time_us, const Vec3& p, double arrived_s) {
   if (!finite(p)) return;
   if (n_ > 0 && client_time_us <= ring_[(head_ + n_ - 1) % kMax].t_us) return;
+  arrived_s_ = arrived_s;
   if (n_ == kMax) {
     head_ = (head_ + 1) % kMax;
     --n_;
@@ -316,8 +317,8 @@ void HandVelocity::add(std::uint64_t client_time_us, const Vec3& p) {
   }
 }
 
-Vec3 HandVelocity::estimate(float max_speed) const {
-  if (n_ < 2) return Vec3{0.0f};
+Vec3 HandVelocity::estimate(float max_speed, double now_s) const {
+  if (n_ < 2 || (now_s - arrived_s_) * 1e6 > window_us_) return Vec3{0.0f};
   const Sample& first = ring_[head_];
   const Sample& last = ring_[(head_ + n_ - 1) % kMax];
   if (last.t_us - first.t_us < 5000) return Vec3{0.0f};

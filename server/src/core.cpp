@@ -370,8 +370,8 @@ void ServerCore::on_input(Session& s, const proto::Input& m) {
   s.has_input = true;
   s.proposed = {net::from_proto(*m.head()), net::from_proto(*m.left_hand()),
                 net::from_proto(*m.right_hand())};
-  s.hand_velocity[0].add(m.client_time_us(), s.proposed.left.p);
-  s.hand_velocity[1].add(m.client_time_us(), s.proposed.right.p);
+  s.hand_velocity[0].add(m.client_time_us(), s.proposed.left.p, now_);
+  s.hand_velocity[1].add(m.client_time_us(), s.proposed.right.p, now_);
 }
 
 void ServerCore::on_command(Session& s, const proto::Command& m) {
@@ -611,7 +611,7 @@ void ServerCore::apply_commands() {
         case proto::CommandKind::Release:
           v = command_release(world_, s.avatar, c.hand, c.release_velocity, opt_.limits,
                               s.hand_velocity[c.hand == Part::LeftHand ? 0 : 1].estimate(
-                                  opt_.limits.max_throw_speed));
+                                  opt_.limits.max_throw_speed, now_));
           break;
         case proto::CommandKind::Push:
           v = command_push(world_, s.avatar, c.hand, c.target, c.impulse, opt_.limits);

@@ -143,10 +143,13 @@ CommandVerdict command_release(World& world, const AvatarIds& avatar, Part hand,
 class HandVelocity {
  public:
   explicit HandVelocity(float window_s = 0.1f) : window_us_(window_s * 1e6f) {}
-  // A sample; one not newer than the newest (reordered, duplicated) or not finite is ignored.
-  void add(std::uint64_t client_time_us, const Vec3& p);
-  // Zero with fewer than two samples, or when they span less than 5 ms.
-  Vec3 estimate(float max_speed) const;
+  // A sample, arrived at server time `arrived_s`; one not newer than the newest (reordered,
+  // duplicated) or not finite is ignored.
+  void add(std::uint64_t client_time_us, const Vec3& p, double arrived_s);
+  // At server time now_s. Zero with fewer than two samples, when they span less than 5 ms, or
+  // when nothing arrived for the window (a client whose frames stalled while it stood still
+  // would otherwise throw with the speed it had before the stall).
+  Vec3 estimate(float max_speed, double now_s) const;
   std::size_t samples() const { return n_; }
 
  private:
@@ -158,6 +161,7 @@ class HandVelocity {
   float window_us_;
   std::array<Sample, kMax> ring_{};
   std::size_t head_ = 0, n_ = 0;  // ring_[(head_ + i) % kMax], i < n_, oldest first
+  double arrived_s_ = 0;          // when the newest sample arrived
 };
 // Push: an impulse (capped at max_push_impulse) on a dynamic target within reach and in sight.
 CommandVerdict command_push(World& world, const AvatarIds& avatar, Part hand, ModelId target,
