@@ -112,7 +112,8 @@ std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const c
       ->capture_default_str();
   app.add_option("--threads", c.threads,
                  "Threads for each tick's per-client interest and snapshot encoding, the tick's "
-                 "own included (0: one per core of this machine). Snapshots are the same "
+                 "own included (0: one per core this process may run on, as taskset or a cpuset "
+                 "allows). Snapshots are the same "
                  "whatever the count; more threads only finish the tick sooner")
       ->check(CLI::Range(0, 256))
       ->capture_default_str();

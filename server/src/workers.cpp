@@ -1,6 +1,8 @@
 // The tick's worker pool (workers.hpp).
 #include "vw/server/workers.hpp"
 
+#include <sched.h>
+
 #include <algorithm>
 
 namespace vw::server {
@@ -72,7 +74,14 @@ void WorkerPool::run(std::size_t count, const std::function<void(std::size_t)>& 
   count_ = 0;
 }
 
+// The cores this process may run on (taskset, cgroup cpusets), not the machine's: a server pinned
+// to one core with two workers would only switch between them.
 std::size_t default_threads() {
+  cpu_set_t set;
+  CPU_ZERO(&set);
+  if (sched_getaffinity(0, sizeof set, &set) == 0) {
+    return std::max(1, CPU_COUNT(&set));
+  }
   return std::max(1u, std::thread::hardware_concurrency());
 }
 
