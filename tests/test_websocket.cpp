@@ -6,10 +6,12 @@
 #include <arpa/inet.h>
 #include <netinet/in.h>
 #include <poll.h>
+#include <sys/resource.h>
 #include <sys/socket.h>
 #include <unistd.h>
 
 #include <chrono>
+#include <future>
 #include <random>
 #include <string>
 #include <thread>
@@ -17,6 +19,7 @@
 
 #include <gtest/gtest.h>
 
+#include "cli_runner.hpp"
 #include "server_harness.hpp"
 #include "test_server_world.hpp"
 
@@ -475,6 +478,61 @@ TEST(WebSocketServer, IdleSocketsAreBoundedWhileAClientKeepsStreaming) {
   EXPECT_GE(during, 5u) << "a TCP client's stream stalled while idle sockets piled up (an idle "
                            "world still sends a snapshot every 100 ms)";
   EXPECT_FALSE(bot.closed());
+}
+
+// The hostile-input treatment while real bots stream: 500 sockets on the WebSocket listener that
+// never finish anything (half upgrade and then stay silent, half never send a byte) and three
+// joined WebSocket sessions that never read what they are sent, against 10 vwbots by UDP at
+// 60 Hz inputs. The bots must all stay joined and keep their snapshot rate: vwbots fails the run
+// (exit 1) when any bot dropped or the slowest completed fewer than 40 snapshots/s (of 60: the
+// margin is for a loaded CI machine; the figure is printed).
+TEST(WebSocketServer, FiveHundredIdleSocketsAndSlowReadersLeaveBotsStreaming) {
+  rlimit files{};
+  ASSERT_EQ(::getrlimit(RLIMIT_NOFILE, &files), 0);
+  if (files.rlim_cur < 2048 && files.rlim_max >= 2048) {
+    files.rlim_cur = 2048;  // 500 sockets on each side, in this one process
+    ASSERT_EQ(::setrlimit(RLIMIT_NOFILE, &files), 0);
+  }
+  vw::server::ServerConfig config;
+  config.http_port = 0;
+  auto server = vwtest::start_server(config);
+  ASSERT_TRUE(server);
+  const std::uint16_t http = server->http_port();
+  const std::string report =
+      ::testing::TempDir() + "vw-ws-bots-" + std::to_string(::getpid()) + ".json";
+  auto bots = std::async(std::launch::async, [&] {
+    return vwtest::run(VWBOTS_PATH, "--server 127.0.0.1:" + std::to_string(server->tcp_port()) +
+                                        " --bots 10 --duration 6 --max-drops 0"
+                                        " --min-snapshot-rate 40 --report " +
+                                        report);
+  });
+  std::this_thread::sleep_for(1s);  // the bots have joined and stream
+  std::vector<std::unique_ptr<WsClient>> slow;
+  for (int i = 0; i < 3; ++i) {
+    slow.push_back(std::make_unique<WsClient>(http));
+    ASSERT_TRUE(join(*slow.back()));  // and from here on, never read
+  }
+  const auto upgrade = bytes_of(
+      "GET /ws HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+      "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n");
+  std::vector<int> idle;
+  for (int i = 0; i < 500; ++i) {
+    const int fd = connect_to(http);
+    if (fd < 0) continue;  // the listener's backlog was full: also refused, also fine
+    if (i % 2 == 0) ::send(fd, upgrade.data(), upgrade.size(), MSG_NOSIGNAL);
+    idle.push_back(fd);
+  }
+  const vwtest::RunResult r = bots.get();
+  std::printf("%zu idle sockets held, 3 WebSocket sessions not reading; vwbots:\n%s\n", idle.size(),
+              r.out.c_str());
+  EXPECT_EQ(r.status, 0) << r.out << r.err;
+  EXPECT_GE(idle.size(), 400u);
+  // The server still lets a newcomer in once the idle ones are gone.
+  for (const int fd : idle) ::close(fd);
+  slow.clear();
+  WsClient late(http);
+  EXPECT_TRUE(join(late));
+  std::remove(report.c_str());
 }
 
 }  // namespace
