@@ -60,6 +60,14 @@ if(VW_BUILD_TESTS)
     DEPENDS vw_web vw_web_vectors
     COMMENT "the web client's snapshot cost (client/web/test/bench.mjs)"
     VERBATIM USES_TERMINAL)
+  # Reported, not asserted: the page's frame, render and decode cost with 1,000 bodies in
+  # headless chromium (docs/PERFORMANCE.md).
+  add_custom_target(vw_web_drawbench
+    COMMAND ${CMAKE_COMMAND} -E env VWSERVER=$<TARGET_FILE:vwserver> VW_WEB_ROOT=${VW_WEB_OUT}
+            ${VW_NODE} ${VW_WEB_DIR}/test/drawbench.mjs
+    DEPENDS vw_web vwserver
+    COMMENT "the page's draw cost with 1,000 bodies (client/web/test/drawbench.mjs)"
+    VERBATIM USES_TERMINAL)
   add_test(NAME web_browser COMMAND ${VW_NODE} ${VW_WEB_DIR}/test/browser.mjs)
   set_tests_properties(web_browser PROPERTIES LABELS web TIMEOUT 180 SKIP_RETURN_CODE 77
     ENVIRONMENT "VWSERVER=$<TARGET_FILE:vwserver>;VW_WEB_ROOT=${VW_WEB_OUT};VW_TEST_WORLD=${VW_WEB_DIR}/test/render_world.json")

@@ -217,11 +217,26 @@ void session.connect(wsUrl, {
 
 // ---- stats: the status line and the JSON for tests ----
 let lastStats = performance.now(), lastSnapshots = 0, lastBytes = 0, snapshotsPerSecond = 0, kbps = 0;
+// Over the last second: frames per second, the mean time of a frame's update (drawWorld: sampling
+// the interpolation buffer into the scene) and of its renderer.render call (the CPU side of the
+// draw; the GPU's share shows in fps), and the mean decode time per snapshot.
+let frames = 0, updateMs = 0, renderMs = 0, lastDecodeMs = 0;
+let fps = 0, updateMean = 0, renderMean = 0, decodeMean = 0;
 function stats(now: number) {
+  ++frames;
   if (now - lastStats >= 1000) {
     const dt = (now - lastStats) / 1000;
-    snapshotsPerSecond = (session.snapshots - lastSnapshots) / dt;
+    const snaps = session.snapshots - lastSnapshots;
+    snapshotsPerSecond = snaps / dt;
     kbps = ((session.bytesIn - lastBytes) * 8) / 1000 / dt;
+    fps = frames / dt;
+    updateMean = updateMs / frames;
+    renderMean = renderMs / frames;
+    decodeMean = snaps > 0 ? (session.decodeMs - lastDecodeMs) / snaps : 0;
+    frames = 0;
+    updateMs = 0;
+    renderMs = 0;
+    lastDecodeMs = session.decodeMs;
     lastStats = now;
     lastSnapshots = session.snapshots;
     lastBytes = session.bytesIn;
@@ -236,6 +251,8 @@ function stats(now: number) {
   const s = {
     connected: session.connected, snapshots: session.snapshots, bodies, avatars, rtt_ms: +session.rttMs.toFixed(2),
     kbps: +kbps.toFixed(1), refused, error: session.error || undefined,
+    fps: +fps.toFixed(1), update_ms: +updateMean.toFixed(3), render_ms: +renderMean.toFixed(3),
+    decode_ms: +decodeMean.toFixed(3),
   };
   statsEl.textContent = JSON.stringify(s);
   const recent = now - lastRefusalAt < 3000 ? ` · ${lastRefusal}` : "";
@@ -285,11 +302,15 @@ function frame(now: number, xr?: XRFrame) {
     const q = h.q;
     session.sendInput(h, { q, p: restHand(-1) }, { q, p: rightHand });
   }
+  const t0 = performance.now();
   drawWorld(session.serverTimeUs());
   // T_eye from the head pose: the camera's view matrix; its world matrix is the head pose.
   camera.matrixWorldInverse.fromArray(toColumnMajor(eyeTransform(head())));
   camera.matrixWorld.fromArray(toColumnMajor(poseMatrix(head())));
+  const t1 = performance.now();
   renderer.render(scene, camera);
+  updateMs += t1 - t0;
+  renderMs += performance.now() - t1;
   stats(now);
 }
 renderer.setAnimationLoop(frame);

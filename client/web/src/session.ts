@@ -297,7 +297,16 @@ export class Session {
     for (let i = 0; i < missing.length; i += 4096) this.send(buildMeshRequest(missing.slice(i, i + 4096)));
   }
 
+  decodeMs = 0; // time spent in onSnapshot (decode, dequantise, buffer), summed; for the stats
   private onSnapshot(s: P.Snapshot) {
+    const t0 = performance.now();
+    try {
+      this.applySnapshot(s);
+    } finally {
+      this.decodeMs += performance.now() - t0;
+    }
+  }
+  private applySnapshot(s: P.Snapshot) {
     const removed = s.removedArray() ?? new Uint32Array(0);
     const result = this.receiver.apply({
       tick: s.tick(), baselineTick: s.baselineTick(), serverTimeUs: Number(s.serverTimeUs()), part: s.part(),
