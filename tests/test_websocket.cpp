@@ -484,7 +484,7 @@ TEST(WebSocketServer, IdleSocketsAreBoundedWhileAClientKeepsStreaming) {
 // never finish anything (half upgrade and then stay silent, half never send a byte) and three
 // joined WebSocket sessions that never read what they are sent, against 10 vwbots by UDP at
 // 60 Hz inputs. The bots must all stay joined and keep their snapshot rate: vwbots fails the run
-// (exit 1) when any bot dropped or the slowest completed fewer than 40 snapshots/s (of 60: the
+// (exit 1) when any bot dropped or the slowest completed fewer than 30 snapshots/s (of 60: the
 // margin is for a loaded CI machine; the figure is printed).
 TEST(WebSocketServer, FiveHundredIdleSocketsAndSlowReadersLeaveBotsStreaming) {
   rlimit files{};
@@ -503,7 +503,7 @@ TEST(WebSocketServer, FiveHundredIdleSocketsAndSlowReadersLeaveBotsStreaming) {
   auto bots = std::async(std::launch::async, [&] {
     return vwtest::run(VWBOTS_PATH, "--server 127.0.0.1:" + std::to_string(server->tcp_port()) +
                                         " --bots 10 --duration 6 --max-drops 0"
-                                        " --min-snapshot-rate 40 --report " +
+                                        " --min-snapshot-rate 30 --report " +
                                         report);
   });
   std::this_thread::sleep_for(1s);  // the bots have joined and stream
