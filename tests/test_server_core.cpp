@@ -521,8 +521,9 @@ TEST(ServerCore, CommandsAreJudgedAndFloodsDropped) {
   f.tick();
   // A refusal is a CommandResult naming the command, never an Error.
   EXPECT_EQ(f.last_error(1), proto::ErrorCode::None);
-  ASSERT_EQ(f.transport.of(1, M::CommandResult).size(), 1u);
-  const auto* r = f.transport.of(1, M::CommandResult)[0].env()->message_as_CommandResult();
+  const auto results = f.transport.of(1, M::CommandResult);  // copies: keep them alive
+  ASSERT_EQ(results.size(), 1u);
+  const auto* r = results[0].env()->message_as_CommandResult();
   EXPECT_EQ(r->sequence(), 1u);
   EXPECT_EQ(r->kind(), proto::CommandKind::Grab);
   EXPECT_EQ(r->code(), proto::CommandCode::OutOfReach);
