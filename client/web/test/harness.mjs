@@ -111,7 +111,8 @@ const dist = (a, b) => Math.hypot(a[0] - b[0], a[1] - b[1], a[2] - b[2]);
 export const positionOf = (page, name) => page.evaluate((n) => window.vwWorld.positionOf(n), name);
 
 // Grab and carry: the page (its head at the spawn, turned to the yellow ball on its plate)
-// presses on the ball (the hand reaches, the page sends Grab), walks back `walkMs` holding it,
+// presses on the ball (the hand reaches, the page sends Grab), walks back `walkMs` (and on until
+// the ball is 0.6 m off its plate) holding it,
 // stands still half a second and releases, then waits for the ball to settle (two readings
 // 300 ms apart within 2 mm; at most 6 s). Returns where the page draws it, and the metres moved.
 export async function grabAndCarry(page, checks, { pixel, ballAt, walkMs = 600 }) {
@@ -127,8 +128,14 @@ export async function grabAndCarry(page, checks, { pixel, ballAt, walkMs = 600 }
   checks.check(held !== null, `the page grabbed the ball (clicked at ${pixel[0].toFixed(0)}, ${pixel[1].toFixed(0)}; ` +
                               `status "${await statusLine(page)}")`);
   await sleep(300);
+  // Walk back at least walkMs and until the page draws the held ball 0.6 m off its plate (at
+  // most 6 s): on a loaded machine the page's frames, and so its walking, slow down.
   await page.keyboard.down("KeyS");
   await sleep(walkMs);
+  await until(async () => {
+    const p = await positionOf(page, "grab_ball");
+    return p && dist(p, ballAt) >= 0.6;
+  }, 6000);
   await page.keyboard.up("KeyS");
   await sleep(500); // standing still: the hand has no speed, the ball drops where it is
   const released = await positionOf(page, "grab_ball");
