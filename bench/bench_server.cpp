@@ -13,6 +13,7 @@
 #include <benchmark/benchmark.h>
 #include <spdlog/spdlog.h>
 
+#include "core_join.hpp"
 #include "test_channel.hpp"
 #include "vw/net/frames.hpp"
 #include "vw/server/core.hpp"
@@ -95,18 +96,8 @@ void tick_bench(benchmark::State& state, World& world, const scenes::SceneInfo* 
   // Each bot's half of the secure handshake: its Hello carries a key, its frames are sealed.
   std::vector<vwtest::ClientChannel> channels(static_cast<std::size_t>(clients) + 1);
   for (int c = 1; c <= clients; ++c) {
-    NetEvent e;
-    e.kind = NetEvent::Kind::Connected;
-    e.conn = static_cast<ConnId>(c);
-    core.handle(std::move(e), now);
-    net::HelloInfo h;
-    h.client_name = "bot";
-    h.tcp_only = true;
-    NetEvent f;
-    f.kind = NetEvent::Kind::Frame;
-    f.conn = static_cast<ConnId>(c);
-    f.bytes = channels[static_cast<std::size_t>(c)].hello(h);
-    core.handle(std::move(f), now);
+    vwtest::connect_in_process(core, static_cast<ConnId>(c), channels[static_cast<std::size_t>(c)],
+                               now);
     const auto& accept = transport.first_frame[static_cast<ConnId>(c)];
     if (accept.size() < net::kFrameHeaderBytes ||
         !channels[static_cast<std::size_t>(c)].receive(

@@ -9,6 +9,7 @@
 
 #include <spdlog/spdlog.h>
 
+#include "core_join.hpp"
 #include "test_channel.hpp"
 #include "vw/net/frames.hpp"
 #include "vw/net/token.hpp"
@@ -104,18 +105,8 @@ std::vector<std::vector<std::uint8_t>> run_server(std::size_t workers, const Tok
     }
   };
   for (int c = 1; c <= clients; ++c) {
-    NetEvent e;
-    e.kind = NetEvent::Kind::Connected;
-    e.conn = static_cast<ConnId>(c);
-    (*core)->handle(std::move(e), now);
-    net::HelloInfo h;
-    h.client_name = "bot";
-    h.tcp_only = true;
-    NetEvent f;
-    f.kind = NetEvent::Kind::Frame;
-    f.conn = static_cast<ConnId>(c);
-    f.bytes = channels[static_cast<std::size_t>(c)].hello(h, auth.tokens[c - 1]);
-    (*core)->handle(std::move(f), now);
+    vwtest::connect_in_process(**core, static_cast<ConnId>(c),
+                               channels[static_cast<std::size_t>(c)], now, auth.tokens[c - 1]);
     drain();
   }
   for (int i = 1; i <= ticks; ++i) {
