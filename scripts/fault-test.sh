@@ -107,7 +107,11 @@ echo "--- vwserver exit status $SERVER_STATUS, vwbots exit status $BOTS_STATUS"
 # The relay must really have dropped and duplicated (else the test proves nothing).
 python3 - "$RELAY_LOG" "$LOSS" <<'PY' || exit 1
 import json, sys
-c = json.loads(open(sys.argv[1]).read().strip().splitlines()[-1])
+last = open(sys.argv[1]).read().strip().splitlines()[-1]
+try:
+    c = json.loads(last)
+except ValueError:
+    sys.exit(f"fault-test: the relay printed no counts (did it exit on SIGTERM?); its last line: {last}")
 loss = float(sys.argv[2])
 for d in ("udp_up", "udp_down"):
     s = c[d]

@@ -109,7 +109,10 @@ class Relay {
     }
     return c;
   }
+  // A 1 ms timer's handler is often already queued when stop() runs, and cancel() cannot take
+  // it back: without the flag that tick re-arms the timer and io.run() never returns.
   void stop() {
+    stopped_ = true;
     timer_.cancel();
     acceptor_.close();
     downstream_.close();
@@ -120,7 +123,7 @@ class Relay {
  private:
   void accept() {
     acceptor_.async_accept([this](asio::error_code ec, tcp::socket s) {
-      if (ec) return;
+      if (ec || stopped_) return;
       auto p = std::make_shared<Pipe>(io_);
       p->client.socket = std::move(s);
       ++counts_.tcp_connections;
@@ -176,7 +179,7 @@ class Relay {
   void receive_downstream() {
     downstream_.async_receive_from(
         asio::buffer(down_buf_), from_, [this](asio::error_code ec, std::size_t n) {
-          if (ec) return;
+          if (ec || stopped_) return;
           Flow& f = flow(from_);
           f.up.send(Bytes(down_buf_.begin(), down_buf_.begin() + static_cast<long>(n)), now_us());
           receive_downstream();
@@ -204,7 +207,7 @@ class Relay {
   void receive_upstream(Flow& f) {
     f.upstream.async_receive(asio::buffer(f.buf), [this, &f](asio::error_code ec, std::size_t n) {
       // ICMP port unreachable (the server is not up yet or gone) is an error to listen past.
-      if (ec && ec != asio::error::connection_refused) return;
+      if (stopped_ || (ec && ec != asio::error::connection_refused)) return;
       if (!ec) f.down.send(Bytes(f.buf.begin(), f.buf.begin() + static_cast<long>(n)), now_us());
       receive_upstream(f);
     });
@@ -212,6 +215,7 @@ class Relay {
 
   // Every millisecond: deliver what each link has due, write what each TCP pipe has due.
   void tick() {
+    if (stopped_) return;
     const std::uint64_t now = now_us();
     asio::error_code ec;
     for (auto& [ep, f] : flows_) {
@@ -244,6 +248,7 @@ class Relay {
   std::map<udp::endpoint, std::unique_ptr<Flow>> flows_;
   std::vector<std::shared_ptr<Pipe>> pipes_;
   Counts counts_;
+  bool stopped_ = false;
 };
 
 }  // namespace
