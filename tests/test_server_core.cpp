@@ -599,6 +599,102 @@ TEST(ServerCore, RefusedCommandsGetTheirCodeAndSequence) {
   EXPECT_EQ(f.last_error(1), proto::ErrorCode::None);
 }
 
+// A Release without a velocity throws with the hand's motion before it, taken when the command
+// arrives: Inputs that come after it, before the tick judges it (a page's hand going back to
+// rest at 8 m/s once the button is up), moved the estimate and threw a dropped ball 7 m.
+TEST(ServerCore, AReleaseThrowsWithTheHandsMotionBeforeItNotAfter) {
+  Fixture f;
+  const proto::Welcome* w = f.join(1);
+  ASSERT_NE(w, nullptr);
+  const ModelId ball = *f.world.find("ball");
+  for (int i = 0; i < 120; ++i) f.tick();  // the ball (0, 2, -2) falls to the floor
+  const Vec3 rest = f.world.info(ball)->pose.p;
+  ASSERT_NEAR(rest.y, 0.2f, 0.02f);
+  const AvatarPoses spawn = spawn_poses(net::from_proto(*w->spawn()));
+  std::uint32_t seq = 0;
+  std::uint64_t client_us = 1'000'000;
+  AvatarPoses at = spawn;
+  auto input = [&](const AvatarPoses& p) {
+    net::InputInfo in;
+    in.sequence = ++seq;
+    in.client_time_us = client_us += 16'667;
+    in.head = p.head;
+    in.left_hand = p.left;
+    in.right_hand = p.right;
+    f.frame(1, net::build_input(in));
+  };
+  // Walk the head to 1.2 m over the ball's side and the right hand to 0.15 m over the ball, in
+  // 90 steps (about 1.7 m/s), then stand still.
+  AvatarPoses goal = spawn;
+  goal.head.p = {0, 1.2f, -1.2f};
+  goal.left.p = goal.head.p + (spawn.left.p - spawn.head.p);
+  goal.right.p = rest + Vec3{0, 0.35f, 0};
+  for (int i = 1; i <= 110; ++i) {
+    const float t = std::min(1.0f, static_cast<float>(i) / 90.0f);
+    for (Part part : {Part::Head, Part::LeftHand, Part::RightHand}) {
+      at[part].p = spawn[part].p + (goal[part].p - spawn[part].p) * t;
+    }
+    input(at);
+    f.tick();
+  }
+  ASSERT_TRUE(f.transport.of(1, M::Correction).empty());
+  const ModelId right = ModelId::unpack(w->avatar_right_hand());
+  auto command = [&](proto::CommandKind kind) {
+    net::CommandInfo c;
+    c.sequence = ++seq;
+    c.kind = kind;
+    c.target = ball.pack();
+    f.frame(1, net::build_command(c));
+  };
+  auto grab = [&] {
+    command(proto::CommandKind::Grab);
+    f.tick();
+    ASSERT_EQ(f.world.held_by(right), ball);
+    for (int i = 0; i < 10; ++i) {
+      input(at);
+      f.tick();
+    }
+  };
+  ASSERT_NO_FATAL_FAILURE(grab());
+  // Let go, then two Inputs at 8 m/s sideways before the tick (16 m/s for that step, inside the
+  // hand's limit): the ball drops, not thrown.
+  command(proto::CommandKind::Release);
+  for (int i = 0; i < 2; ++i) {
+    at.right.p.x += 8.0f / 60;
+    input(at);
+  }
+  f.tick();
+  EXPECT_FALSE(f.world.held_by(right));
+  const Vec3 dropped = f.world.info(ball)->linear_velocity;
+  EXPECT_LT(std::hypot(dropped.x, dropped.z), 0.05f) << dropped.x << ", " << dropped.z;
+  EXPECT_TRUE(f.transport.of(1, M::CommandResult).empty());
+
+  // A hand carried at 2 m/s when it lets go throws at about 2 m/s, whatever comes after.
+  for (int i = 0; i < 120; ++i) {
+    at.right.p = f.world.info(ball)->pose.p + Vec3{0, 0.35f, 0};
+    input(at);
+    f.tick();
+  }
+  ASSERT_NO_FATAL_FAILURE(grab());
+  for (int i = 0; i < 8; ++i) {
+    at.right.p.x += 2.0f / 60;
+    input(at);
+    f.tick();
+  }
+  command(proto::CommandKind::Release);
+  for (int i = 0; i < 2; ++i) {
+    at.right.p.x -= 8.0f / 60;
+    input(at);
+  }
+  f.tick();
+  const Vec3 thrown = f.world.info(ball)->linear_velocity;
+  EXPECT_NEAR(thrown.x, 2.0f, 0.1f);
+  EXPECT_NEAR(thrown.z, 0.0f, 0.1f);
+  for (const Sent& c : f.transport.of(1, M::Correction)) {
+    ADD_FAILURE() << "corrected: " << c.env()->message_as_Correction()->reason()->str();
+  }
+}
+
 TEST(ServerCore, SilentClientsTimeOut) {
   ServerConfig c;
   c.timeout = 1.0;

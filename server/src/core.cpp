@@ -99,6 +99,10 @@ struct ServerCore::Session {
     Part hand = Part::RightHand;
     ModelId target;
     Vec3 impulse{0.0f}, release_velocity{0.0f};
+    // Release: the hand's velocity from the Inputs that came before the command, taken when it
+    // arrived. Inputs that arrive after it, before the tick judges it, are the hand moving on
+    // (back to rest, say) and must not throw the body it has let go.
+    Vec3 hand_velocity{0.0f};
   };
 
   Session(ConnId c, Transport& transport, const net::ClientBudget& budget,
@@ -403,6 +407,10 @@ void ServerCore::on_command(Session& s, const proto::Command& m) {
   c.target = ModelId::unpack(m.target());
   if (m.impulse()) c.impulse = net::from_proto(*m.impulse());
   if (m.release_velocity()) c.release_velocity = net::from_proto(*m.release_velocity());
+  if (c.kind == proto::CommandKind::Release) {
+    c.hand_velocity = s.hand_velocity[c.hand == Part::LeftHand ? 0 : 1].estimate(
+        opt_.limits.max_throw_speed, now_);
+  }
   s.commands.push_back(c);
 }
 
@@ -628,8 +636,7 @@ void ServerCore::apply_commands() {
           break;
         case proto::CommandKind::Release:
           v = command_release(world_, s.avatar, c.hand, c.release_velocity, opt_.limits,
-                              s.hand_velocity[c.hand == Part::LeftHand ? 0 : 1].estimate(
-                                  opt_.limits.max_throw_speed, now_));
+                              c.hand_velocity);
           break;
         case proto::CommandKind::Push:
           v = command_push(world_, s.avatar, c.hand, c.target, c.impulse, opt_.limits);

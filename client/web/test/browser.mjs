@@ -76,8 +76,12 @@ try {
   const gp = Math.atan2(ballAt[1] - 1.6, 1);
   const page2 = await openPage(browser, t, `http://127.0.0.1:${httpPort}/?yaw=${-Math.PI / 2}&pitch=${gp}&fov=70&name=grabber`, W, H);
   const pixel = pixelOf({ q: yawPitch(-Math.PI / 2, gp), p: [0, 1.6, 3] }, fr, W, H, ballAt);
-  const { moved } = await grabAndCarry(page2, t, { pixel, ballAt });
+  const { after, moved, released } = await grabAndCarry(page2, t, { pixel, ballAt });
   check(moved > 0.3, `carrying moved the ball on the server (${moved.toFixed(2)} m)`);
+  // Let go by a page standing still, the ball drops (1 m to the floor) and stays about where it
+  // fell: it is not thrown (a Release judged with the hand's return to rest threw it 7 m).
+  const drift = Math.hypot(after[0] - released[0], after[2] - released[2]);
+  check(drift < 0.5, `the ball let go by a still hand drops, not thrown (${drift.toFixed(2)} m from where it was let go)`);
   // The first page (in front again: a background tab draws no frames) sees the ball moved too:
   // the grab went through the server to everyone.
   await page.bringToFront();

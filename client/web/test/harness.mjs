@@ -152,6 +152,6 @@ export async function grabAndCarry(page, checks, { pixel, ballAt, walkMs = 600 }
   console.log(`grab: ball from ${ballAt} to ${after.map((x) => x.toFixed(3))}, ${moved.toFixed(2)} m; ` +
               `${await world(() => window.vwWorld.corrections())} corrections; ${(await stats(page)).refused} commands refused; ` +
               `released at ${JSON.stringify(released)}`);
-  return { after, moved };
+  return { after, moved, released };
 }
 export { dist };
