@@ -34,9 +34,11 @@ add_custom_command(
 file(GLOB VW_WEB_SOURCES CONFIGURE_DEPENDS ${VW_WEB_DIR}/src/*.ts)
 add_custom_command(
   OUTPUT ${VW_WEB_OUT}/vw.js ${VW_WEB_OUT}/index.html ${VW_WEB_DIR}/test/dist/lib.mjs
+         ${VW_WEB_DIR}/test/dist/xr_emulator.js
   COMMAND ${CMAKE_COMMAND} -E env FLATC=$<TARGET_FILE:flatbuffers::flatc>
           ${VW_NODE} ${VW_WEB_DIR}/build.mjs ${VW_WEB_OUT}
   DEPENDS ${VW_WEB_STAMP} ${VW_WEB_SOURCES} ${VW_WEB_DIR}/index.html ${VW_WEB_DIR}/build.mjs
+          ${VW_WEB_DIR}/test/xr_emulator.mjs
           ${PROJECT_SOURCE_DIR}/schema/vw.fbs flatbuffers::flatc
   WORKING_DIRECTORY ${VW_WEB_DIR}
   COMMENT "esbuild: the web client into ${VW_WEB_OUT}"
@@ -70,6 +72,11 @@ if(VW_BUILD_TESTS)
     VERBATIM USES_TERMINAL)
   add_test(NAME web_browser COMMAND ${VW_NODE} ${VW_WEB_DIR}/test/browser.mjs)
   set_tests_properties(web_browser PROPERTIES LABELS web TIMEOUT 180 SKIP_RETURN_CODE 77
+    ENVIRONMENT "VWSERVER=$<TARGET_FILE:vwserver>;VW_WEB_ROOT=${VW_WEB_OUT};VW_TEST_WORLD=${VW_WEB_DIR}/test/render_world.json")
+  # An emulated headset (npm iwer) in the real page: enter immersive-vr, head and controller
+  # poses reach the server, a trigger grabs, carries and lets go.
+  add_test(NAME web_xr COMMAND ${VW_NODE} ${VW_WEB_DIR}/test/webxr.mjs)
+  set_tests_properties(web_xr PROPERTIES LABELS web TIMEOUT 150 SKIP_RETURN_CODE 77
     ENVIRONMENT "VWSERVER=$<TARGET_FILE:vwserver>;VW_WEB_ROOT=${VW_WEB_OUT};VW_TEST_WORLD=${VW_WEB_DIR}/test/render_world.json")
   add_test(NAME web_crowd COMMAND ${VW_NODE} ${VW_WEB_DIR}/test/crowd.mjs)
   set_tests_properties(web_crowd PROPERTIES LABELS web TIMEOUT 150 SKIP_RETURN_CODE 77

@@ -27,4 +27,9 @@ await esbuild.build({
   entryPoints: [join(here, "src/lib.ts")], bundle: true, format: "esm", platform: "node",
   outfile: join(here, "test/dist/lib.mjs"), logLevel: "warning",
 });
+// The browser test's emulated headset (test/xr_emulator.mjs), injected by test/webxr.mjs.
+await esbuild.build({
+  entryPoints: [join(here, "test/xr_emulator.mjs")], bundle: true, format: "iife", target: "es2020",
+  outfile: join(here, "test/dist/xr_emulator.js"), logLevel: "warning",
+});
 console.log(`build.mjs: ${join(out, "vw.js")} and ${join(out, "index.html")}`);

@@ -327,6 +327,9 @@ const xrHands: Record<"left" | "right", { pose: Pose | null; grip: XRPose | null
   right: { pose: null, grip: null, holding: null, seq: 0, v: new VelocityTracker() },
 };
 const kGrabReach = 0.3; // AuthorityLimits::grab_reach (docs/PROTOCOL.md, section 13)
+let lastThrow: [number, number, number] | null = null; // the last XR Release's velocity, world
+let lastThrowAtUs = 0; // and when, on the server's clock
+let lastViews: object[] = []; // the last XR frame's views: transform, projection, viewport
 
 function xrSelect(source: XRInputSource, start: boolean) {
   const side = source.handedness === "left" ? "left" : source.handedness === "right" ? "right" : null;
@@ -337,6 +340,8 @@ function xrSelect(source: XRInputSource, start: boolean) {
     if (h.holding === null) return;
     const v = (h.grip && xrVelocity(xrOrigin, h.grip)) ?? h.v.velocity(performance.now() / 1000);
     session.release(hand, v);
+    lastThrow = v;
+    lastThrowAtUs = session.serverTimeUs();
     h.holding = null;
     return;
   }
@@ -377,6 +382,13 @@ function xrFrame(frame: XRFrame, now: number) {
     session.sendInput(inp.head, inp.left, inp.right);
   }
   const cameras = renderer.xr.getCamera().cameras;
+  const layer = frame.session.renderState.baseLayer;
+  lastViews = viewer.views.map((view) => {
+    const vp = layer?.getViewport(view);
+    const { position: p, orientation: o } = view.transform;
+    return { transform: { position: { x: p.x, y: p.y, z: p.z }, orientation: { x: o.x, y: o.y, z: o.z, w: o.w } },
+             projection: Array.from(view.projectionMatrix), viewport: vp ? [vp.x, vp.y, vp.width, vp.height] : null };
+  });
   viewer.views.forEach((view, i) => {
     const cam = cameras[i];
     if (!cam) return;
@@ -429,6 +441,33 @@ window.addEventListener("beforeunload", () => session.close());
     }
     return null;
   },
-  holding: () => (grabbing === null ? null : grabbing.toString()),
+  // Where a named model was at server time tUs (microseconds), from the snapshots the page holds.
+  sampleAt(name: string, tUs: number): number[] | null {
+    for (const [entity, entry] of session.entries) {
+      if (entry.name === name) return session.buffer.sample(entity, tUs)?.p ?? null;
+    }
+    return null;
+  },
+  serverTimeUs: () => session.serverTimeUs(),
+  holding: () => {
+    const h = grabbing ?? xrHands.right.holding ?? xrHands.left.holding;
+    return h === null ? null : h.toString();
+  },
   corrections: () => corrections,
+  // The server's pose of this page's own avatar part (0 head, 1 left hand, 2 right hand), as its
+  // snapshots carry it (the page does not draw its own avatar).
+  own(part: number): Pose | null {
+    for (const [entity, entry] of session.entries) {
+      if (entry.modelId === session.avatar[part]) return session.buffer.sample(entity, session.serverTimeUs() - 2.5e6 / session.tickRate) ?? null;
+    }
+    return null;
+  },
+  // WebXR: whether a session runs, where its floor space sits in the world, and each hand's
+  // world pose as the page sends it.
+  xr: () => xrSession !== null,
+  xrOrigin: () => xrOrigin,
+  xrHand: (side: "left" | "right") => xrHands[side].pose,
+  lastThrow: () => lastThrow,
+  lastThrowAtUs: () => lastThrowAtUs,
+  xrViews: () => lastViews,
 };

@@ -107,8 +107,23 @@ export class VelocityTracker {
     if (this.samples.length < 2) return [0, 0, 0];
     const a = this.samples[0], b = this.samples[this.samples.length - 1];
     if (now !== undefined && now - b.t > this.window) return [0, 0, 0];
-    const dt = b.t - a.t;
-    if (dt < 0.005) return [0, 0, 0];
-    return [0, 1, 2].map((i) => (b.p[i] - a.p[i]) / dt) as [number, number, number];
+    if (b.t - a.t < 0.005) return [0, 0, 0];
+    // Least squares p = p0 + v t over the window, as the server's own estimate: the two ends
+    // alone swung by half again with a few uneven frames (a 2 m/s swing thrown at 1.2 to 3.7).
+    const n = this.samples.length;
+    let st = 0, stt = 0;
+    const sp = [0, 0, 0], stp = [0, 0, 0];
+    for (const s of this.samples) {
+      const t = s.t - a.t;
+      st += t;
+      stt += t * t;
+      for (let i = 0; i < 3; ++i) {
+        sp[i] += s.p[i];
+        stp[i] += t * s.p[i];
+      }
+    }
+    const den = n * stt - st * st;
+    if (!(den > 0)) return [0, 0, 0];
+    return [0, 1, 2].map((i) => (n * stp[i] - st * sp[i]) / den) as [number, number, number];
   }
 }

@@ -85,8 +85,10 @@ export async function launch(chromium, W, H) {
   });
 }
 
-export async function openPage(browser, checks, url, W, H) {
+// `init`: a script run in the page before its own (the XR test's emulated headset).
+export async function openPage(browser, checks, url, W, H, init = null) {
   const page = await browser.newPage();
+  if (init) await page.evaluateOnNewDocument(init);
   page.on("pageerror", (e) => checks.check(false, `no page error (${e.message})`));
   page.on("console", (m) => { if (m.type() === "error" && !m.text().includes("favicon")) console.log(`console: ${m.text()}`); });
   await page.setViewport({ width: W, height: H });
@@ -140,18 +142,25 @@ export async function grabAndCarry(page, checks, { pixel, ballAt, walkMs = 600 }
   await sleep(500); // standing still: the hand has no speed, the ball drops where it is
   const released = await positionOf(page, "grab_ball");
   await page.mouse.up();
-  let after = await positionOf(page, "grab_ball");
-  for (let i = 0; i < 20; ++i) {
-    await sleep(300);
-    const next = await positionOf(page, "grab_ball");
-    const step = dist(next, after);
-    after = next;
-    if (step < 0.002 && i > 2) break;
-  }
+  const after = await settled(page, "grab_ball");
   const moved = dist(after, ballAt);
   console.log(`grab: ball from ${ballAt} to ${after.map((x) => x.toFixed(3))}, ${moved.toFixed(2)} m; ` +
               `${await world(() => window.vwWorld.corrections())} corrections; ${(await stats(page)).refused} commands refused; ` +
               `released at ${JSON.stringify(released)}`);
   return { after, moved, released };
+}
+
+// Where the page draws `name` once it has come to rest: two readings 300 ms apart within 2 mm
+// (at most 6 s).
+export async function settled(page, name) {
+  let at = await positionOf(page, name);
+  for (let i = 0; i < 20; ++i) {
+    await sleep(300);
+    const next = await positionOf(page, name);
+    const step = dist(next, at);
+    at = next;
+    if (step < 0.002 && i > 2) break;
+  }
+  return at;
 }
 export { dist };

@@ -111,4 +111,16 @@ test("the velocity tracker reads timestamps, not arrival", () => {
   closeV(t.velocity(), [1.5, 0, 0], "after a repeat", 1e-9);
   closeV(t.velocity(time + 0.05), [1.5, 0, 0], "50 ms later", 1e-9);
   closeV(t.velocity(time + 0.2), [0, 0, 0], "nothing for 200 ms: stalled, not moving", 0);
+  // A 2 m/s swing sampled at uneven frames whose positions lag by up to 10 ms (an input device
+  // polled apart from the frames): the fit over the window stays near 2 m/s.
+  const swing = new V.VelocityTracker(0.1);
+  let ts = 0, seed = 7;
+  const rnd = () => ((seed = (seed * 1103515245 + 12345) % 2147483648) / 2147483648);
+  for (let i = 0; i < 12; ++i) {
+    ts += 0.01 + 0.04 * rnd();
+    const lag = 0.01 * rnd();
+    swing.add(ts, [0, 0, 2 * (ts - lag)]);
+  }
+  const v = swing.velocity(ts);
+  assert.ok(Math.abs(v[2] - 2) < 0.3, `a jittered 2 m/s swing: ${v[2].toFixed(3)} m/s`);
 });
