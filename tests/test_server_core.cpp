@@ -447,6 +447,64 @@ TEST(ServerCore, AJumpAfterAGapIsDrivenAtTheSpeedLimit) {
   EXPECT_LT(glm::length(f.world.info(right)->linear_velocity), 1e-5f);
 }
 
+// A client handed over by a neighbouring region (expect_arrival) walks on while it loads the
+// world, so its first input may be metres from the arrival poses: it is judged against the time
+// since they were taken, not the 0.5 s any pause earns. Without that its head was refused for
+// good and it never crossed a door (RegionThree). A plain join earns no such credit, nor does an
+// arrival that jumps faster than the speed limit.
+TEST(ServerCore, AnArrivalsFirstInputMayHaveWalkedOnSinceItsTicket) {
+  Fixture f;
+  const AvatarPoses at = spawn_poses(Pose::translation({-4.0f, 1.7f, -3.0f}));
+  f.core->expect_arrival("vwh1-walked", at, 10.0, 7);
+  auto arrive = [&](ConnId conn, const std::string& ticket) {
+    f.connect(conn);
+    net::HelloInfo h;
+    h.client_name = "walker";
+    h.auth_token = ticket;
+    f.frame(conn, f.transport.channels[conn].hello(h));
+    auto w = f.transport.of(conn, M::Welcome);
+    ASSERT_EQ(w.size(), 1u);
+    f.welcomes.push_back(w[0]);
+  };
+  auto moved_by = [&](std::uint32_t seq, const AvatarPoses& from, const Vec3& d) {
+    net::InputInfo in;
+    in.sequence = seq;
+    in.head = from.head;
+    in.left_hand = from.left;
+    in.right_hand = from.right;
+    for (Pose* p : {&in.head, &in.left_hand, &in.right_hand}) p->p += d;
+    return net::build_input(in);
+  };
+  arrive(1, "vwh1-walked");
+  ASSERT_NE(f.join(2), nullptr);
+  const auto* plain = f.welcomes.back().env()->message_as_Welcome();
+  const AvatarPoses spawn = spawn_poses(net::from_proto(*plain->spawn()));
+  const auto* walked = f.welcomes.front().env()->message_as_Welcome();
+  EXPECT_NEAR(net::from_proto(*walked->spawn()).p.x, -4.0f, 1e-5f);  // the arrival poses
+  for (int i = 0; i < 180; ++i) f.tick();          // 3 s of loading, walking 2 m/s meanwhile
+  f.frame(1, moved_by(1, at, {0, 0, 6}));          // 6 m: within 3 s at 10 m/s, over 0.5 s worth
+  f.frame(2, moved_by(1, spawn, {-4, 0, -3.5f}));  // a plain client's 5.3 m: over 0.5 s worth
+  f.tick();
+  EXPECT_TRUE(f.transport.of(1, M::Correction).empty());
+  ASSERT_EQ(f.transport.of(2, M::Correction).size(), 1u);
+  EXPECT_NE(
+      f.transport.of(2, M::Correction)[0].env()->message_as_Correction()->reason()->str().find(
+          "moves faster"),
+      std::string::npos);
+  // Then the arrival is judged as any client: 6 m back at once is refused.
+  f.frame(1, moved_by(2, at, {0, 0, 0}));
+  f.tick();
+  EXPECT_EQ(f.transport.of(1, M::Correction).size(), 1u);
+
+  // An arrival 0.2 s after its ticket may not be 6 m away.
+  f.core->expect_arrival("vwh1-jumped", at, f.now + 10.0, 8);
+  arrive(3, "vwh1-jumped");
+  for (int i = 0; i < 12; ++i) f.tick();
+  f.frame(3, moved_by(1, at, {0, 0, 6}));
+  f.tick();
+  EXPECT_EQ(f.transport.of(3, M::Correction).size(), 1u);
+}
+
 TEST(ServerCore, AnInputFloodGetsOneRateLimitedErrorASecond) {
   Fixture f;
   const proto::Welcome* w = f.join(1);

@@ -132,6 +132,9 @@ struct ServerCore::Session {
   std::deque<std::size_t> meshes_pending;  // indices into meshes_, sent as the backlog allows
   std::shared_ptr<const std::atomic<std::size_t>> backlog;
   double redirect_bye_at = -1;  // Redirect sent: Bye at this time (regions)
+  // Handed over by a neighbouring region: when its arrival poses were taken (core clock), until
+  // its head is first accepted; -1 otherwise (judge_input).
+  double arrived_from = -1;
 };
 
 ServerCore::ServerCore(World& world, scenes::SceneInfo scene, const CoreOptions& options,
@@ -328,6 +331,7 @@ void ServerCore::on_hello(Session& s, const proto::Hello& m, double now) {
   if (arrival != arrivals_.end() && arrival->second.expires_at >= now &&
       (!opt_.limits.walkable || opt_.limits.walkable->contains(arrival->second.poses.head.p))) {
     s.accepted = arrival->second.poses;  // handed over by a neighbouring region
+    s.arrived_from = arrival->second.issued_at;
     spawn = s.accepted.head;
     arrivals_.erase(arrival);
   } else {
@@ -598,9 +602,27 @@ void ServerCore::judge_input(Session& s, float dt) {
   const std::uint64_t steps = std::max<std::uint64_t>(1, world_.tick() - s.judged_step);
   s.judged_step = world_.tick();
   // A head moves in wall time: under time dilation each step stands for 1 / factor as long.
-  const InputVerdict v =
-      check_input(world_, s.avatar, s.accepted, s.proposed,
-                  static_cast<float>(steps) * dt / static_cast<float>(time_dilation_), opt_.limits);
+  float elapsed = static_cast<float>(steps) * dt / static_cast<float>(time_dilation_);
+  AuthorityLimits limits = opt_.limits;
+  if (s.arrived_from >= 0) {
+    // Handed over by a region: the client walked on while it loaded this world, so its head
+    // may be as far from the arrival poses as the speed limits allow since they were taken.
+    elapsed = std::max(elapsed, static_cast<float>(now_ - s.arrived_from));
+    limits.max_elapsed = std::max(limits.max_elapsed, elapsed);
+  }
+  const InputVerdict v = check_input(world_, s.avatar, s.accepted, s.proposed, elapsed, limits);
+  if (s.arrived_from >= 0) {
+    if (v.part_ok[0]) {
+      s.arrived_from = -1;
+    } else if (now_ - s.arrived_from > kArrivalCreditSeconds) {
+      s.arrived_from = -1;
+      spdlog::warn(
+          "client {} '{}': crossing failed: its head was refused since it arrived from another "
+          "region {:.0f} s ago ({}); its avatar stays at the arrival poses",
+          s.slot.client_id(), log_escape(s.slot.name()), kArrivalCreditSeconds,
+          log_escape(v.reason));
+    }
+  }
   s.accepted = v.accepted;
   if (!v.ok()) {
     ++counters_.corrections;
@@ -892,11 +914,20 @@ void ServerCore::check_timeouts(double now) {
   for (auto& [conn, sp] : sessions_) {
     sp->slot.advance(now);
     if (sp->redirect_bye_at >= 0 && now >= sp->redirect_bye_at && !sp->slot.closed()) {
+      spdlog::warn("client {} '{}': crossing failed: still here after its Redirect; said Bye",
+                   sp->slot.client_id(), log_escape(sp->slot.name()));
       sp->slot.bye("redirected to another region");
     }
     forget(*sp);
   }
-  std::erase_if(arrivals_, [now](const auto& kv) { return kv.second.expires_at < now; });
+  std::erase_if(arrivals_, [now](const auto& kv) {
+    if (kv.second.expires_at >= now) return false;
+    spdlog::warn(
+        "crossing failed: the arrival of client {} from another region expired unused (the "
+        "client did not follow its Redirect here in time)",
+        kv.second.client_id);
+    return true;
+  });
   if (opt_.wall_clock && !used_tokens_.empty() && now - tokens_purged_at_ >= 1.0) {
     tokens_purged_at_ = now;
     const std::uint64_t wall = opt_.wall_clock();
@@ -957,8 +988,9 @@ bool ServerCore::redirect(std::uint64_t client_id, std::string_view address, std
   return true;
 }
 
-void ServerCore::expect_arrival(std::string ticket, const AvatarPoses& poses, double expires_at) {
-  arrivals_[std::move(ticket)] = {poses, expires_at};
+void ServerCore::expect_arrival(std::string ticket, const AvatarPoses& poses, double expires_at,
+                                std::uint64_t client_id) {
+  arrivals_[std::move(ticket)] = {poses, expires_at, now_, client_id};
 }
 
 }  // namespace vw::server

@@ -109,6 +109,10 @@ TEST_F(BusPair, ReconnectsWhenTheNatsServerComesBackAndKeepsItsSubscriptionsAndB
   }
   ASSERT_TRUE(arrived);
   EXPECT_EQ(b->drain().front().data, bytes("after"));
+  // libnats tells of the reconnection on its own thread, maybe after the first message through.
+  for (int i = 0; i < 100 && (a->stats().reconnects == 0 || b->stats().reconnects == 0); ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
   EXPECT_GE(a->stats().reconnects, 1u);
   EXPECT_GE(b->stats().reconnects, 1u);
   auto kept = a->kv_get("k");

@@ -142,6 +142,15 @@ TEST(RegionWire, EveryMessageRoundTripsAndTruncationsAreRefused) {
   ASSERT_EQ(gb.bodies.size(), 2u);
   EXPECT_EQ(gb.bodies[1].first, 9u);
   EXPECT_EQ(gb.bodies[0].second.pose.p, m.state.pose.p);
+  auto query = decode(encode(OwnersQuery{5, 0, 2, "vw.owners.t"}));
+  ASSERT_TRUE(query);
+  EXPECT_EQ(std::get<OwnersQuery>(*query).reply, "vw.owners.t");
+  EXPECT_EQ(std::get<OwnersQuery>(*query).to, 2u);
+  auto answer = decode(encode(OwnersAnswer{5, 2, 0, {1, 4, 4000}, {7}}));
+  ASSERT_TRUE(answer);
+  EXPECT_EQ(std::get<OwnersAnswer>(*answer).owned, (std::vector<std::uint32_t>{1, 4, 4000}));
+  EXPECT_EQ(std::get<OwnersAnswer>(*answer).believed_yours, std::vector<std::uint32_t>{7});
+  EXPECT_EQ(std::get<OwnersAnswer>(*answer).from, 2u);
   for (std::size_t n = 0; n < bytes.size(); ++n) {
     EXPECT_FALSE(decode(std::span(bytes).first(n))) << "truncated to " << n << " bytes";
   }

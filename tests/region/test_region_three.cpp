@@ -8,6 +8,7 @@
 // every walker crossed. Sized for CI on 2 cores: 12 bots and 3 walkers for 20 s (the issue's
 // 60 bots for 60 s is a soak, not a CI test: each region server loads and steps the whole
 // 5000-body world, three of them plus the bots fill two cores).
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -44,6 +45,14 @@ struct DoorWalk final : vw::client::PoseSource {
   }
   vw::Pose from;
 };
+
+// Everything the server has written so far (its pipe must not fill up either).
+void drain_log(vwtest::ServerProcess& server) {
+  for (std::size_t before = server.text.size() + 1; server.text.size() != before;) {
+    before = server.text.size();
+    server.read_some(0);
+  }
+}
 
 TEST(RegionThree, ThreeRegionsOverTheLargeWorldOwnEveryBodyOnceUnderBotsAndCrossings) {
   vwtest::NatsServer nats;
@@ -96,14 +105,54 @@ TEST(RegionThree, ThreeRegionsOverTheLargeWorldOwnEveryBodyOnceUnderBotsAndCross
   });
   const auto t0 = std::chrono::steady_clock::now();
   int checked = 0;
+  // Each walker's regions in the order it was served by them (from the server it is shown).
+  std::vector<std::vector<std::string>> visited(walkers.size());
+  auto note_regions = [&] {
+    for (std::size_t i = 0; i < walkers.size(); ++i) {
+      const int port = walkers[i]->server().port;
+      for (std::size_t r = 0; r < three.tcp.size(); ++r) {
+        if (three.tcp[r] == port && (visited[i].empty() || visited[i].back() != three.names[r])) {
+          visited[i].push_back(three.names[r]);
+          const double at =
+              std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+          std::printf("%.2f s: %s is on %s (head at x %.2f)\n", at,
+                      walkers[i]->session().options().name.c_str(), three.names[r].c_str(),
+                      double(walkers[i]->session().avatar_pose().head.p.x));
+        }
+      }
+    }
+  };
   while (std::chrono::steady_clock::now() - t0 < std::chrono::seconds(kSeconds)) {
     io.run_for(std::chrono::milliseconds(20));
+    note_regions();
     if (std::chrono::steady_clock::now() - t0 >= std::chrono::seconds(checked + 1)) {
       ++checked;
+      for (auto& server : three.servers) drain_log(*server);
       EXPECT_EQ(three.owned_models(movable), static_cast<double>(movable)) << "second " << checked;
     }
   }
+  // Every walker through the door into centre and back into west: its return leg crosses at
+  // about 16 s of its walk, and a region switch waits for the 5000-entry catalogue, so allow a
+  // little longer than the bots' run (bounded).
+  auto crossed_both_ways = [&](const std::vector<std::string>& v) {
+    const std::vector<std::string> door{"west", "centre"};
+    const auto in = std::search(v.begin(), v.end(), door.begin(), door.end());
+    return in != v.end() && std::find(in + 2, v.end(), "west") != v.end();
+  };
+  const auto extra = std::chrono::steady_clock::now() + std::chrono::seconds(20);
+  while (!std::all_of(visited.begin(), visited.end(), crossed_both_ways) &&
+         std::chrono::steady_clock::now() < extra) {
+    io.run_for(std::chrono::milliseconds(20));
+    note_regions();
+  }
   std::uint64_t redirects = 0;
+  for (std::size_t i = 0; i < walkers.size(); ++i) {
+    std::string path;
+    for (const auto& r : visited[i]) path += (path.empty() ? "" : " -> ") + r;
+    EXPECT_TRUE(crossed_both_ways(visited[i]))
+        << walkers[i]->session().options().name << " went " << path
+        << " (never through the door west -> centre -> west)";
+  }
   for (auto& w : walkers) {
     EXPECT_FALSE(w->session().closed()) << w->session().close_reason();
     EXPECT_EQ(w->redirect_failure(), "");
@@ -112,13 +161,24 @@ TEST(RegionThree, ThreeRegionsOverTheLargeWorldOwnEveryBodyOnceUnderBotsAndCross
                 w->server().str().c_str());
     redirects += w->redirects_followed();
   }
-  // The walkers of centre and east are redirected to west at once (their spawn is there); the
-  // walks through the door add more, but not every run (see the report: to investigate).
-  EXPECT_GE(redirects, 2u);
+  // The walkers of centre and east are redirected to west at once (their spawn is there), and
+  // each walker crosses the door twice.
+  EXPECT_GE(redirects, 8u);
   for (auto& w : walkers) w->close("done");
   io.run_for(std::chrono::milliseconds(200));
   bot_thread.join();
   EXPECT_EQ(bots.status, 0) << bots.out << bots.err;
+  // Failed crossings are logged by the servers (none expected; printed, since a loaded machine
+  // may make a neighbour answer late).
+  int failed_lines = 0;
+  for (auto& server : three.servers) {
+    drain_log(*server);
+    for (std::size_t at = 0; (at = server->text.find("crossing failed", at)) != std::string::npos;
+         ++at) {
+      ++failed_lines;
+      std::printf("%s\n", server->text.substr(at, server->text.find('\n', at) - at).c_str());
+    }
+  }
   // Refused peer messages change nothing (the ownership checks above hold): printed.
   const double refused = three.total("vw_region_handoff_refused_total");
   EXPECT_EQ(three.total("vw_region_crossings_refused_total"), 0.0);
@@ -126,10 +186,10 @@ TEST(RegionThree, ThreeRegionsOverTheLargeWorldOwnEveryBodyOnceUnderBotsAndCross
   std::printf(
       "three regions, %zu bodies, %d bots + 3 walkers for %d s: %d ownership checks, walker "
       "redirects %llu, body handoffs %.0f, avatars redirected %.0f, handoff messages refused "
-      "%.0f\n",
+      "%.0f, failed-crossing log lines %d\n",
       movable, kBots, kSeconds, checked, static_cast<unsigned long long>(redirects),
       three.total("vw_region_handoffs_in_total"), three.total("vw_region_avatars_redirected_total"),
-      refused);
+      refused, failed_lines);
   std::filesystem::remove_all(report.parent_path());
 }
 

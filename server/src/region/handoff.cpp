@@ -146,6 +146,11 @@ void HandoffEngine::on_offer(double now, const HandoffMessage& m) {
   if (map_.owner_of(m.state.pose.p) != self_) {
     return refuse(m, "the body's centre is not in this region");
   }
+  // An unfinished one of the same sender is stale: it offers a model once at a time, so it gave
+  // that one up (a standby restarted it, or it was refused); another sender's is refused.
+  std::erase_if(incoming_, [&](const auto& i) {
+    return i.second.model == m.model && !i.second.adopted && i.second.from == m.from;
+  });
   for (const auto& [id, other] : incoming_) {
     if (other.model == m.model && !other.adopted) {
       return refuse(m, "another handoff of the model is under way");
@@ -253,6 +258,22 @@ bool HandoffEngine::frozen(std::uint32_t model) const {
 bool HandoffEngine::in_transit(std::uint32_t model) const {
   auto o = outgoing_.find(model);
   return o != outgoing_.end() && o->second.released;
+}
+
+std::vector<std::uint32_t> HandoffEngine::claimed() const {
+  std::vector<std::uint32_t> out;
+  for (std::uint32_t m = 0; m < mine_.size(); ++m) {
+    if (mine_[m] || in_transit(m)) out.push_back(m);
+  }
+  return out;
+}
+
+std::vector<std::uint32_t> HandoffEngine::believed_owned_by(std::uint32_t region) const {
+  std::vector<std::uint32_t> out;
+  for (std::uint32_t m = 0; m < owners_.size(); ++m) {
+    if (!mine_[m] && !in_transit(m) && owners_[m] == region) out.push_back(m);
+  }
+  return out;
 }
 
 std::size_t HandoffEngine::owned_count() const {

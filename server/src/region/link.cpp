@@ -1,6 +1,13 @@
 #include "vw/server/region/link.hpp"
 
+#include <unistd.h>
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+
 #include <spdlog/spdlog.h>
+
+#include "vw/server/log_escape.hpp"
 
 namespace vw::server::region {
 
@@ -50,6 +57,10 @@ void HandoffLink::pump(HandoffEngine& engine, double now, std::vector<GhostBatch
       } else if (avatars) {
         avatars->emplace_back(std::move(*t));
       }
+    } else if (auto* q = std::get_if<OwnersQuery>(&*decoded)) {
+      answer_owners(engine, *q);
+    } else if (std::holds_alternative<OwnersAnswer>(*decoded)) {
+      // Only a region starting asks (owners_now()); a late answer is of no use.
     } else {
       auto& g = std::get<GhostBatch>(*decoded);
       if (g.from >= map_.regions.size() || g.from == self_) {
@@ -64,6 +75,49 @@ void HandoffLink::pump(HandoffEngine& engine, double now, std::vector<GhostBatch
   for (const HandoffMessage& m : engine.take_outbox()) {
     send(handoff_subject(map_.regions[m.to].name), encode(m));
   }
+}
+
+void HandoffLink::answer_owners(const HandoffEngine& engine, const OwnersQuery& q) {
+  const bool to_tool = q.reply.rfind(kOwnersReplyPrefix, 0) == 0;
+  if (q.to != self_ || (!to_tool && (q.from >= map_.regions.size() || q.from == self_))) {
+    ++counters_.malformed;
+    spdlog::warn("region {}: dropped an owners query from {} to {} (reply '{}'): not for us",
+                 map_.regions[self_].name, q.from, q.to, log_escape(q.reply));
+    return;
+  }
+  OwnersAnswer a{q.id, self_, q.from, engine.claimed(), {}};
+  if (q.from < map_.regions.size()) a.believed_yours = engine.believed_owned_by(q.from);
+  send(to_tool ? q.reply : handoff_subject(map_.regions[q.from].name), encode(a));
+}
+
+Result<std::vector<OwnersAnswer>> owners_now(Bus& bus, const RegionMap& map, std::uint32_t self,
+                                             const std::vector<std::uint32_t>& ask, double timeout,
+                                             const std::string& reply) {
+  static std::atomic<std::uint64_t> sequence{0};
+  const std::uint64_t id = (std::uint64_t{self} + 1) << 48 |
+                           (static_cast<std::uint64_t>(::getpid()) & 0xffffff) << 24 | ++sequence;
+  for (std::uint32_t r : ask) {
+    if (auto ok = bus.publish(handoff_subject(map.regions.at(r).name),
+                              encode(OwnersQuery{id, self, r, reply}));
+        !ok) {
+      return std::unexpected(ok.error());
+    }
+  }
+  std::vector<OwnersAnswer> out;
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout);
+  while (out.size() < ask.size() && std::chrono::steady_clock::now() < deadline) {
+    bus.wait(0.05);
+    for (const BusMessage& m : bus.drain()) {
+      auto decoded = decode(m.data);
+      auto* a = decoded ? std::get_if<OwnersAnswer>(&*decoded) : nullptr;
+      if (a == nullptr || a->id != id || a->to != self) continue;  // the rest is re-sent
+      if (std::find(ask.begin(), ask.end(), a->from) == ask.end()) continue;
+      if (std::none_of(out.begin(), out.end(), [&](const auto& o) { return o.from == a->from; })) {
+        out.push_back(std::move(*a));
+      }
+    }
+  }
+  return out;
 }
 
 void HandoffLink::publish_ghosts(std::uint64_t tick, std::span<const IndexedBody> owned) {

@@ -1,6 +1,7 @@
 #include "vw/server/region/node.hpp"
 
 #include <unistd.h>
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -13,6 +14,8 @@
 
 namespace vw::server::region {
 namespace {
+
+constexpr double kOwnersTimeout = 2.0;  // s a starting region waits for the live ones' answers
 
 std::int64_t wall_ns() {
   return std::chrono::duration_cast<std::chrono::nanoseconds>(
@@ -50,11 +53,22 @@ struct RegionNode::Impl {
   struct Crossing {
     AvatarRequest request;
     double sent_at = 0;
+    double started_at = 0;
+    bool warned = false;  // logged as unanswered
   };
   std::map<std::uint64_t, Crossing> crossings;
+  // Tickets issued to neighbours' requests, by request id: a repeated request gets the same
+  // ticket again (its arrival poses refreshed), not a second one that would expire unused.
+  struct Issued {
+    AvatarTicket ticket;
+    std::string arrival;  // the key ServerCore::expect_arrival knows it by
+    double expires_at = 0;
+  };
+  std::map<std::uint64_t, Issued> issued;
   std::vector<AvatarMessage> avatar_inbox;
   std::uint64_t crossing_sequence = 0;
   std::uint64_t avatars_redirected = 0, tickets_issued = 0, crossings_refused = 0;
+  std::uint64_t crossings_unanswered = 0;
 
   void answer(ServerCore& core, const AvatarRequest& r, double now);
   void redirect(ServerCore& core, const AvatarTicket& t);
@@ -65,6 +79,60 @@ struct RegionNode::Impl {
                                s.sleeping ? Vec3(0) : s.angular, s.sleeping);
   }
 };
+
+namespace {
+
+// Our world (a checkpoint, or the world file) may predate handoffs that happened while this
+// region was down: the live regions say which models they own now (those are theirs, though
+// the checkpoint has them here) and which they handed here (those are ours, though the
+// checkpoint has them elsewhere). A region that does not answer keeps what the world says.
+Result<void> reconcile(RegionNode::Impl& s, std::vector<std::uint32_t>& owners) {
+  auto entries = s.directory->list(wall_ns());
+  if (!entries) return std::unexpected(entries.error());
+  std::vector<std::uint32_t> live;
+  std::string asked;
+  for (const DirectoryEntry& e : *entries) {
+    auto r = s.map.find(e.record.region);
+    if (!r || *r == s.self || e.lapsed) continue;
+    live.push_back(static_cast<std::uint32_t>(*r));
+    asked += (asked.empty() ? "" : ", ") + e.record.region;
+  }
+  if (live.empty()) return {};
+  auto answers = owners_now(*s.bus, s.map, s.self, live, kOwnersTimeout);
+  if (!answers) return std::unexpected(answers.error());
+  std::size_t theirs = 0, handed_here = 0;
+  std::vector<std::uint8_t> claimed(owners.size(), 0);
+  for (const OwnersAnswer& a : *answers) {
+    for (std::uint32_t m : a.owned) {
+      if (m >= owners.size()) continue;
+      theirs += owners[m] == s.self;
+      owners[m] = a.from;
+      claimed[m] = 1;
+    }
+  }
+  for (const OwnersAnswer& a : *answers) {
+    for (std::uint32_t m : a.believed_yours) {
+      if (m >= owners.size() || claimed[m] || owners[m] == s.self) continue;
+      owners[m] = s.self;
+      ++handed_here;
+    }
+  }
+  std::string silent;
+  for (std::uint32_t r : live) {
+    if (std::none_of(answers->begin(), answers->end(),
+                     [&](const auto& a) { return a.from == r; })) {
+      silent += (silent.empty() ? "" : ", ") + s.map.regions[r].name;
+    }
+  }
+  spdlog::info(
+      "region {}: owners reconciled with regions {}: {} models of this world are theirs now, {} "
+      "were handed here since it was saved{}",
+      s.config.region, asked, theirs, handed_here,
+      silent.empty() ? "" : "; no answer from " + silent + " (its models as this world has them)");
+  return {};
+}
+
+}  // namespace
 
 RegionNode::RegionNode(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
 RegionNode::~RegionNode() {
@@ -109,15 +177,16 @@ Result<std::unique_ptr<RegionNode>> RegionNode::create(const RegionNodeConfig& c
   const std::string instance = instance_id(config.region, config.address);
   impl->directory = std::make_unique<Directory>(*impl->bus, instance, config.lapse);
   if (auto r = impl->directory->open(); !r) return std::unexpected(r.error());
-  impl->engine = std::make_unique<HandoffEngine>(impl->map, impl->self, owners);
-  if (auto r =
-          impl->directory->acquire(config.region, config.address,
-                                   static_cast<double>(impl->engine->owned_count()), wall_ns());
+  const auto checkpointed =
+      static_cast<double>(std::count(owners.begin(), owners.end(), impl->self));
+  if (auto r = impl->directory->acquire(config.region, config.address, checkpointed, wall_ns());
       !r) {
     return std::unexpected(r.error());
   }
   impl->link = std::make_unique<HandoffLink>(*impl->bus, impl->map, impl->self);
   if (auto r = impl->link->start(); !r) return std::unexpected(r.error());
+  if (auto r = reconcile(*impl, owners); !r) return std::unexpected(r.error());
+  impl->engine = std::make_unique<HandoffEngine>(impl->map, impl->self, owners);
   // Other regions' models sleep where they are until their owners' ghosts move them.
   for (std::uint32_t m = 0; m < n; ++m) {
     if (!impl->engine->owns(m)) {
@@ -235,8 +304,18 @@ std::string random_ticket() {
 // A neighbour's client is walking in: a one-time ticket for this server, and its avatar's poses
 // kept for the Hello that brings it.
 void RegionNode::Impl::answer(ServerCore& core, const AvatarRequest& r, double now) {
-  AvatarTicket t{r.id, self, r.from, r.client_id, config.address, {}, {}};
+  std::erase_if(issued, [&](const auto& i) { return i.second.expires_at < now; });
   const bool poses_ok = valid_pose(r.head) && valid_pose(r.left) && valid_pose(r.right);
+  if (auto again = issued.find(r.id); again != issued.end() && poses_ok &&
+                                      again->second.ticket.client_id == r.client_id &&
+                                      again->second.ticket.to == r.from) {
+    core.expect_arrival(again->second.arrival, {r.head, r.left, r.right}, again->second.expires_at,
+                        r.client_id);
+    link->send_avatar(again->second.ticket);
+    return;
+  }
+  AvatarTicket t{r.id, self, r.from, r.client_id, config.address, {}, {}};
+  std::string arrival;
   if (!poses_ok || map.owner_of(r.head.p) != self) {
     t.refused = poses_ok ? "the head is not in region " + config.region
                          : "the avatar's poses are not finite unit poses";
@@ -247,16 +326,17 @@ void RegionNode::Impl::answer(ServerCore& core, const AvatarRequest& r, double n
                         static_cast<std::uint64_t>(std::ceil(config.ticket_ttl)), r.client_id);
     if (token) {
       t.token = net::encode_token(*token);
-      core.expect_arrival(net::private_text(*token), {r.head, r.left, r.right},
-                          now + config.ticket_ttl);
+      arrival = net::private_text(*token);
     } else {
       t.refused = "cannot mint a token: " + token.error().message;
     }
   } else {
     t.token = random_ticket();
-    core.expect_arrival(t.token, {r.head, r.left, r.right}, now + config.ticket_ttl);
+    arrival = t.token;
   }
   if (t.refused.empty()) {
+    core.expect_arrival(arrival, {r.head, r.left, r.right}, now + config.ticket_ttl, r.client_id);
+    issued[r.id] = {t, arrival, now + config.ticket_ttl};
     ++tickets_issued;
   } else {
     ++crossings_refused;
@@ -289,7 +369,8 @@ void RegionNode::cross_avatars(ServerCore& core, double now) {
     if (const auto* t = std::get_if<AvatarTicket>(&m)) s.redirect(core, *t);
   }
   s.avatar_inbox.clear();
-  constexpr double kResend = 0.5;  // s between requests while the neighbour does not answer
+  constexpr double kResend = 0.5;      // s between requests while the neighbour does not answer
+  constexpr double kUnanswered = 2.0;  // s before that is logged as a failed crossing
   std::map<std::uint64_t, Impl::Crossing> still;
   for (const ServerCore::ClientAvatar& a : core.avatars()) {
     if (a.redirected) continue;
@@ -308,6 +389,7 @@ void RegionNode::cross_avatars(ServerCore& core, double now) {
       c.request.client_id = a.client_id;
       c.request.user = a.name;
       c.sent_at = -1e9;
+      c.started_at = now;
     }
     c.request.head = a.poses.head;
     c.request.left = a.poses.left;
@@ -315,6 +397,15 @@ void RegionNode::cross_avatars(ServerCore& core, double now) {
     if (now - c.sent_at >= kResend) {
       c.sent_at = now;
       s.link->send_avatar(c.request);
+    }
+    if (!c.warned && now - c.started_at >= kUnanswered) {
+      c.warned = true;
+      ++s.crossings_unanswered;
+      spdlog::warn(
+          "region {}: crossing failed: region {} has not answered for {:.0f} s the crossing of "
+          "client {} (head at x {:.2f}, z {:.2f}); asked again every {} s",
+          s.config.region, s.map.regions[to].name, kUnanswered, a.client_id, a.poses.head.p.x,
+          a.poses.head.p.z, kResend);
     }
     still.emplace(a.client_id, std::move(c));
   }
@@ -334,6 +425,7 @@ RegionStats RegionNode::stats() const {
   out.avatars_redirected = s.avatars_redirected;
   out.tickets_issued = s.tickets_issued;
   out.crossings_refused = s.crossings_refused;
+  out.crossings_unanswered = s.crossings_unanswered;
   for (std::uint32_t m = 0; m < s.ids.size(); ++m) {
     out.ghosts += !s.engine->owns(m) && s.last_now - s.ghost_at[m] < 0.5;  // fresh proxies
   }
@@ -371,6 +463,9 @@ std::string render_metrics(const RegionStats& r) {
         r.tickets_issued);
   count("vw_region_crossings_refused_total", "Avatar crossings refused, here or there (logged)",
         r.crossings_refused);
+  count("vw_region_crossings_unanswered_total",
+        "Avatar crossings the neighbour did not answer within 2 s (logged)",
+        r.crossings_unanswered);
   count("vw_region_bus_malformed_total", "Bus messages that did not decode (logged)",
         r.link.malformed);
   count("vw_region_bus_bytes_out_total", "Bytes published on the bus", r.bus.bytes_out);

@@ -91,8 +91,22 @@ std::vector<std::uint8_t> encode(const AvatarTicket& m) {
   return finish(fbb, fb::Message::AvatarTicket, t.Union());
 }
 
-Result<std::variant<HandoffMessage, GhostBatch, AvatarRequest, AvatarTicket>> decode(
-    std::span<const std::uint8_t> bytes) {
+std::vector<std::uint8_t> encode(const OwnersQuery& m) {
+  flatbuffers::FlatBufferBuilder fbb(128);
+  const auto reply = m.reply.empty() ? 0 : fbb.CreateString(m.reply);
+  return finish(fbb, fb::Message::OwnersQuery,
+                fb::CreateOwnersQuery(fbb, m.id, m.from, m.to, reply).Union());
+}
+
+std::vector<std::uint8_t> encode(const OwnersAnswer& m) {
+  flatbuffers::FlatBufferBuilder fbb(64 + 4 * (m.owned.size() + m.believed_yours.size()));
+  const auto owned = fbb.CreateVector(m.owned);
+  const auto yours = fbb.CreateVector(m.believed_yours);
+  return finish(fbb, fb::Message::OwnersAnswer,
+                fb::CreateOwnersAnswer(fbb, m.id, m.from, m.to, owned, yours).Union());
+}
+
+Result<BusPayload> decode(std::span<const std::uint8_t> bytes) {
   if (bytes.size() > kMaxBusMessage) {
     return fail("bus message of " + std::to_string(bytes.size()) + " bytes (at most " +
                 std::to_string(kMaxBusMessage) + ")");
@@ -139,6 +153,16 @@ Result<std::variant<HandoffMessage, GhostBatch, AvatarRequest, AvatarTicket>> de
     return AvatarTicket{t->id(),           t->from(),          t->to(),
                         t->client_id(),    text(t->address()), text(t->token()),
                         text(t->refused())};
+  }
+  if (const fb::OwnersQuery* q = e->message_as_OwnersQuery()) {
+    return OwnersQuery{q->id(), q->from(), q->to(), text(q->reply())};
+  }
+  if (const fb::OwnersAnswer* a = e->message_as_OwnersAnswer()) {
+    auto list = [](const flatbuffers::Vector<std::uint32_t>* v) {
+      return v == nullptr ? std::vector<std::uint32_t>{}
+                          : std::vector<std::uint32_t>(v->begin(), v->end());
+    };
+    return OwnersAnswer{a->id(), a->from(), a->to(), list(a->owned()), list(a->believed_yours())};
   }
   return fail("bus message of no known type");
 }

@@ -119,8 +119,13 @@ class ServerCore {
   bool redirect(std::uint64_t client_id, std::string_view address, std::string_view token,
                 std::string_view reason, double grace);
   // A client handed over by another region: the first Hello whose auth_token is `ticket`
-  // (before `expires_at`, this core's clock) starts at `poses` instead of a spawn point.
-  void expect_arrival(std::string ticket, const AvatarPoses& poses, double expires_at);
+  // (before `expires_at`, this core's clock) starts at `poses` instead of a spawn point, and its
+  // first inputs may have moved as far from them as the speed limits allow since this call (it
+  // walked on while it loaded the world), for up to kArrivalCreditSeconds. Calling it again
+  // with the same ticket refreshes the poses. `client_id`: for the log, should it expire unused.
+  void expect_arrival(std::string ticket, const AvatarPoses& poses, double expires_at,
+                      std::uint64_t client_id = 0);
+  static constexpr double kArrivalCreditSeconds = 30.0;
 
   struct Session;
 
@@ -188,6 +193,8 @@ class ServerCore {
   struct Arrival {
     AvatarPoses poses;
     double expires_at = 0;
+    double issued_at = 0;  // when the poses were taken
+    std::uint64_t client_id = 0;
   };
   std::unordered_map<std::string, Arrival> arrivals_;           // by Hello.auth_token (regions)
   std::unordered_map<std::string, std::uint64_t> used_tokens_;  // token id -> expiry (Unix s)

@@ -98,6 +98,10 @@ class HandoffEngine {
   bool frozen(std::uint32_t model) const;      // offered, waiting at the border
   bool in_transit(std::uint32_t model) const;  // released by us, Done not yet received
   std::size_t owned_count() const;
+  // What this region answers an OwnersQuery with (wire.hpp): the models it owns or has in
+  // transit (they come back here if refused), and those it believes `region` owns.
+  std::vector<std::uint32_t> claimed() const;
+  std::vector<std::uint32_t> believed_owned_by(std::uint32_t region) const;
   std::uint32_t believed_owner(std::uint32_t model) const { return owners_.at(model); }
   const HandoffCounters& counters() const { return counters_; }
   std::size_t pending() const { return outgoing_.size() + incoming_.size(); }

@@ -39,6 +39,7 @@ class HandoffLink {
   const LinkCounters& counters() const { return counters_; }
 
  private:
+  void answer_owners(const HandoffEngine& engine, const OwnersQuery& q);
   void send(std::string_view subject, const std::vector<std::uint8_t>& bytes);
 
   Bus& bus_;
@@ -46,5 +47,17 @@ class HandoffLink {
   std::uint32_t self_;
   LinkCounters counters_;
 };
+
+// Reply subjects of tools and tests asking regions who owns what (OwnersQuery.reply).
+inline constexpr const char* kOwnersReplyPrefix = "vw.owners.";
+
+// Asks each region of `ask` (indices in the map) which models it owns now and waits up to
+// `timeout` seconds for their answers (those that came). `self`: the asker's region index, or
+// one past the map's regions for a tool, which then names a `reply` subject it subscribed to
+// (kOwnersReplyPrefix...); a region asks with its own handoff subject (it drains every other
+// message there meanwhile: the senders re-send them).
+Result<std::vector<OwnersAnswer>> owners_now(Bus& bus, const RegionMap& map, std::uint32_t self,
+                                             const std::vector<std::uint32_t>& ask, double timeout,
+                                             const std::string& reply = {});
 
 }  // namespace vw::server::region

@@ -47,10 +47,11 @@ struct RegionStats {
   HandoffCounters handoffs;
   LinkCounters link;
   BusStats bus;
-  double bus_latency = 0;                // s, the last heartbeat's round trip to the directory
-  std::uint64_t avatars_redirected = 0;  // clients sent a Redirect to a neighbour
-  std::uint64_t tickets_issued = 0;      // arrivals a neighbour asked for and got
-  std::uint64_t crossings_refused = 0;   // requests refused here or by the neighbour (logged)
+  double bus_latency = 0;                  // s, the last heartbeat's round trip to the directory
+  std::uint64_t avatars_redirected = 0;    // clients sent a Redirect to a neighbour
+  std::uint64_t tickets_issued = 0;        // arrivals a neighbour asked for and got
+  std::uint64_t crossings_refused = 0;     // requests refused here or by the neighbour (logged)
+  std::uint64_t crossings_unanswered = 0;  // requests the neighbour left unanswered 2 s (logged)
 };
 
 class RegionNode {

@@ -37,14 +37,30 @@ struct AvatarTicket {
 };
 using AvatarMessage = std::variant<AvatarRequest, AvatarTicket>;
 
+// Who owns what now (schema/region.fbs): asked by a region starting, and by tests and tools.
+struct OwnersQuery {
+  std::uint64_t id = 0;
+  std::uint32_t from = 0, to = 0;
+  std::string reply;  // the subject to answer on; empty: the asker's handoff subject
+};
+struct OwnersAnswer {
+  std::uint64_t id = 0;
+  std::uint32_t from = 0, to = 0;
+  std::vector<std::uint32_t> owned, believed_yours;
+};
+
+using BusPayload = std::variant<HandoffMessage, GhostBatch, AvatarRequest, AvatarTicket,
+                                OwnersQuery, OwnersAnswer>;
+
 inline constexpr std::size_t kMaxBusMessage = 1 << 20;  // bytes; larger ones are refused
 
 std::vector<std::uint8_t> encode(const HandoffMessage& m);
 std::vector<std::uint8_t> encode(const GhostBatch& g);
 std::vector<std::uint8_t> encode(const AvatarRequest& m);
 std::vector<std::uint8_t> encode(const AvatarTicket& m);
-Result<std::variant<HandoffMessage, GhostBatch, AvatarRequest, AvatarTicket>> decode(
-    std::span<const std::uint8_t> bytes);
+std::vector<std::uint8_t> encode(const OwnersQuery& m);
+std::vector<std::uint8_t> encode(const OwnersAnswer& m);
+Result<BusPayload> decode(std::span<const std::uint8_t> bytes);
 
 // Subjects: what region `name` listens on.
 std::string handoff_subject(const std::string& region);
