@@ -153,9 +153,14 @@ std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const c
                                  "\"Regions\"): serve one region of it; needs --region")
                       ->check(CLI::ExistingFile);
   app.add_option("--region", c.region, "The region of --regions this server owns")->needs(regions);
-  app.add_option("--nats", c.nats_url, "NATS server the regions talk through")
-      ->capture_default_str()
-      ->needs(regions);
+  auto* nats = app.add_option("--nats", c.nats_url,
+                              "NATS server the regions talk through (and whose directory lists "
+                              "--instance)")
+                   ->capture_default_str();
+  auto* instance = app.add_option("--instance", c.instance,
+                                  "List this whole world (no --regions) in the directory on "
+                                  "--nats under NAME, so clients find it by name (GET /directory)")
+                       ->excludes(regions);
   auto* standby = app.add_flag("--standby", c.standby,
                                "Wait until a region of --regions (--region, or any) stops "
                                "heartbeating, then take it over from its database beside the map")
@@ -163,6 +168,14 @@ std::variant<ServerConfig, CommandLineExit> parse_command_line(int argc, const c
   standby->excludes(db)->excludes(fresh);
   try {
     app.parse(argc, argv);
+    if (nats->count() > 0 && regions->count() == 0 && instance->count() == 0) {
+      throw CLI::ValidationError("--nats", "needs --regions FILE or --instance NAME");
+    }
+    if (!c.instance.empty() &&
+        (c.instance.find_first_not_of("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ"
+                                      "0123456789_-") != std::string::npos)) {
+      throw CLI::ValidationError("--instance", "NAME may hold only letters, digits, _ and -");
+    }
   } catch (const CLI::CallForHelp&) {
     return CommandLineExit{0, app.help()};
   } catch (const CLI::ParseError& e) {

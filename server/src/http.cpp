@@ -212,13 +212,19 @@ std::string respond(const ParseResult& parsed, const Handlers& handlers) {
   }
   const Request& r = parsed.request;
   const StaticFile* file = handlers.file ? handlers.file(r.path) : nullptr;
-  const bool known = r.path == "/metrics" || r.path == "/healthz" || file;
+  const bool directory = r.path == "/directory" && handlers.directory;
+  const bool known = r.path == "/metrics" || r.path == "/healthz" || file || directory;
   if (!known) return response(404, kText, "not found\n");
   if (r.method != "GET") return response(405, kText, "method not allowed\n", "Allow: GET\r\n");
   if (file) return response(200, file->content_type, file->body, "Cache-Control: no-cache\r\n");
   if (r.path == "/healthz") {
     const bool ok = handlers.healthy && handlers.healthy();
     return ok ? response(200, kText, "ok\n") : response(503, kText, "unavailable\n");
+  }
+  if (directory) {
+    const std::string json = handlers.directory();
+    return json.empty() ? response(503, kText, "the directory is not read yet\n")
+                        : response(200, "application/json", json, "Cache-Control: no-cache\r\n");
   }
   if (!handlers.metrics) return response(503, kText, "unavailable\n");
   return response(200, kMetricsContentType, handlers.metrics());

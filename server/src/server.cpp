@@ -49,8 +49,9 @@ struct Server::Impl {
   // Persistence (--db): the writer, and the tick thread's buffer for the next checkpoint.
   std::unique_ptr<Checkpointer> checkpointer;
   WorldState checkpoint_state;
-  std::atomic<bool> serving{false};            // the tick loop runs: GET /healthz answers 200
-  std::unique_ptr<region::RegionNode> region;  // --regions: this server's part of the map
+  std::atomic<bool> serving{false};               // the tick loop runs: GET /healthz answers 200
+  std::unique_ptr<region::RegionNode> region;     // --regions: this server's part of the map
+  std::unique_ptr<region::WorldListing> listing;  // --instance: this world in the directory
 
   void run();
   void publish(const ServerStats& s) {
@@ -129,6 +130,12 @@ Result<std::unique_ptr<Server>> Server::create(const ServerConfig& config,
     return render_metrics(copy);
   };
   http_handlers.healthy = [raw] { return raw->serving.load(); };
+  if (!config.regions_file.empty() || !config.instance.empty()) {
+    http_handlers.directory = [raw] {
+      std::lock_guard lock(raw->stats_mutex);
+      return raw->stats.directory_json;
+    };
+  }
   if (config.http_port) {
     const std::filesystem::path root =
         config.web_root.empty() ? default_web_root() : std::filesystem::path(config.web_root);
@@ -189,6 +196,11 @@ Result<std::unique_ptr<Server>> Server::create(const ServerConfig& config,
     auto node = region::RegionNode::create(rc, *impl->world);
     if (!node) return fail("region " + config.region + ": " + node.error().message);
     impl->region = std::move(*node);
+  } else if (!config.instance.empty()) {
+    auto listing =
+        region::WorldListing::create(config.nats_url, config.instance, co.server_names.front());
+    if (!listing) return std::unexpected(listing.error());
+    impl->listing = std::move(*listing);
   }
   impl->core = std::move(*core);
   impl->net->set_reliable_queue_bound(impl->core->reliable_queue_bound());
@@ -317,6 +329,10 @@ void Server::Impl::run() {
       region->after_steps(*world, now);
       region->cross_avatars(*core, now);
       s.region_metrics = region::render_metrics(region->stats());
+      s.directory_json = region->directory();
+    } else if (listing) {
+      listing->beat(static_cast<double>(core->client_count()), now);
+      s.directory_json = listing->directory();
     }
     net->flush();
     const auto done = Clock::now();

@@ -34,8 +34,8 @@ inline int free_port() {
   return ntohs(a.sin_port);
 }
 
-// GET /metrics on 127.0.0.1:port ("" when nothing answers within 2 s).
-inline std::string metrics(int port) {
+// GET `path` on 127.0.0.1:port: the whole reply ("" when nothing answers within 2 s).
+inline std::string http_get(int port, const std::string& path) {
   const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
   sockaddr_in a{};
   a.sin_family = AF_INET;
@@ -43,7 +43,8 @@ inline std::string metrics(int port) {
   a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
   std::string reply;
   if (::connect(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) == 0) {
-    const std::string req = "GET /metrics HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n";
+    const std::string req =
+        "GET " + path + " HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n";
     if (::write(fd, req.data(), req.size()) == static_cast<ssize_t>(req.size())) {
       pollfd p{fd, POLLIN, 0};
       char buf[8192];
@@ -56,6 +57,10 @@ inline std::string metrics(int port) {
   }
   ::close(fd);
   return reply;
+}
+
+inline std::string metrics(int port) {
+  return http_get(port, "/metrics");
 }
 
 // The value of `name{region="..."}` in a /metrics reply, or -1.

@@ -82,6 +82,16 @@ TEST(RegionStandby, AKilledRegionIsTakenOverFromItsDatabaseWithEveryModelOwnedOn
     EXPECT_EQ(owned, kMovable) << "second " << second << "\n" << standby.text;
   }
   EXPECT_EQ(vwtest::sample(vwtest::metrics(standby_http), "vw_region_owned_models"), 3.0);
+  // Clients find west's new server in the directory (GET /directory on any region server).
+  const std::regex moved("\\{\"address\":\"127\\.0\\.0\\.1:" + std::to_string(standby_tcp) +
+                         "\",\"age\":[^,]+,\"load\":[^,]+,\"name\":\"west\"");
+  std::string listed;
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(5);
+  while (!std::regex_search(listed, moved) && std::chrono::steady_clock::now() < deadline) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    listed = vwtest::http_get(two.http[1], "/directory");
+  }
+  EXPECT_TRUE(std::regex_search(listed, moved)) << listed;
   std::filesystem::remove_all(dir);
 }
 

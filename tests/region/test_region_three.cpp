@@ -168,15 +168,16 @@ TEST(RegionThree, ThreeRegionsOverTheLargeWorldOwnEveryBodyOnceUnderBotsAndCross
   io.run_for(std::chrono::milliseconds(200));
   bot_thread.join();
   EXPECT_EQ(bots.status, 0) << bots.out << bots.err;
-  // Failed crossings are logged by the servers (none expected; printed, since a loaded machine
-  // may make a neighbour answer late).
+  // Failed crossings and refused handoff messages are logged by the servers (none expected;
+  // printed, since a loaded machine may make a neighbour answer late).
   int failed_lines = 0;
   for (auto& server : three.servers) {
     drain_log(*server);
-    for (std::size_t at = 0; (at = server->text.find("crossing failed", at)) != std::string::npos;
-         ++at) {
-      ++failed_lines;
-      std::printf("%s\n", server->text.substr(at, server->text.find('\n', at) - at).c_str());
+    for (const char* what : {"crossing failed", "handoff: refused"}) {
+      for (std::size_t at = 0; (at = server->text.find(what, at)) != std::string::npos; ++at) {
+        failed_lines += what[0] == 'c';
+        std::printf("%s\n", server->text.substr(at, server->text.find('\n', at) - at).c_str());
+      }
     }
   }
   // Refused peer messages change nothing (the ownership checks above hold): printed.

@@ -1,16 +1,12 @@
 #include "vw/server/region/directory.hpp"
 
+#include <unistd.h>
+#include <chrono>
+
 #include <spdlog/spdlog.h>
 #include <nlohmann/json.hpp>
 
 namespace vw::server::region {
-namespace {
-
-std::string key_of(const std::string& region) {
-  return "region." + region;
-}
-
-}  // namespace
 
 std::string encode_record(const DirectoryRecord& r) {
   return nlohmann::json{{"region", r.region},
@@ -36,8 +32,11 @@ Result<DirectoryRecord> decode_record(const std::string& key, const std::string&
   }
 }
 
-Directory::Directory(Bus& bus, std::string instance_id, double lapse_seconds)
-    : bus_(bus), instance_(std::move(instance_id)), lapse_(lapse_seconds) {}
+Directory::Directory(Bus& bus, std::string instance_id, double lapse_seconds, std::string prefix)
+    : bus_(bus),
+      instance_(std::move(instance_id)),
+      lapse_(lapse_seconds),
+      prefix_(std::move(prefix)) {}
 
 Result<void> Directory::open() {
   return bus_.open_bucket(kDirectoryBucket);
@@ -68,7 +67,7 @@ Result<std::vector<DirectoryEntry>> Directory::list(std::int64_t now_ns) {
   if (!keys) return std::unexpected(keys.error());
   std::vector<DirectoryEntry> out;
   for (const std::string& k : *keys) {
-    if (k.rfind("region.", 0) != 0) continue;
+    if (k.rfind(prefix_, 0) != 0) continue;
     auto e = bus_.kv_get(k);
     if (!e) return std::unexpected(e.error());
     if (*e) out.push_back(view(k, **e, now_ns));
@@ -150,6 +149,71 @@ Result<void> Directory::release() {
   auto rev = bus_.kv_update(key_of(region), encode_record(free), revision_);
   if (!rev) return std::unexpected(rev.error());
   return {};
+}
+
+Result<std::string> directory_json(Bus& bus, double lapse_seconds, std::int64_t now_ns) {
+  nlohmann::json out{{"regions", nlohmann::json::array()}, {"worlds", nlohmann::json::array()}};
+  for (const auto& [prefix, field] : {std::pair{kRegionKeys, "regions"}, {kWorldKeys, "worlds"}}) {
+    Directory view(bus, "", lapse_seconds, prefix);
+    auto entries = view.list(now_ns);
+    if (!entries) return std::unexpected(entries.error());
+    for (const DirectoryEntry& e : *entries) {
+      out[field].push_back({{"name", e.record.region},
+                            {"address", e.record.address},
+                            {"load", e.record.load},
+                            {"owner", e.record.owner},
+                            {"age", e.age},
+                            {"serving", !e.lapsed}});
+    }
+  }
+  return out.dump() + "\n";
+}
+
+namespace {
+
+std::int64_t wall_ns() {
+  return std::chrono::duration_cast<std::chrono::nanoseconds>(
+             std::chrono::system_clock::now().time_since_epoch())
+      .count();
+}
+
+}  // namespace
+
+Result<std::unique_ptr<WorldListing>> WorldListing::create(const std::string& nats_url,
+                                                           const std::string& name,
+                                                           const std::string& address,
+                                                           double heartbeat, double lapse) {
+  std::unique_ptr<WorldListing> w(new WorldListing());
+  BusOptions bo;
+  bo.url = nats_url;
+  bo.name = "vwserver world " + name;
+  auto bus = Bus::connect(bo);
+  if (!bus) return std::unexpected(bus.error());
+  w->bus_ = std::move(*bus);
+  w->name_ = name;
+  w->heartbeat_ = heartbeat;
+  w->lapse_ = lapse;
+  w->directory_ = std::make_unique<Directory>(
+      *w->bus_, name + "@" + address + "/" + std::to_string(::getpid()), lapse, kWorldKeys);
+  if (auto r = w->directory_->open(); !r) return std::unexpected(r.error());
+  if (auto r = w->directory_->acquire(name, address, 0, wall_ns()); !r) {
+    return fail("--instance " + name + ": " + r.error().message);
+  }
+  spdlog::info("directory: this world is listed as '{}' at {} (bus {})", name, address, nats_url);
+  return w;
+}
+
+WorldListing::~WorldListing() {
+  if (directory_) (void)directory_->release();
+}
+
+void WorldListing::beat(double load, double now) {
+  if (now < next_) return;
+  next_ = now + heartbeat_;
+  if (auto r = directory_->heartbeat(load); !r) {
+    spdlog::error("directory: world '{}': {}", name_, r.error().message);
+  }
+  if (auto j = directory_json(*bus_, lapse_, wall_ns())) json_ = std::move(*j);
 }
 
 }  // namespace vw::server::region

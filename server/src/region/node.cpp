@@ -49,6 +49,7 @@ struct RegionNode::Impl {
   double bus_latency = 0;
   double last_now = 0;
   bool fenced = false;
+  std::string directory_json;  // GET /directory, refreshed with each heartbeat
   // Avatar crossings in flight: by client id, the request re-sent until its ticket comes.
   struct Crossing {
     AvatarRequest request;
@@ -278,6 +279,9 @@ void RegionNode::after_steps(World& world, double now) {
       spdlog::error("region {}: {}", s.config.region, r.error().message);
       s.fenced = r.error().message.find("taken over") != std::string::npos;
     }
+    if (auto j = directory_json(*s.bus, s.config.lapse, wall_ns())) {
+      s.directory_json = std::move(*j);
+    }
   }
 }
 
@@ -410,6 +414,10 @@ void RegionNode::cross_avatars(ServerCore& core, double now) {
     still.emplace(a.client_id, std::move(c));
   }
   s.crossings = std::move(still);
+}
+
+const std::string& RegionNode::directory() const {
+  return impl_->directory_json;
 }
 
 RegionStats RegionNode::stats() const {

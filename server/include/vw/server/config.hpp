@@ -55,6 +55,7 @@ struct ServerConfig {
   std::string regions_file;                        // --regions FILE: the region map
   std::string region;                              // --region NAME: the region served
   std::string nats_url = "nats://127.0.0.1:4222";  // --nats URL: the bus between regions
+  std::string instance;  // --instance NAME: list this whole world in the directory on --nats
   // --standby: wait until a region of the map (--region, or any) lapses, take it over from its
   // database beside the map and serve it (region/standby.hpp). db_path stays empty until then;
   // standby_restore is false with --no-db.

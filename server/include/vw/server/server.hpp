@@ -50,6 +50,7 @@ struct ServerStats {
   std::uint64_t slow_clients = 0, http_requests = 0, http_refused = 0;
   std::uint64_t connections_refused = 0;  // at accept: over the handshake pool or its address
   std::string region_metrics;  // --regions: the region's /metrics lines (region/node.hpp)
+  std::string directory_json;  // --regions or --instance: GET /directory (region/directory.hpp)
   double time_dilation = 1;    // world seconds per wall second (dilation.hpp)
 };
 

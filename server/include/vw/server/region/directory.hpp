@@ -11,6 +11,7 @@
 // `lapse` (NTP).
 
 #include <cstdint>
+#include <memory>
 #include <optional>
 #include <string>
 #include <vector>
@@ -21,6 +22,9 @@
 namespace vw::server::region {
 
 inline constexpr const char* kDirectoryBucket = "vw_directory";
+// Key prefixes: the regions of a map, and whole worlds (vwserver --instance NAME).
+inline constexpr const char* kRegionKeys = "region.";
+inline constexpr const char* kWorldKeys = "world.";
 
 struct DirectoryRecord {
   std::string region;
@@ -42,7 +46,9 @@ Result<DirectoryRecord> decode_record(const std::string& key, const std::string&
 
 class Directory {
  public:
-  Directory(Bus& bus, std::string instance_id, double lapse_seconds = 3.0);
+  // `prefix`: kRegionKeys, or kWorldKeys for a whole world listed by name.
+  Directory(Bus& bus, std::string instance_id, double lapse_seconds = 3.0,
+            std::string prefix = kRegionKeys);
   Result<void> open();  // the bucket, created if absent
 
   // Starts serving `region`: creates its key, or takes it over when lapsed. An error names the
@@ -70,12 +76,42 @@ class Directory {
   Result<bool> take(const DirectoryEntry& seen, const std::string& address, double load);
   DirectoryEntry view(const std::string& key, const KvEntry& e, std::int64_t now_ns) const;
 
+  std::string key_of(const std::string& name) const { return prefix_ + name; }
+
   Bus& bus_;
   std::string instance_;
   double lapse_;
+  std::string prefix_;
   std::optional<std::string> held_;
   DirectoryRecord mine_;
   std::uint64_t revision_ = 0;
+};
+
+// GET /directory (docs/OPERATIONS.md "Regions", "Finding a region"): every region and whole
+// world in the bucket, as JSON: {"regions": [{"name", "address", "load", "owner", "age",
+// "serving"}...], "worlds": [...]}; "serving" is false for a lapsed or released one.
+Result<std::string> directory_json(Bus& bus, double lapse_seconds, std::int64_t now_ns);
+
+// A whole-world vwserver (no --regions) listed in the directory under a name (--instance), so
+// that a fleet of small worlds can be found by name. Called on the tick thread only.
+class WorldListing {
+ public:
+  static Result<std::unique_ptr<WorldListing>> create(const std::string& nats_url,
+                                                      const std::string& name,
+                                                      const std::string& address,
+                                                      double heartbeat = 1.0, double lapse = 3.0);
+  ~WorldListing();
+  // Each pump: the heartbeat when due (and the directory's JSON refreshed with it).
+  void beat(double load, double now);
+  const std::string& directory() const { return json_; }
+
+ private:
+  WorldListing() = default;
+  std::unique_ptr<Bus> bus_;
+  std::unique_ptr<Directory> directory_;
+  std::string name_;
+  double heartbeat_ = 1.0, lapse_ = 3.0, next_ = 0;
+  std::string json_;
 };
 
 }  // namespace vw::server::region

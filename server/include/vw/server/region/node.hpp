@@ -65,6 +65,9 @@ class RegionNode {
   // the client with it; answers the neighbours' requests (docs/OPERATIONS.md "Regions").
   void cross_avatars(ServerCore& core, double now);
   RegionStats stats() const;
+  // GET /directory: the regions and whole worlds in the bucket (directory_json), as of the last
+  // heartbeat; empty before the first.
+  const std::string& directory() const;
 
   struct Impl;
 
