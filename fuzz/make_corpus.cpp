@@ -95,6 +95,8 @@ std::vector<Bytes> sample_envelopes() {
   out.push_back(build_challenge(0x0123456789abcdefull));
   out.push_back(build_challenge_response(0x0123456789abcdefull));
   for (auto& p : snapshot_parts(false)) out.push_back(std::move(p));
+  out.push_back(build_redirect("127.0.0.1:7702", "vwh1.00112233445566778899aabbccddeeff",
+                               "crossed into region east"));
   return out;
 }
 
@@ -131,6 +133,9 @@ Bytes session_script(bool tcp_only) {
   append_record(out, 2,
                 build_pong({.client_time_us = 1'000'000, .server_time_us = 5, .server_tick = 3}));
   append_record(out, 3, build_error(vw::proto::ErrorCode::RateLimited, "slow down", false));
+  append_record(out, 3,
+                build_redirect("127.0.0.1:7702", "vwh1.00112233445566778899aabbccddeeff",
+                               "crossed into region east"));
   append_record(out, 3, build_bye("server stopping"));
   return out;
 }
