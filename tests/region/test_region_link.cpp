@@ -76,7 +76,7 @@ TEST(RegionLink, ABodyCrossesOverTheBusWithOneOwnerAndAContinuousPose) {
         owned.emplace_back(m, s);
       }
       n.engine->tick(now, owned);
-      n.link->publish_ghosts(tick, owned);
+      n.link->publish_ghosts(tick, owned, now);
       n.link->pump(*n.engine, now, n.ghosts);
       for (const auto& g : n.ghosts) n.ghost_bodies += g.bodies.size();
       n.ghosts.clear();
@@ -109,6 +109,37 @@ TEST(RegionLink, ABodyCrossesOverTheBusWithOneOwnerAndAContinuousPose) {
   EXPECT_GT(nodes[0].bus->stats().bytes_out, 0u);
   std::printf("handoff over the bus finished %llu ticks after the throw\n",
               static_cast<unsigned long long>(tick));
+}
+
+// A border body asleep is sent once as it falls asleep, then once a second (kSleepingGhostRefresh)
+// until it wakes; awake, every tick. What a sleeping pile at a border costs on the bus.
+TEST(RegionLink, SleepingBorderBodiesAreNotResentEveryTick) {
+  vwtest::NatsServer nats;
+  VW_REQUIRE_NATS(nats);
+  const RegionMap map = two_regions();
+  BusOptions o;
+  o.url = nats.url();
+  auto bus = Bus::connect(o);
+  ASSERT_TRUE(bus) << bus.error().message;
+  HandoffLink link(**bus, map, 0);
+  BodyState s;
+  s.pose.p = Vec3(-10.5f, 0.5f, 0.0f);  // within centre's margin
+  s.sleeping = true;
+  std::vector<IndexedBody> owned{{0, s}};
+  double now = 0;
+  for (std::uint64_t tick = 1; tick <= 120; ++tick, now += 1.0 / 60) {  // 2 s asleep
+    link.publish_ghosts(tick, owned, now);
+  }
+  EXPECT_EQ(link.counters().ghosts_sent, 2u);  // at 0 s and at 1 s
+  owned[0].second.sleeping = false;
+  for (std::uint64_t tick = 121; tick <= 180; ++tick, now += 1.0 / 60) {  // 1 s awake
+    link.publish_ghosts(tick, owned, now);
+  }
+  EXPECT_EQ(link.counters().ghosts_sent, 62u);
+  owned[0].second.sleeping = true;  // asleep again: sent once at once
+  link.publish_ghosts(181, owned, now);
+  link.publish_ghosts(182, owned, now + 1.0 / 60);
+  EXPECT_EQ(link.counters().ghosts_sent, 63u);
 }
 
 TEST(RegionWire, EveryMessageRoundTripsAndTruncationsAreRefused) {

@@ -3,6 +3,8 @@
 // add up to the world's movable models; a second server for a region already served is refused.
 #include <unistd.h>
 
+#include <chrono>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <regex>
@@ -34,9 +36,15 @@ TEST(RegionServers, TwoRegionsOwnEveryMovableModelOnceAndASecondOwnerIsRefused) 
   std::ofstream(map) << R"({"scene": "default")" << kSplitAtZero;
   TwoRegions two;
   two.start(map, nats);
+  const double bytes_before = two.total("vw_region_bus_bytes_out_total");
+  const auto rest = std::chrono::steady_clock::now();
   two.check_ownership(4, movable);
   // The models near x = 0 are ghosts on the other side.
   EXPECT_GT(two.total("vw_region_ghosts"), 0.0);
+  // Printed: the bus bytes of a world at rest (border ghosts, heartbeats).
+  std::printf("bus bytes out, both regions, default world at rest: %.0f B/s\n",
+              (two.total("vw_region_bus_bytes_out_total") - bytes_before) /
+                  std::chrono::duration<double>(std::chrono::steady_clock::now() - rest).count());
   vwtest::ServerProcess second;
   ASSERT_TRUE(second.start({"--regions", map, "--region", "west", "--nats", nats.url(),
                             "--tcp-port", "0", "--udp-port", "0", "--no-db"},

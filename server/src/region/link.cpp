@@ -120,10 +120,22 @@ Result<std::vector<OwnersAnswer>> owners_now(Bus& bus, const RegionMap& map, std
   return out;
 }
 
-void HandoffLink::publish_ghosts(std::uint64_t tick, std::span<const IndexedBody> owned) {
+void HandoffLink::publish_ghosts(std::uint64_t tick, std::span<const IndexedBody> owned,
+                                 double now) {
   std::vector<GhostBatch> batches(map_.regions.size());
   for (const auto& body : owned) {
-    for (std::size_t n : map_.near(self_, body.second.pose.p)) batches[n].bodies.push_back(body);
+    for (std::size_t n : map_.near(self_, body.second.pose.p)) {
+      const auto key = std::pair{n, body.first};
+      if (!body.second.sleeping) {
+        asleep_sent_.erase(key);
+      } else if (auto at = asleep_sent_.find(key);
+                 at != asleep_sent_.end() && now - at->second < kSleepingGhostRefresh) {
+        continue;  // asleep where the neighbour last heard it was
+      } else {
+        asleep_sent_[key] = now;
+      }
+      batches[n].bodies.push_back(body);
+    }
   }
   for (std::size_t n = 0; n < batches.size(); ++n) {
     if (batches[n].bodies.empty()) continue;

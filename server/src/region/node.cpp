@@ -234,14 +234,17 @@ void RegionNode::after_steps(World& world, double now) {
   for (ModelId id : world.moved()) {
     if (id.slot() >= s.index_of.size() || s.index_of[id.slot()] < 0) continue;
     const auto m = static_cast<std::uint32_t>(s.index_of[id.slot()]);
-    if (!s.engine->owns(m) && now - s.ghost_at[m] > 0.5) s.hold(world, m, s.last_seen[m]);
+    // A sleeping ghost is not re-sent every tick: it stays where its owner said it sleeps.
+    if (!s.engine->owns(m) && (now - s.ghost_at[m] > 0.5 || s.last_seen[m].sleeping)) {
+      s.hold(world, m, s.last_seen[m]);
+    }
   }
   s.engine->tick(now, owned);
   std::vector<IndexedBody> simulated;
   for (const auto& b : owned) {
     if (!s.engine->frozen(b.first)) simulated.push_back(b);
   }
-  s.link->publish_ghosts(s.tick, simulated);
+  s.link->publish_ghosts(s.tick, simulated, now);
   s.link->pump(*s.engine, now, s.ghosts, &s.avatar_inbox);
   HandoffEvents e = s.engine->take_events();
   for (auto m : e.frozen) {
@@ -435,7 +438,8 @@ RegionStats RegionNode::stats() const {
   out.crossings_refused = s.crossings_refused;
   out.crossings_unanswered = s.crossings_unanswered;
   for (std::uint32_t m = 0; m < s.ids.size(); ++m) {
-    out.ghosts += !s.engine->owns(m) && s.last_now - s.ghost_at[m] < 0.5;  // fresh proxies
+    // Fresh proxies: a sleeping one is refreshed every kSleepingGhostRefresh s.
+    out.ghosts += !s.engine->owns(m) && s.last_now - s.ghost_at[m] < kSleepingGhostRefresh + 0.5;
   }
   return out;
 }

@@ -5,6 +5,7 @@
 // Called from the tick thread only.
 
 #include <cstdint>
+#include <map>
 #include <span>
 #include <vector>
 
@@ -33,8 +34,9 @@ class HandoffLink {
   // An avatar request or ticket to region m.to.
   void send_avatar(const AvatarMessage& m);
   // Publishes each owned body within the margin of a neighbour to that neighbour, one batch
-  // per neighbour.
-  void publish_ghosts(std::uint64_t tick, std::span<const IndexedBody> owned);
+  // per neighbour: every tick while it is awake, once as it falls asleep, then only every
+  // kSleepingGhostRefresh seconds (`now`) until it wakes.
+  void publish_ghosts(std::uint64_t tick, std::span<const IndexedBody> owned, double now);
 
   const LinkCounters& counters() const { return counters_; }
 
@@ -46,7 +48,12 @@ class HandoffLink {
   const RegionMap& map_;
   std::uint32_t self_;
   LinkCounters counters_;
+  // By (neighbour, model): when a sleeping state was last sent there (awake: absent).
+  std::map<std::pair<std::size_t, std::uint32_t>, double> asleep_sent_;
 };
+
+// s between re-sends of a sleeping border body's (unchanged) state to a neighbour.
+inline constexpr double kSleepingGhostRefresh = 1.0;
 
 // Reply subjects of tools and tests asking regions who owns what (OwnersQuery.reply).
 inline constexpr const char* kOwnersReplyPrefix = "vw.owners.";
