@@ -54,11 +54,11 @@ struct StaticFile {
 struct Handlers {
   std::function<std::string()> metrics;  // the exposition text (render_metrics)
   std::function<bool()> healthy;         // world loaded, ports open, tick loop running
-  // GET /directory (regions, docs/OPERATIONS.md "Finding a region"): JSON, "" while unknown;
-  // unset: no such path.
-  std::function<std::string()> directory;
   // The web client's file for a path ("/" is "/index.html"), or nullptr: a 404.
   std::function<const StaticFile*(std::string_view path)> file;
+  // GET /directory (regions, docs/OPERATIONS.md "Finding a region"): JSON, "" while unknown;
+  // unset: no such path.
+  std::function<std::string()> directory = {};
 };
 
 // The path of the WebSocket endpoint on the HTTP listener (docs/PROTOCOL.md, section 1a).
