@@ -76,7 +76,7 @@ TEST(RegionLink, ABodyCrossesOverTheBusWithOneOwnerAndAContinuousPose) {
         owned.emplace_back(m, s);
       }
       n.engine->tick(now, owned);
-      n.link->publish_ghosts(tick, owned);
+      n.link->publish_ghosts(tick, owned, now);
       n.link->pump(*n.engine, now, n.ghosts);
       for (const auto& g : n.ghosts) n.ghost_bodies += g.bodies.size();
       n.ghosts.clear();
@@ -111,6 +111,37 @@ TEST(RegionLink, ABodyCrossesOverTheBusWithOneOwnerAndAContinuousPose) {
               static_cast<unsigned long long>(tick));
 }
 
+// A border body asleep is sent once as it falls asleep, then once a second (kSleepingGhostRefresh)
+// until it wakes; awake, every tick. What a sleeping pile at a border costs on the bus.
+TEST(RegionLink, SleepingBorderBodiesAreNotResentEveryTick) {
+  vwtest::NatsServer nats;
+  VW_REQUIRE_NATS(nats);
+  const RegionMap map = two_regions();
+  BusOptions o;
+  o.url = nats.url();
+  auto bus = Bus::connect(o);
+  ASSERT_TRUE(bus) << bus.error().message;
+  HandoffLink link(**bus, map, 0);
+  BodyState s;
+  s.pose.p = Vec3(-10.5f, 0.5f, 0.0f);  // within centre's margin
+  s.sleeping = true;
+  std::vector<IndexedBody> owned{{0, s}};
+  double now = 0;
+  for (std::uint64_t tick = 1; tick <= 120; ++tick, now += 1.0 / 60) {  // 2 s asleep
+    link.publish_ghosts(tick, owned, now);
+  }
+  EXPECT_EQ(link.counters().ghosts_sent, 2u);  // at 0 s and at 1 s
+  owned[0].second.sleeping = false;
+  for (std::uint64_t tick = 121; tick <= 180; ++tick, now += 1.0 / 60) {  // 1 s awake
+    link.publish_ghosts(tick, owned, now);
+  }
+  EXPECT_EQ(link.counters().ghosts_sent, 62u);
+  owned[0].second.sleeping = true;  // asleep again: sent once at once
+  link.publish_ghosts(181, owned, now);
+  link.publish_ghosts(182, owned, now + 1.0 / 60);
+  EXPECT_EQ(link.counters().ghosts_sent, 63u);
+}
+
 TEST(RegionWire, EveryMessageRoundTripsAndTruncationsAreRefused) {
   HandoffMessage m{HandoffKind::Release, 0x1000000000002ull, 2, 1, 41, {}, "why"};
   m.state.pose.q = vw::Quat{0.5f, 0.5f, -0.5f, 0.5f};
@@ -142,6 +173,15 @@ TEST(RegionWire, EveryMessageRoundTripsAndTruncationsAreRefused) {
   ASSERT_EQ(gb.bodies.size(), 2u);
   EXPECT_EQ(gb.bodies[1].first, 9u);
   EXPECT_EQ(gb.bodies[0].second.pose.p, m.state.pose.p);
+  auto query = decode(encode(OwnersQuery{5, 0, 2, "vw.owners.t"}));
+  ASSERT_TRUE(query);
+  EXPECT_EQ(std::get<OwnersQuery>(*query).reply, "vw.owners.t");
+  EXPECT_EQ(std::get<OwnersQuery>(*query).to, 2u);
+  auto answer = decode(encode(OwnersAnswer{5, 2, 0, {1, 4, 4000}, {7}}));
+  ASSERT_TRUE(answer);
+  EXPECT_EQ(std::get<OwnersAnswer>(*answer).owned, (std::vector<std::uint32_t>{1, 4, 4000}));
+  EXPECT_EQ(std::get<OwnersAnswer>(*answer).believed_yours, std::vector<std::uint32_t>{7});
+  EXPECT_EQ(std::get<OwnersAnswer>(*answer).from, 2u);
   for (std::size_t n = 0; n < bytes.size(); ++n) {
     EXPECT_FALSE(decode(std::span(bytes).first(n))) << "truncated to " << n << " bytes";
   }

@@ -56,6 +56,9 @@ struct Handlers {
   std::function<bool()> healthy;         // world loaded, ports open, tick loop running
   // The web client's file for a path ("/" is "/index.html"), or nullptr: a 404.
   std::function<const StaticFile*(std::string_view path)> file;
+  // GET /directory (regions, docs/OPERATIONS.md "Finding a region"): JSON, "" while unknown;
+  // unset: no such path.
+  std::function<std::string()> directory = {};
 };
 
 // The path of the WebSocket endpoint on the HTTP listener (docs/PROTOCOL.md, section 1a).

@@ -5,6 +5,7 @@
 // Called from the tick thread only.
 
 #include <cstdint>
+#include <map>
 #include <span>
 #include <vector>
 
@@ -33,18 +34,37 @@ class HandoffLink {
   // An avatar request or ticket to region m.to.
   void send_avatar(const AvatarMessage& m);
   // Publishes each owned body within the margin of a neighbour to that neighbour, one batch
-  // per neighbour.
-  void publish_ghosts(std::uint64_t tick, std::span<const IndexedBody> owned);
+  // per neighbour: every tick while it is awake, once as it falls asleep, then only every
+  // kSleepingGhostRefresh seconds (`now`) until it wakes.
+  void publish_ghosts(std::uint64_t tick, std::span<const IndexedBody> owned, double now);
 
   const LinkCounters& counters() const { return counters_; }
 
  private:
+  void answer_owners(const HandoffEngine& engine, const OwnersQuery& q);
   void send(std::string_view subject, const std::vector<std::uint8_t>& bytes);
 
   Bus& bus_;
   const RegionMap& map_;
   std::uint32_t self_;
   LinkCounters counters_;
+  // By (neighbour, model): when a sleeping state was last sent there (awake: absent).
+  std::map<std::pair<std::size_t, std::uint32_t>, double> asleep_sent_;
 };
+
+// s between re-sends of a sleeping border body's (unchanged) state to a neighbour.
+inline constexpr double kSleepingGhostRefresh = 1.0;
+
+// Reply subjects of tools and tests asking regions who owns what (OwnersQuery.reply).
+inline constexpr const char* kOwnersReplyPrefix = "vw.owners.";
+
+// Asks each region of `ask` (indices in the map) which models it owns now and waits up to
+// `timeout` seconds for their answers (those that came). `self`: the asker's region index, or
+// one past the map's regions for a tool, which then names a `reply` subject it subscribed to
+// (kOwnersReplyPrefix...); a region asks with its own handoff subject (it drains every other
+// message there meanwhile: the senders re-send them).
+Result<std::vector<OwnersAnswer>> owners_now(Bus& bus, const RegionMap& map, std::uint32_t self,
+                                             const std::vector<std::uint32_t>& ask, double timeout,
+                                             const std::string& reply = {});
 
 }  // namespace vw::server::region
