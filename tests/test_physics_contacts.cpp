@@ -280,23 +280,43 @@ class StepEdge : public ::testing::TestWithParam<float> {};
 
 // A frictionless ball slides off a step's edge: it turns about the edge, its centre at one
 // radius from it, and leaves it where gravity's normal part no longer holds it on that circle,
-// cos(theta) = (2 + v0^2 / (g r)) / 3 from the vertical. Meanwhile it never sinks into the edge
-// and never gains energy. Returns the angles (degrees) at the last tick on the edge and the
-// first off it, and the analytic one; `left` false: it never left.
+// cos(theta0) = (2 + v0^2 / (g r)) / 3 from the vertical, in free flight from there on.
+// Meanwhile it never sinks into the edge and never gains energy. Returns the largest gap
+// between the ball's distance from the edge and the analytic path's at the same angle, over
+// the ticks up to theta0 + 25 degrees (the flight leaves the circle with the same curvature,
+// so its gap grows as the cube of the time: leaving 2 degrees early or late is about 1 mm off
+// there, and the first tick 1 mm off the circle is about 12 degrees past theta0 even on the
+// exact path). `left` false: it never got that far.
 struct EdgeLeave {
-  float before = 0, after = 0, expected = 0;
+  float worst = 0, worst_angle = 0, expected = 0;
   bool left = false;
 };
 
-EdgeLeave slide_off_step(float hz, float v0) {
+// The analytic path's distance from the edge at angle `angle` (radians from the vertical).
+float analytic_distance(float angle, float theta0, float r, float g) {
+  if (angle <= theta0) return r;
+  const float vl = std::sqrt(g * r * std::cos(theta0));
+  Vec3 p{r * std::sin(theta0), r * std::cos(theta0), 0};
+  const Vec3 v{vl * std::cos(theta0), -vl * std::sin(theta0), 0};
+  for (float t = 0; t < 1.0f; t += 1e-5f) {
+    p = Vec3(r * std::sin(theta0), r * std::cos(theta0), 0) + v * t - Vec3(0, 0.5f * g * t * t, 0);
+    if (std::atan2(p.x, p.y) >= angle) break;
+  }
+  return std::sqrt(p.x * p.x + p.y * p.y);
+}
+
+EdgeLeave slide_off_step(float hz, float v0, float phase) {
   constexpr float r = 0.2f, g = 9.81f;
   World w;
   add_slab(w, "step", {1, 0.5f, 1}, {-1, -0.5f, 0}, 0.0f, 0.0f);  // the edge: x = 0, y = 0
-  auto ball = add_model(w, "ball", ball_mesh(w, r), Pose::translation({-0.05f, r, 0}),
+  // The start: whole ticks plus `phase` of one from the edge.
+  const float start = -(1 + phase) * v0 / hz - 0.01f;
+  auto ball = add_model(w, "ball", ball_mesh(w, r), Pose::translation({start, r, 0}),
                         ModelKind::Dynamic, 0.0f, 0.0f);
   EXPECT_TRUE(w.set_velocity(ball, {v0, 0, 0}, Vec3(0.0f)).has_value());
   EdgeLeave out;
-  out.expected = std::acos((2 + v0 * v0 / (g * r)) / 3) * 180.0f / kPi;
+  const float theta0 = std::acos((2 + v0 * v0 / (g * r)) / 3);
+  out.expected = theta0 * 180.0f / kPi;
   float y0 = r, v0_2 = v0 * v0;  // height and speed^2 on the flat, for the energy
   for (int i = 0; i < static_cast<int>(3 * hz) && !out.left; ++i) {
     w.step(1.0f / hz);
@@ -307,36 +327,43 @@ EdgeLeave slide_off_step(float hz, float v0) {
       continue;
     }
     const float d = std::sqrt(c.x * c.x + c.y * c.y);
-    const float angle = std::atan2(c.x, c.y) * 180.0f / kPi;
+    const float angle = std::atan2(c.x, c.y);
     EXPECT_GT(d, r - 0.001f) << hz << " Hz, " << v0 << " m/s: sinks into the edge at step " << i;
     EXPECT_LT(glm::dot(b.linear_velocity, b.linear_velocity), 1.01f * (v0_2 + 2 * g * (y0 - c.y)))
-        << hz << " Hz, " << v0 << " m/s: gains energy at step " << i << ", " << angle << " deg";
-    if (d > r + 0.001f) {
+        << hz << " Hz, " << v0 << " m/s: gains energy at step " << i << ", " << angle * 180.0f / kPi
+        << " deg";
+    if (angle > theta0 + 25.0f * kPi / 180.0f) {
       out.left = true;
-      out.after = angle;
-    } else {
-      out.before = angle;
+      break;
     }
+    const float gap = std::fabs(d - analytic_distance(angle, theta0, r, g));
+    if (gap > out.worst) out.worst = gap, out.worst_angle = angle * 180.0f / kPi;
   }
   return out;
 }
 
+constexpr float kEdgePhases[] = {0.0f, 0.35f, 0.7f};
+
 TEST_P(StepEdge, BallSlidingOffAStepEdgeNeitherSinksIntoItNorGainsEnergy) {
   for (float v0 : {0.1f, 0.3f, 0.6f}) {
-    EXPECT_TRUE(slide_off_step(GetParam(), v0).left) << v0 << " m/s: never left the edge";
+    for (float phase : kEdgePhases) {
+      EXPECT_TRUE(slide_off_step(GetParam(), v0, phase).left)
+          << v0 << " m/s, phase " << phase << ": never left the edge";
+    }
   }
 }
 
-// Known short: the ball leaves the edge early (at 30 Hz, 31 degrees instead of 48 at 0.1 m/s;
-// 11 instead of 43 at 0.6 m/s). The sphere's contact normal on a stationary edge is taken once
-// a step and held, so the contact's plane, tangent where the step began, lifts the ball off the
-// circle about the edge; the sphere-sphere normal is re-taken each substep, this one is not.
-TEST_P(StepEdge, DISABLED_BallLeavesTheEdgeAtTheAnalyticAngle) {
-  for (float v0 : {0.1f, 0.3f, 0.6f}) {
-    const EdgeLeave e = slide_off_step(GetParam(), v0);
-    ASSERT_TRUE(e.left) << v0 << " m/s";
-    EXPECT_GT(e.expected, e.before - 2.0f) << v0 << " m/s, left at " << e.after << " deg";
-    EXPECT_LT(e.expected, e.after + 2.0f) << v0 << " m/s, left at " << e.after << " deg";
+// The sphere's normal on a stationary edge is re-taken each substep (refresh_edge_normal): held
+// from the step's start, the contact's plane lifted the ball off early (at 30 Hz, 31 degrees
+// instead of 48 at 0.1 m/s; 11 instead of 43 at 0.6 m/s).
+TEST_P(StepEdge, BallLeavesTheEdgeAtTheAnalyticAngle) {
+  for (float v0 : {0.1f, 0.3f, 0.6f, 1.0f}) {
+    for (float phase : kEdgePhases) {
+      const EdgeLeave e = slide_off_step(GetParam(), v0, phase);
+      ASSERT_TRUE(e.left) << v0 << " m/s, phase " << phase;
+      EXPECT_LT(e.worst, 0.001f) << v0 << " m/s, phase " << phase << ": at " << e.worst_angle
+                                 << " deg, leaving at " << e.expected << " deg";
+    }
   }
 }
 

@@ -108,6 +108,10 @@ void Step::refresh_turning(float h) {
 
 void Step::refresh_sphere_normals(float h) {
   for (Manifold& m : manifolds) {
+    if (m.edge_geom != kNone) {
+      refresh_edge_normal(m);
+      continue;
+    }
     if (m.sphere_a == 0 || m.count != 1 || points[m.first].max_normal_impulse > 0) continue;
     const SolverBody& A = bodies[m.a];
     const SolverBody& B = bodies[m.b];
@@ -124,16 +128,44 @@ void Step::refresh_sphere_normals(float h) {
     }
     const float len = glm::length(d);
     if (len < 1e-9f) continue;
-    ContactPoint& c = points[m.first];
-    const Vec3 friction = c.tangent_impulse[0] * m.t1 + c.tangent_impulse[1] * m.t2;
-    m.n = d / len;
-    tangents(m.n, m.t1, m.t2);
-    c.tangent_impulse[0] = glm::dot(friction, m.t1);
-    c.tangent_impulse[1] = glm::dot(friction, m.t2);
-    c.anchor_a = m.sphere_a * m.n;
-    c.anchor_b = -m.sphere_b * m.n;
-    jacobians(m, c, c.anchor_a, c.anchor_b, A.inv_mass, B.inv_mass, A.inv_inertia, B.inv_inertia);
+    turn_normal(m, d / len, m.sphere_a * (d / len), -m.sphere_b * (d / len));
   }
+}
+
+// The single-point manifold m's normal turned to n with lever arms ra, rb: the friction
+// impulse keeps its world direction, the rows are re-taken.
+
+void Step::turn_normal(Manifold& m, const Vec3& n, const Vec3& ra, const Vec3& rb) {
+  const SolverBody& A = bodies[m.a];
+  const SolverBody* B = m.b == kNone ? nullptr : &bodies[m.b];
+  ContactPoint& c = points[m.first];
+  const Vec3 friction = c.tangent_impulse[0] * m.t1 + c.tangent_impulse[1] * m.t2;
+  m.n = n;
+  tangents(m.n, m.t1, m.t2);
+  c.tangent_impulse[0] = glm::dot(friction, m.t1);
+  c.tangent_impulse[1] = glm::dot(friction, m.t2);
+  c.anchor_a = ra;
+  c.anchor_b = rb;
+  jacobians(m, c, ra, rb, A.inv_mass, B ? B->inv_mass : 0.0f, A.inv_inertia,
+            B ? B->inv_inertia : Mat3(0.0f));
+}
+
+// A sphere at a stationary edge or corner turns about it: its normal is the line from its
+// centre to the closest point of the triangle now, not where the step began (held, that plane
+// lifts a ball sliding over a step's edge off its circle early). Unlike two spheres' impact,
+// this is a lasting contact: re-taken every substep, pushing or not.
+
+void Step::refresh_edge_normal(Manifold& m) {
+  const SolverBody& A = bodies[m.a];
+  const Vec3 centre = A.x;
+  m.edge_point = static_closest(m.edge_geom, m.edge_prim[0], centre);
+  if (m.edge_prim[1] != m.edge_prim[0]) {
+    const Vec3 other = static_closest(m.edge_geom, m.edge_prim[1], centre);
+    if (glm::distance(other, centre) < glm::distance(m.edge_point, centre)) m.edge_point = other;
+  }
+  const Vec3 d = m.edge_point - centre;
+  const float len = glm::length(d);
+  if (len >= 1e-6f) turn_normal(m, d / len, d, Vec3(0.0f));
 }
 
 // Bodies with a contact (even a speculative one) this step; the others are in free flight.
@@ -190,6 +222,7 @@ void Step::warm_start() {
 float Step::separation(const Manifold& m, const ContactPoint& c) const {
   const SolverBody& A = bodies[m.a];
   if (m.sphere_a > 0) return glm::distance(A.x, bodies[m.b].x) - m.sphere_a - m.sphere_b;
+  if (m.edge_geom != kNone) return glm::distance(A.x, m.edge_point) - m.edge_radius;
   const Vec3 pa = A.x + A.lever(c.anchor_a);
   Vec3 pb;
   if (m.b == kNone) {

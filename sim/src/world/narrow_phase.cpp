@@ -694,6 +694,42 @@ void Step::pair_contacts(std::uint32_t a, std::uint32_t b) {
   emit(a, b, false);
 }
 
+// The closest point to p on stationary triangle `prim` of Embree geometry `geom`.
+
+Vec3 Step::static_closest(std::uint32_t geom, std::uint32_t prim, const Vec3& p) const {
+  const Slot& s = w.slots[w.static_geom_to_slot[geom]];
+  const Triangle& t = w.meshes[s.mesh.slot()].mesh.triangles[prim];
+  return closest_point_on_triangle(p, s.world_vertices[t[0]], s.world_vertices[t[1]],
+                                   s.world_vertices[t[2]])
+      .point;
+}
+
+// A sphere on a face whose centre will be at `ahead` by the step's end: when its face ends
+// there, the geometry's closest triangle then, if the sphere meets it at an edge or corner
+// (its normal tilted from the face's); else kNone. Internal edges between coplanar triangles
+// give the next triangle's face, not an edge.
+
+std::uint32_t Step::edge_ahead(const ClosestQuery& hit, const Vec3& ahead, float radius) const {
+  const Slot& s = w.slots[w.static_geom_to_slot[hit.geom]];
+  const Triangle& t = w.meshes[s.mesh.slot()].mesh.triangles[hit.prim];
+  const TriangleClosest near = closest_point_on_triangle(
+      ahead, s.world_vertices[t[0]], s.world_vertices[t[1]], s.world_vertices[t[2]]);
+  if (near.feature == TriangleFeature::Face) return kNone;
+  std::vector<ClosestQuery> per_geom;
+  ClosestQuery all;
+  all.world = &w;
+  all.p = ahead;
+  all.per_geom = &per_geom;
+  closest_on(w.static_scene, all, radius);
+  for (const ClosestQuery& q : per_geom) {
+    if (q.geom != hit.geom || !q.found || q.on_face) continue;
+    const Vec3 d = q.point - ahead;
+    const float len = glm::length(d);
+    if (len > 1e-6f && glm::dot(d / len, q.normal) > -kEdgeTilt) return q.prim;
+  }
+  return kNone;
+}
+
 void Step::static_contacts(std::uint32_t a) {
   if (!w.static_scene || w.static_geom_to_slot.empty()) return;
   const MeshData& ma = w.meshes[w.slots[a].mesh.slot()];
@@ -721,7 +757,25 @@ void Step::static_contacts(std::uint32_t a) {
         raw.clear();
         continue;
       }
+      // Beside the triangle's face (at an edge or corner, the normal tilted from the face's),
+      // or on the face (or just past it) but over an edge of the geometry by the step's end: the
+      // normal turns as the sphere moves, so refresh_sphere_normals re-takes it each substep.
+      std::uint32_t edge_prim = kNone;
+      if (!hit.on_face && glm::dot(r.n, hit.normal) > -kEdgeTilt) {
+        edge_prim = hit.prim;
+      } else {
+        edge_prim = edge_ahead(hit, centre + w.states[a].v * dt, ma.radius + limit);
+      }
+      const std::size_t before = manifolds.size();
       emit(a, w.static_geom_to_slot[hit.geom], true);
+      if (edge_prim != kNone && manifolds.size() > before) {
+        Manifold& m = manifolds.back();
+        m.edge_geom = hit.geom;
+        m.edge_prim[0] = hit.prim;
+        m.edge_prim[1] = edge_prim;
+        m.edge_point = hit.point;
+        m.edge_radius = ma.radius;
+      }
     }
     return;
   }

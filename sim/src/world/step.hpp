@@ -28,6 +28,9 @@ namespace dyn {
 inline constexpr float kLinearSlop = 0.005f;  // m: touching, and the tolerance of face tests
 inline constexpr float kMaxAngularSpeed = 100.0f;
 inline constexpr std::uint32_t kSideB = 0x80000000u;
+// A sphere's contact normal more than about 2.5 degrees off a stationary triangle's face
+// normal (cos > this): at the triangle's edge or corner, re-taken each substep.
+inline constexpr float kEdgeTilt = 0.999f;
 
 inline std::uint64_t pair_key(std::uint32_t a, std::uint32_t b) {
   return (std::uint64_t{a} << 32) | b;
@@ -113,6 +116,13 @@ struct Manifold {
   // Two spheres: the normal is the line of centres, re-evaluated every substep (radii > 0).
   float sphere_a = 0, sphere_b = 0;
   bool apart = false;  // spheres that will not meet within this substep: nothing to solve
+  // A sphere at a stationary edge or corner: the normal is the line from the centre to the
+  // closest point of the two triangles (the one touched at the step's start and the one met at
+  // an edge), re-taken every substep as the sphere turns about the edge (edge_geom is kNone
+  // otherwise).
+  std::uint32_t edge_geom = kNone, edge_prim[2] = {0, 0};
+  Vec3 edge_point{0.0f};
+  float edge_radius = 0;
   // Rolling resistance: the most angular impulse per unit normal impulse (coefficient times
   // the sphere's radius; 0: none), the accumulated angular impulse on B and its mass.
   float rolling = 0;
@@ -273,6 +283,8 @@ struct Step {
   void emit(std::uint32_t slot_a, std::uint32_t slot_b, bool b_static);
   void pair_contacts(std::uint32_t a, std::uint32_t b);
   void static_contacts(std::uint32_t a);
+  Vec3 static_closest(std::uint32_t geom, std::uint32_t prim, const Vec3& p) const;
+  std::uint32_t edge_ahead(const ClosestQuery& hit, const Vec3& ahead, float radius) const;
   void add_body(std::uint32_t slot);
   void add_frozen(std::uint32_t slot);
   bool wake_touched();
@@ -284,6 +296,8 @@ struct Step {
                         float ma, float mb, const Mat3& ia, const Mat3& ib);
   void refresh_turning(float h);
   void refresh_sphere_normals(float h);
+  void refresh_edge_normal(Manifold& m);
+  void turn_normal(Manifold& m, const Vec3& n, const Vec3& ra, const Vec3& rb);
   void mark_touched();
   float relative(const Manifold& m, const ContactPoint& c, int d) const;
   void apply(const Manifold& m, const ContactPoint& c, float ln, float l1, float l2);
