@@ -5,6 +5,7 @@
 #include <chrono>
 #include <cmath>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -12,6 +13,7 @@
 #include <btBulletDynamicsCommon.h>
 #include <glm/geometric.hpp>
 
+#include "vw/server/workers.hpp"
 #include "vw/world/scenes.hpp"
 #include "vw/world/world.hpp"
 
@@ -89,11 +91,18 @@ std::unique_ptr<BulletWorld> bullet_pile(const vw::World& ours) {
   return bw;
 }
 
+// Arguments: bodies, the step's threads (more than 1: the server's WorkerPool as the step's
+// jobs, World::set_jobs). Time is wall time, CPU the benchmark thread's alone.
 void BM_StepOurs(benchmark::State& state) {
   auto w = our_pile(static_cast<int>(state.range(0)));
   if (!w) {
     state.SkipWithError("build_pile failed");
     return;
+  }
+  std::optional<vw::server::WorkerPool> pool;
+  if (state.range(1) > 1) {
+    pool.emplace(static_cast<std::size_t>(state.range(1)));
+    w->set_jobs(&*pool);
   }
   for (int i = 0; i < kWarmupSteps; ++i) w->step(kDt);
   vw::StepProfile sum;
@@ -139,9 +148,12 @@ void BM_StepBullet(benchmark::State& state) {
 }  // namespace
 
 BENCHMARK(BM_StepOurs)
-    ->Arg(100)
-    ->Arg(1000)
-    ->Arg(5000)
+    ->ArgNames({"", "threads"})
+    ->Args({100, 1})
+    ->Args({1000, 1})
+    ->Args({1000, 2})
+    ->Args({5000, 1})
+    ->Args({5000, 2})
     ->Iterations(kTimedSteps)
     ->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_StepBullet)

@@ -3,11 +3,13 @@
 #include <cinttypes>
 #include <cstdint>
 #include <cstdio>
+#include <optional>
 #include <string>
 #include <vector>
 
 #include <gtest/gtest.h>
 
+#include "vw/server/workers.hpp"
 #include "vw/world/scenes.hpp"
 #include "vw/world/world.hpp"
 
@@ -16,8 +18,8 @@ namespace {
 // ---- THE STORED VALUES ------------------------------------------------------------------------
 // A change to the step, the scenes or the float flags changes these. When that is intended,
 // replace them with the values the failing test prints (and say so in the commit message).
-constexpr std::uint64_t kDefaultWorldHash = 0xc6bfb65b9b23dd44ull;
-constexpr std::uint64_t kLargeWorldHash = 0x354d75434b004b59ull;
+constexpr std::uint64_t kDefaultWorldHash = 0xab8c521b375acad7ull;
+constexpr std::uint64_t kLargeWorldHash = 0x820a9e5697fd5df9ull;
 // -----------------------------------------------------------------------------------------------
 
 constexpr int kSteps = 300;  // 5 s at 60 Hz
@@ -50,14 +52,22 @@ void throw_some(vw::World& w, int count) {
   }
 }
 
-enum class Scene { Default, Large };
+enum class Scene { Default, Large, Pile };
 
 // The hash after kSteps; per-step hashes go to `hashes` when given.
 std::uint64_t run(Scene scene, int threads, std::vector<std::uint64_t>* hashes = nullptr) {
   vw::WorldDef def;
   def.threads = threads;
   vw::World w(def);
-  if (scene == Scene::Default) {
+  // More than one thread: the step's parallel phases run on the server's pool (as in vwserver).
+  std::optional<vw::server::WorkerPool> pool;
+  if (threads > 1) {
+    pool.emplace(static_cast<std::size_t>(threads));
+    w.set_jobs(&*pool);
+  }
+  if (scene == Scene::Pile) {
+    EXPECT_TRUE(vw::scenes::build_pile(w, 1000, 7).has_value());
+  } else if (scene == Scene::Default) {
     EXPECT_TRUE(vw::scenes::build_default_world(w).has_value());
     throw_some(w, 8);
   } else {
@@ -88,10 +98,13 @@ TEST(GoldenHash, LargeWorldAfter300Steps) {
   EXPECT_EQ(got, kLargeWorldHash) << update_note("kLargeWorldHash", got);
 }
 
-// The step's and Embree's threads must not change the result: identical at every step.
+// The step's (the server's WorkerPool) and Embree's threads must not change the result:
+// identical at every step, in the default world, the large world and a 1,000-body pile.
 TEST(GoldenHash, OneAndTwoThreadsAgreeAtEveryStep) {
-  for (Scene scene : {Scene::Default, Scene::Large}) {
-    SCOPED_TRACE(scene == Scene::Default ? "default world" : "large world");
+  for (Scene scene : {Scene::Default, Scene::Large, Scene::Pile}) {
+    SCOPED_TRACE(scene == Scene::Default ? "default world"
+                 : scene == Scene::Large ? "large world"
+                                         : "1,000-body pile");
     std::vector<std::uint64_t> one, two;
     run(scene, 1, &one);
     run(scene, 2, &two);

@@ -26,7 +26,7 @@ using physics_test::box_mesh;
 constexpr float kWallX = 3.0f;       // the wall's front face (facing -x)
 constexpr float kWallThick = 0.01f;  // 1 cm
 constexpr float kMaxSpin = 100.0f;   // rad/s: the engine's angular cap
-constexpr float kPhases[] = {0.0f, 0.17f, 0.41f, 0.5f, 0.73f, 0.96f};
+constexpr float kPhases[] = {0.0f, 0.17f, 0.29f, 0.41f, 0.5f, 0.62f, 0.73f, 0.86f, 0.96f};
 
 // Largest world x of the model's vertices.
 float max_x(const World& w, ModelId id) {
@@ -75,20 +75,13 @@ void expect_none_failed(const std::vector<std::string>& failed, int cases) {
   for (const std::string& f : failed) std::printf("%s\n", f.c_str());
 }
 
-// Known short: a thin plank at 75 m/s and more (a 1 cm wall at 90 Hz, a 1 cm floor at 30 Hz)
-// still ends a tick through; DISABLED_ tests below keep those cases, the others exclude them.
-bool known_short(const Shot& s, float speed) {
-  return std::string(s.shape) == "plank" && speed > 50.0f;
-}
-
 // The cases of `shots` x kSpeeds x kPhases that end a tick past a 1 cm wall, one a line.
-std::vector<std::string> through_wall(float hz, bool short_ones, int& cases) {
+std::vector<std::string> through_wall(float hz, int& cases) {
   const float dt = 1.0f / hz;
   std::vector<std::string> failed;
   for (float speed : kSpeeds) {
     for (float phase : kPhases) {
       for (const Shot& s : kShots) {
-        if (known_short(s, speed) != short_ones) continue;
         World w;
         add_slab(w, "floor", {20, 0.5f, 20}, {0, -0.5f, 0});
         add_slab(w, "wall", {kWallThick / 2, 2, 3}, {kWallX + kWallThick / 2, 2, 0});
@@ -119,12 +112,11 @@ std::vector<std::string> through_wall(float hz, bool short_ones, int& cases) {
 
 // Thrown down onto a 1 cm floor, without gravity (so the speed at the floor is the speed
 // given): the cases where a vertex ends a tick below the floor's underside.
-std::vector<std::string> through_floor(float hz, bool short_ones, int& cases) {
+std::vector<std::string> through_floor(float hz, int& cases) {
   std::vector<std::string> failed;
   for (float speed : kSpeeds) {
     for (float phase : kPhases) {
       for (const Shot& s : kShots) {
-        if (known_short(s, speed) != short_ones) continue;
         World w(WorldDef{.gravity = Vec3(0.0f)});
         add_slab(w, "floor", {3, kWallThick / 2, 3}, {0, -kWallThick / 2, 0});
         const Vec3 start{0, 0.3f + (3 + phase) * speed / hz, 0};
@@ -155,24 +147,15 @@ class PhysicsCcdRate : public ::testing::TestWithParam<float> {};
 
 TEST_P(PhysicsCcdRate, NoShapeAtAnySpeedOrPhaseEndsATickPastAThinWall) {
   int cases = 0;
-  const auto failed = through_wall(GetParam(), false, cases);
-  EXPECT_EQ(cases, kSpeedCount * kPhaseCount * kShotCount - 2 * kPhaseCount);
+  const auto failed = through_wall(GetParam(), cases);
+  EXPECT_EQ(cases, kSpeedCount * kPhaseCount * kShotCount);
   expect_none_failed(failed, cases);
 }
 
 TEST_P(PhysicsCcdRate, NoShapeAtAnySpeedOrPhaseEndsATickBelowAThinFloor) {
   int cases = 0;
-  const auto failed = through_floor(GetParam(), false, cases);
-  EXPECT_EQ(cases, kSpeedCount * kPhaseCount * kShotCount - 2 * kPhaseCount);
-  expect_none_failed(failed, cases);
-}
-
-TEST_P(PhysicsCcdRate, DISABLED_FastThinPlankEndsNoTickPastAThinWallOrFloor) {
-  int cases = 0;
-  auto failed = through_wall(GetParam(), true, cases);
-  const auto floor = through_floor(GetParam(), true, cases);
-  failed.insert(failed.end(), floor.begin(), floor.end());
-  EXPECT_EQ(cases, 2 * 2 * kPhaseCount);
+  const auto failed = through_floor(GetParam(), cases);
+  EXPECT_EQ(cases, kSpeedCount * kPhaseCount * kShotCount);
   expect_none_failed(failed, cases);
 }
 
@@ -182,7 +165,7 @@ INSTANTIATE_TEST_SUITE_P(Physics, PhysicsCcdRate, ::testing::Values(30.0f, 60.0f
 void spin_against_wall(std::initializer_list<float> spins) {
   for (float hz : {30.0f, 60.0f, 90.0f}) {
     for (float spin : spins) {
-      for (float phase : {0.0f, 0.3f, 0.6f, 0.9f}) {
+      for (float phase : {0.0f, 0.15f, 0.3f, 0.45f, 0.6f, 0.75f, 0.9f}) {
         World w(WorldDef{.gravity = Vec3(0.0f)});
         add_slab(w, "wall", {kWallThick / 2, 2, 3}, {kWallX + kWallThick / 2, 1, 0}, 0.5f);
         const Vec3 half{0.5f, 0.05f, 0.01f};  // a 1 m plank, 2 cm thick
@@ -205,8 +188,11 @@ void spin_against_wall(std::initializer_list<float> spins) {
         for (int i = 0; i < static_cast<int>(hz); ++i) {
           w.step(1.0f / hz);
           struck |= w.info(plank)->linear_velocity.x < 0.5f;
-          EXPECT_LT(max_x(w, plank), kWallX + kWallThick) << what << ", step " << i;
           const auto s = *w.info(plank);
+          // Past the wall while in front of it (a glancing hit may send it round the end).
+          if (std::fabs(s.pose.p.z) < 3.0f - half.x) {
+            EXPECT_LT(max_x(w, plank), kWallX + kWallThick) << what << ", step " << i;
+          }
           const Vec3 moments =
               m / 3 *
               Vec3(half.y * half.y + half.z * half.z, half.x * half.x + half.z * half.z,
@@ -222,13 +208,11 @@ void spin_against_wall(std::initializer_list<float> spins) {
   }
 }
 
+// Up to the engine's angular cap: at 30 Hz the cap turns the plank 190 degrees a tick. An
+// impact's impulse uses the inertia at the time of impact and restitution the step's end pose,
+// else the wall added 2 % to its energy.
 TEST(PhysicsCcd, SpinningPlankNeitherPassesAWallNorGainsEnergy) {
-  spin_against_wall({20.0f, 50.0f});
-}
-
-// Known short: at the angular cap, 30 Hz, the wall adds about 2% to the plank's energy.
-TEST(PhysicsCcd, DISABLED_PlankSpinningAtTheCapGainsNoEnergyAtAWall) {
-  spin_against_wall({kMaxSpin});
+  spin_against_wall({20.0f, 50.0f, kMaxSpin});
 }
 
 TEST(PhysicsCcd, FastBodyDoesNotPassThroughADynamicOne) {

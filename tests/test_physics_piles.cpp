@@ -7,7 +7,9 @@
 #include <vector>
 
 #include <gtest/gtest.h>
+#include <glm/geometric.hpp>
 
+#include "physics_helpers.hpp"
 #include "vw/world/scenes.hpp"
 #include "vw/world/world.hpp"
 
@@ -108,6 +110,59 @@ TEST(PhysicsPiles, ThousandBodiesSleepOnceSettled) {
 
 TEST(PhysicsPiles, TwoThousandBodiesSleepOnceSettled) {
   settle_and_drop(2000, 360);
+}
+
+// A body driven slowly (slower than a hit that wakes, 2 x sleep_linear) against a sleeping one
+// on a low-friction floor, tick after tick (as a character pushes a crate): the push, beyond
+// what the sleeper's friction holds (0.05 here: a pusher reset to 0.04 m/s each
+// tick outdoes it at 30 Hz), adds up until the sleeper wakes and both move on together.
+// A single slow touch that is not kept up leaves it asleep. At 30, 60 and 90 Hz.
+struct PushResult {
+  bool woke = false;
+  float moved = 0;  // m, the sleeper's centre
+};
+
+PushResult push_sleeper(float hz, float speed, int driven_ticks, int ticks) {
+  World w;
+  physics_test::add_slab(w, "floor", {10, 0.5f, 10}, {0, -0.5f, 0}, 0.0f, 0.05f);
+  const MeshId cube = physics_test::box_mesh(w, Vec3(0.1f), "crate");
+  auto crate = physics_test::add_model(w, "crate", cube, Pose::translation({0, 0.1f, 0}),
+                                       ModelKind::Dynamic, 0.0f, 0.05f);
+  auto pusher = physics_test::add_model(w, "pusher", cube, Pose::translation({-0.2f, 0.1f, 0}),
+                                        ModelKind::Dynamic, 0.0f, 0.0f);
+  const Pose at_rest = w.info(crate)->pose;
+  EXPECT_TRUE(w.set_body_state(crate, at_rest, Vec3(0.0f), Vec3(0.0f), true).has_value());
+  PushResult out;
+  for (int i = 0; i < ticks; ++i) {
+    if (i < driven_ticks) {
+      EXPECT_TRUE(w.set_velocity(pusher, {speed, 0, 0}, Vec3(0.0f)).has_value());
+    }
+    w.step(1.0f / hz);
+    for (ModelId id : w.woke()) out.woke |= id == crate;
+  }
+  out.moved = glm::distance(w.info(crate)->pose.p, at_rest.p);
+  return out;
+}
+
+TEST(PhysicsSleep, SustainedSlowPushWakesASleeper) {
+  for (float hz : {30.0f, 60.0f, 90.0f}) {
+    for (float speed : {0.04f, 0.06f, 0.09f}) {
+      const int second = static_cast<int>(hz);
+      const PushResult r = push_sleeper(hz, speed, second, second);
+      EXPECT_TRUE(r.woke) << hz << " Hz, " << speed << " m/s";
+      // Driven at `speed` for a second, less the ticks before it woke and what friction takes
+      // (at 30 Hz and 0.04 m/s, 0.016 m/s of each tick's 0.04).
+      EXPECT_GT(r.moved, 0.25f * speed) << hz << " Hz, " << speed << " m/s";
+    }
+  }
+}
+
+TEST(PhysicsSleep, ASingleSlowTouchLeavesASleeperAsleep) {
+  for (float hz : {30.0f, 60.0f, 90.0f}) {
+    const PushResult r = push_sleeper(hz, 0.06f, 1, static_cast<int>(hz));
+    EXPECT_FALSE(r.woke) << hz << " Hz";
+    EXPECT_EQ(r.moved, 0.0f) << hz << " Hz";
+  }
 }
 
 }  // namespace

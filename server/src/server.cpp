@@ -148,7 +148,8 @@ Result<std::unique_ptr<Server>> Server::create(const ServerConfig& config,
   impl->workers = std::make_unique<WorkerPool>(
       config.threads > 0 ? static_cast<std::size_t>(config.threads) : default_threads());
   co.workers = impl->workers.get();
-  spdlog::info("vwserver: {} thread(s) for per-client interest and encoding",
+  impl->world->set_jobs(impl->workers.get());  // the step's parallel phases too
+  spdlog::info("vwserver: {} thread(s) for the step and per-client interest and encoding",
                impl->workers->threads());
   co.wall_clock = [] {
     return static_cast<std::uint64_t>(std::chrono::duration_cast<std::chrono::seconds>(

@@ -74,6 +74,13 @@ void WorkerPool::run(std::size_t count, const std::function<void(std::size_t)>& 
   count_ = 0;
 }
 
+void WorkerPool::parallel_for(std::size_t count, std::size_t chunk,
+                              const std::function<void(std::size_t, std::size_t)>& task) {
+  const std::size_t step = std::max<std::size_t>(1, chunk);
+  run((count + step - 1) / step,
+      [&](std::size_t i) { task(i * step, std::min(count, (i + 1) * step)); });
+}
+
 // The cores this process may run on (taskset, cgroup cpusets), not the machine's: a server pinned
 // to one core with two workers would only switch between them.
 std::size_t default_threads() {

@@ -71,20 +71,7 @@ bool Step::Surface::enter(const Vec3& a, const Vec3& d, float len, float& s, Vec
     n = Vec3(*face);
     return true;
   }
-  RTCIntersectContext ctx;
-  rtcInitIntersectContext(&ctx);
-  RTCRayHit rh;
-  rh.ray.org_x = a.x, rh.ray.org_y = a.y, rh.ray.org_z = a.z;
-  rh.ray.dir_x = d.x, rh.ray.dir_y = d.y, rh.ray.dir_z = d.z;
-  rh.ray.tnear = 0;
-  rh.ray.tfar = len;
-  rh.ray.time = 0;
-  rh.ray.mask = 0xffffffffu;
-  rh.ray.id = 0;
-  rh.ray.flags = 0;
-  rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
-  rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
-  rtcIntersect1(scene, &ctx, &rh);
+  const RTCRayHit rh = first_hit(scene, a, d, len);
   if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID) return false;
   const Vec3 ng(rh.hit.Ng_x, rh.hit.Ng_y, rh.hit.Ng_z);  // the front (CCW) side
   const float nl = glm::length(ng);
@@ -156,16 +143,42 @@ void Step::sweep_chords(const Surface& surface, const std::vector<Vec3>& pts, co
     const Vec3 e = f1.apply(pt);
     if (ends_inside_only && !surface.inside(e)) continue;
     const Vec3 from = fs.apply(pt);
+    int inside = -1;  // -1: not looked at; 0: e is not inside; 1: inside behind face `exit`
+    RawPoint exit;
+    std::uint32_t exit_geom = 0;
     for (int chord = one_chord ? 1 : 0; chord < 2; ++chord) {
-      const Vec3 a = chord == 0 ? f0.apply(pt) : from;
-      const Vec3 d = e - a;
+      const Vec3 start = chord == 0 ? f0.apply(pt) : from;
+      const Vec3 d = e - start;
       const float len = glm::length(d);
       if (len < kLinearSlop) continue;
+      // A point the contacts left up to a slop deep in a face meets only back faces from
+      // there, and would go on through a thin wall: a chord that meets no front face is
+      // looked at again from kChordLead back along it, which meets that face's front when
+      // the point moves into the face.
+      const Vec3 dir = d / len;
+      Vec3 a = start;
       float s = 0;
       Vec3 n(0.0f);
       std::uint32_t struck = 0;
-      if (!surface.enter(a, d / len, len, s, n, struck)) continue;
-      const Vec3 on_face = a + d * (s / len);
+      Vec3 on_face;
+      if (surface.enter(a, dir, len, s, n, struck)) {
+        on_face = a + dir * s;
+      } else if (a = start - dir * kChordLead;
+                 surface.enter(a, dir, len + kChordLead, s, n, struck)) {
+        on_face = a + dir * s;
+      } else {
+        // Sliding in along the face rather than into it, neither chord meets its front: a
+        // point that ends inside the stationary geometry is measured against the face between
+        // it and the body's centre.
+        if (inside < 0) {
+          inside = surface.centre && !surface.mesh &&
+                   face_toward(surface.scene, e, *surface.centre, exit, exit_geom);
+        }
+        if (inside == 0) continue;
+        on_face = exit.pb;
+        n = -exit.n;
+        struck = exit_geom;
+      }
       const float depth_end = glm::dot(on_face - e, n), depth_from = glm::dot(on_face - from, n);
       if (depth_end <= kLinearSlop || depth_end <= depth_from) continue;
       const float target = std::max(depth_from, -0.001f);
@@ -189,12 +202,16 @@ void Step::sweep_chords(const Surface& surface, const std::vector<Vec3>& pts, co
   if (best.count > 1) best.point /= static_cast<float>(best.count);
 }
 
-void Step::rewind(SolverBody& b, float t) {
+void Step::rewind(SolverBody& b, float t) const {
   if (!b.dynamic) return;  // a kinematic body goes where it is sent
   b.x = b.x_sub + (b.x - b.x_sub) * t;
   b.q = nlerp(b.q_sub, b.q, t);
   b.dq = b.q * conjugate(b.q0);
   update_turn(b);
+  // The impact's impulse turns the body about its inertia there, not at the step's start (a
+  // fast-turning plank would gain energy at a wall).
+  const Mat3 r = to_matrix(b.q);
+  b.inv_inertia = r * w.slots[b.slot].inv_inertia_local * glm::transpose(r);
 }
 
 // The impulse along n (from A into B; B null: stationary) that stops the approach at p, or
@@ -236,7 +253,7 @@ void Step::sweep_static(SolverBody& b) {
   const MeshData& m = w.meshes[s.mesh.slot()];
   Sweep hit;
   std::uint32_t geom = 0;
-  sweep_chords(Surface{w.static_scene, nullptr}, m.points, pose_of(b, b.x0, b.q0),
+  sweep_chords(Surface{w.static_scene, nullptr, &b.x}, m.points, pose_of(b, b.x0, b.q0),
                pose_of(b, b.x_sub, b.q_sub), pose_of(b, b.x, b.q), hit, geom);
   if (hit.t > 1) return;
   rewind(b, hit.t);

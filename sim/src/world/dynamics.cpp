@@ -74,6 +74,7 @@ void World::Impl::dynamics_step(float dt) {
     st.tally_pushes();
     lap(profile.solve);
   }
+  st.refresh_turning(h);  // restitution at the step's end pose of a fast-turning body
   st.restitution();
   lap(profile.solve);
   st.write_back();

@@ -9,15 +9,51 @@ namespace vw::dyn {
 
 // A sleeping body that awake bodies pushed with more than kWakeLoad times its own weight over
 // the step wakes for the next one (a load it did not fall asleep under). Without gravity, any
-// push wakes it.
+// push wakes it. A push across gravity by a body that comes on at it (a body driven against
+// it, slower than wake_speed but faster than kPushApproach x sleep_linear) is held by the
+// sleeper's friction up to friction x weight; what goes beyond, summed over the
+// steps the push goes on, wakes it once that is more momentum than wake_speed would give it
+// (a sustained push moves a body that a single slow touch does not).
 
 void Step::wake_pushed() {
   const float g = glm::length(w.def.gravity);
+  const Vec3 down = g > 0 ? w.def.gravity / g : Vec3(0.0f);
+  auto& across = w.scratch->pushed_across;  // (sleeper slot, push on it), in manifold order
+  across.clear();
   for (std::uint32_t i : frozen_manifolds) {
     const Manifold& m = manifolds[i];
-    const std::uint32_t sleeper = bodies[m.a].frozen ? m.slot_a : m.slot_b;
+    const bool a_frozen = bodies[m.a].frozen;
+    const std::uint32_t sleeper = a_frozen ? m.slot_a : m.slot_b;
     const float weight = g * dt / w.slots[sleeper].inv_mass;
     if (m.pushed > kWakeLoad * weight) w.wake(sleeper);
+    // Only a body that comes on at the sleeper pushes it sideways; one leaning on it (a
+    // pile's load, held by the sleeper's neighbours as much as its friction) does not.
+    float approach = 0;
+    for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
+      approach = std::max(approach, -points[k].relative_velocity);
+    }
+    if (approach < kPushApproach * w.def.sleep_linear) continue;
+    const Vec3 push = (a_frozen ? -m.n : m.n) * m.pushed;  // on the sleeper
+    across.emplace_back(sleeper, push - down * glm::dot(push, down));
+  }
+  std::stable_sort(across.begin(), across.end(),
+                   [](const auto& x, const auto& y) { return x.first < y.first; });
+  std::size_t next = 0;  // into `across`, walked with the slots
+  for (std::uint32_t slot = 0; slot < w.slots.size(); ++slot) {
+    Slot& s = w.slots[slot];
+    if (next == across.size() || across[next].first != slot) {
+      s.push_excess = 0;  // not pushed this step: a push must go on to add up
+      continue;
+    }
+    Vec3 sum(0.0f);
+    for (; next < across.size() && across[next].first == slot; ++next) sum += across[next].second;
+    const float held = s.material.friction * g * dt / s.inv_mass;
+    const float excess = glm::length(sum) - held;
+    s.push_excess = excess > 0 ? s.push_excess + excess : 0.0f;
+    if (s.sleeping && s.push_excess > wake_speed() / s.inv_mass) {
+      w.wake(slot);
+      s.push_excess = 0;
+    }
   }
 }
 

@@ -694,6 +694,27 @@ void Step::pair_contacts(std::uint32_t a, std::uint32_t b) {
   emit(a, b, false);
 }
 
+// The face of `scene` (stationary) that a point p inside the geometry leaves by on its way to the
+// body's centre: r becomes the contact on it (its depth, its outward normal reversed); geom its
+// Embree geometry. False: no such face.
+
+bool Step::face_toward(RTCScene scene, const Vec3& p, const Vec3& centre, RawPoint& r,
+                       std::uint32_t& geom) {
+  const Vec3 d = centre - p;
+  const float len = glm::length(d);
+  if (len < 1e-6f) return false;
+  const RTCRayHit rh = first_hit(scene, p, d / len, len);
+  if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID) return false;
+  const Vec3 ng(rh.hit.Ng_x, rh.hit.Ng_y, rh.hit.Ng_z);
+  const float nl = glm::length(ng);
+  if (nl < 1e-12f || glm::dot(ng, d) <= 0) return false;  // not a face seen from inside
+  r.n = -ng / nl;
+  r.s = -rh.ray.tfar * glm::dot(d / len, ng / nl);
+  r.pb = p + d * (rh.ray.tfar / len);
+  geom = rh.hit.geomID;
+  return true;
+}
+
 // The closest point to p on stationary triangle `prim` of Embree geometry `geom`.
 
 Vec3 Step::static_closest(std::uint32_t geom, std::uint32_t prim, const Vec3& p) const {
@@ -738,7 +759,6 @@ void Step::static_contacts(std::uint32_t a) {
   const Vec3 centre = pa.apply(ma.com);
   raw.clear();
   if (ma.shape == ShapeKind::Sphere) {
-    std::vector<ClosestQuery>& hits = w.scratch->hits;
     hits.clear();
     ClosestQuery all;
     all.world = &w;
@@ -790,7 +810,6 @@ void Step::static_contacts(std::uint32_t a) {
   if (gathered.empty()) return;
   const bool use_gathered = gathered.size() <= 64;
   // Each point's manifold goes with the stationary model it touches.
-  auto& found = w.scratch->found;
   found.clear();
   for (std::uint32_t i = 0; i < ma.points.size(); ++i) {
     const Vec3 p = pa.apply(ma.points[i]);
@@ -802,7 +821,14 @@ void Step::static_contacts(std::uint32_t a) {
     if (!hit) continue;
     raw.clear();
     point_against(q, p, limit, i, nullptr);
-    if (!raw.empty()) found.emplace_back(w.static_geom_to_slot[q.geom], raw.back());
+    if (raw.empty()) continue;
+    // A point inside a thin wall, nearer its far face than the face it came in by: that face
+    // would push it on through. The face between it and the body's centre is the one.
+    if (raw.back().s < 0 && glm::dot(centre - q.point, q.normal) < 0 &&
+        !face_toward(w.static_scene, p, centre, raw.back(), q.geom)) {
+      continue;
+    }
+    found.emplace_back(w.static_geom_to_slot[q.geom], raw.back());
   }
   raw.clear();
   if (ma.shape == ShapeKind::Convex && use_gathered) {
@@ -937,8 +963,41 @@ void Step::narrow_phase() {
       bodies.pop_back();
     }
   }
+  static_contacts_all();
+}
+
+// Every awake body's contacts with stationary geometry: independent of each other, in tasks of
+// kLaneBodies bodies on the world's jobs, merged in slot order.
+
+void Step::static_contacts_all() {
+  constexpr std::size_t kLaneBodies = 32;
+  auto& movers = w.scratch->movers;
+  movers.clear();
   for (std::uint32_t i = 0; i < w.slots.size(); ++i) {
-    if (awake_dynamic(i)) static_contacts(i);
+    if (awake_dynamic(i)) movers.push_back(i);
+  }
+  const std::size_t tasks = (movers.size() + kLaneBodies - 1) / kLaneBodies;
+  auto& lanes = w.scratch->lanes;
+  if (lanes.size() < tasks) lanes.resize(tasks);
+  auto run = [&](std::size_t begin, std::size_t end) {
+    Step lane(*this, lanes[begin / kLaneBodies]);
+    for (std::size_t k = begin; k < end; ++k) lane.static_contacts(movers[k]);
+  };
+  if (w.jobs && w.jobs->threads() > 1 && tasks > 1) {
+    w.jobs->parallel_for(movers.size(), kLaneBodies, run);
+  } else {
+    for (std::size_t b = 0; b < movers.size(); b += kLaneBodies) {
+      run(b, std::min(movers.size(), b + kLaneBodies));
+    }
+  }
+  for (std::size_t t = 0; t < tasks; ++t) {
+    const ContactLane& lane = lanes[t];
+    const auto offset = static_cast<std::uint32_t>(points.size());
+    for (Manifold m : lane.manifolds) {
+      m.first += offset;
+      manifolds.push_back(m);
+    }
+    points.insert(points.end(), lane.points.begin(), lane.points.end());
   }
 }
 

@@ -7,7 +7,8 @@
 //   integrate.cpp       kinematic targets, gravity and gyroscopic term, positions, write-back
 //   continuous.cpp      swept hull points and time of impact, each substep
 //   islands.cpp         islands and sleep, sleeping bodies woken by pushes
-// Single-threaded and ordered by slot: the same inputs give the same bits.
+// Ordered by slot; the parallel phases (World::set_jobs) merge their tasks' outputs in task
+// order: the same inputs give the same bits, on any number of threads.
 #include <embree3/rtcore.h>
 
 #include <algorithm>
@@ -58,6 +59,25 @@ struct ClosestQuery {
   };
   std::vector<Candidate>* gather = nullptr;
 };
+
+// The first triangle of `scene` on the ray from o along the unit direction d within len.
+inline RTCRayHit first_hit(RTCScene scene, const Vec3& o, const Vec3& d, float len) {
+  RTCIntersectContext ctx;
+  rtcInitIntersectContext(&ctx);
+  RTCRayHit rh;
+  rh.ray.org_x = o.x, rh.ray.org_y = o.y, rh.ray.org_z = o.z;
+  rh.ray.dir_x = d.x, rh.ray.dir_y = d.y, rh.ray.dir_z = d.z;
+  rh.ray.tnear = 0;
+  rh.ray.tfar = len;
+  rh.ray.time = 0;
+  rh.ray.mask = 0xffffffffu;
+  rh.ray.id = 0;
+  rh.ray.flags = 0;
+  rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+  rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+  rtcIntersect1(scene, &ctx, &rh);
+  return rh;
+}
 
 // --- solver data ------------------------------------------------------------------------------
 
@@ -158,6 +178,17 @@ struct SortedBox {
 
 }  // namespace dyn
 
+// One task's share of the narrow phase (a run of bodies' stationary contacts): its manifolds
+// and points, merged into the step's in task order, and the shape tests' working arrays.
+struct ContactLane {
+  std::vector<dyn::Manifold> manifolds;
+  std::vector<dyn::ContactPoint> points;
+  std::vector<dyn::RawPoint> raw, near;
+  std::vector<dyn::ClosestQuery::Candidate> gathered;
+  std::vector<dyn::ClosestQuery> hits;                         // a sphere's, per geometry
+  std::vector<std::pair<std::uint32_t, dyn::RawPoint>> found;  // and a hull's, per point
+};
+
 // The step's working arrays, kept by the world between steps so that a step allocates nothing
 // once the world has settled in.
 struct DynamicsScratch {  // world_impl.hpp holds it
@@ -174,6 +205,9 @@ struct DynamicsScratch {  // world_impl.hpp holds it
   std::vector<std::uint32_t> frozen_manifolds;  // manifolds with a frozen side
   std::vector<dyn::ClosestQuery> hits;          // static_contacts: a sphere's, per geometry
   std::vector<std::pair<std::uint32_t, dyn::RawPoint>> found;  // and a hull's, per point
+  std::vector<std::uint32_t> movers;  // awake dynamic slots, for the stationary contacts
+  std::vector<ContactLane> lanes;     // their tasks' outputs
+  std::vector<std::pair<std::uint32_t, Vec3>> pushed_across;  // wake_pushed: per sleeper
 };
 
 namespace dyn {
@@ -190,12 +224,33 @@ struct Step {
         raw(world.scratch->raw),
         near_points(world.scratch->near),
         gathered(world.scratch->gathered),
-        frozen_manifolds(world.scratch->frozen_manifolds) {
+        frozen_manifolds(world.scratch->frozen_manifolds),
+        hits(world.scratch->hits),
+        found(world.scratch->found) {
     bodies.clear();
     manifolds.clear();
     points.clear();
     raw.clear();
     frozen_manifolds.clear();
+  }
+  // A task of the narrow phase: the step's bodies, its own outputs and working arrays.
+  Step(const Step& main, ContactLane& lane)
+      : w(main.w),
+        dt(main.dt),
+        bodies(main.bodies),
+        body_of(main.body_of),
+        pairs(main.pairs),
+        manifolds(lane.manifolds),
+        points(lane.points),
+        raw(lane.raw),
+        near_points(lane.near),
+        gathered(lane.gathered),
+        frozen_manifolds(main.frozen_manifolds),
+        hits(lane.hits),
+        found(lane.found) {
+    manifolds.clear();
+    points.clear();
+    raw.clear();
   }
   World::Impl& w;
   float dt;
@@ -208,6 +263,8 @@ struct Step {
   std::vector<RawPoint>& near_points;
   std::vector<ClosestQuery::Candidate>& gathered;
   std::vector<std::uint32_t>& frozen_manifolds;
+  std::vector<ClosestQuery>& hits;
+  std::vector<std::pair<std::uint32_t, RawPoint>>& found;
 
   double clock() const { return w.def.clock ? w.def.clock() : 0.0; }
 
@@ -233,6 +290,7 @@ struct Step {
   // eight layers a sleeper under a column of settling bodies carries that much, and woke over
   // and over (the 2,000-body pile stayed about 65 % asleep).
   static constexpr float kWakeLoad = 10.0f;
+  static constexpr float kPushApproach = 0.5f;
   bool runs_into(std::uint32_t slot) const { return reach(slot) > wake_speed() * dt; }
 
   // How far a body's surface can travel this step: for speculative contacts and the AABBs.
@@ -263,6 +321,7 @@ struct Step {
     int count = 0;      // points summed into `point`
   };
   static constexpr float kSameTime = 0.05f;
+  static constexpr float kChordLead = 0.05f;  // m, see sweep_chords
 
   // --- broad_phase.cpp ---
   void broad_phase();
@@ -283,11 +342,14 @@ struct Step {
   void emit(std::uint32_t slot_a, std::uint32_t slot_b, bool b_static);
   void pair_contacts(std::uint32_t a, std::uint32_t b);
   void static_contacts(std::uint32_t a);
+  static bool face_toward(RTCScene scene, const Vec3& p, const Vec3& centre, RawPoint& r,
+                          std::uint32_t& geom);
   Vec3 static_closest(std::uint32_t geom, std::uint32_t prim, const Vec3& p) const;
   std::uint32_t edge_ahead(const ClosestQuery& hit, const Vec3& ahead, float radius) const;
   void add_body(std::uint32_t slot);
   void add_frozen(std::uint32_t slot);
   bool wake_touched();
+  void static_contacts_all();
   void narrow_phase();
 
   // --- contact_solver.cpp ---
@@ -318,7 +380,8 @@ struct Step {
   bool is_sphere(const SolverBody& b) const;
   struct Surface {  // what hull points are swept through, in its own frame
     RTCScene scene;
-    const MeshData* mesh;  // null: the stationary scene (Embree rays)
+    const MeshData* mesh;          // null: the stationary scene (Embree rays)
+    const Vec3* centre = nullptr;  // stationary: the body's centre at the substep's end
     bool enter(const Vec3& a, const Vec3& d, float len, float& s, Vec3& n,
                std::uint32_t& geom) const;
     bool inside(const Vec3& p) const;  // Sphere or Convex mesh only
@@ -327,7 +390,7 @@ struct Step {
   static void sweep_chords(const Surface& surface, const std::vector<Vec3>& pts, const Pose& p0,
                            const Pose& ps, const Pose& p1, Sweep& best, std::uint32_t& geom,
                            float reach = -1);
-  static void rewind(SolverBody& b, float t);
+  void rewind(SolverBody& b, float t) const;
   static void impact(SolverBody& a, SolverBody* b, const Vec3& p, const Vec3& n, float e,
                      float threshold);
   void sweep_static(SolverBody& b);

@@ -541,6 +541,10 @@ std::optional<ModelId> World::held_by(ModelId hand) const {
 
 // --- the step ---
 
+void World::set_jobs(sim::JobRunner* jobs) {
+  impl_->jobs = jobs;
+}
+
 void World::step(float dt) {
   Impl& w = *impl_;
   w.moved.clear();

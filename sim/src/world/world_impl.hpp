@@ -67,6 +67,9 @@ struct Slot {
 
   bool sleeping = false;
   float sleep_timer = 0;
+  // Asleep: the sideways push from awake bodies beyond what its friction holds, summed over
+  // the steps it has gone on (islands.cpp wake_pushed); 0 once a step passes without one.
+  float push_excess = 0;
 
   // Kinematic: the target for the next step, if any.
   bool has_target = false;
@@ -123,6 +126,7 @@ struct World::Impl {
   std::unique_ptr<ContactCache> contacts;
   std::vector<std::uint32_t> sweep_order;  // broad phase: movable slots sorted on min x
   std::unique_ptr<DynamicsScratch, DynamicsScratchDeleter> scratch;
+  sim::JobRunner* jobs = nullptr;  // World::set_jobs; null: the step runs on the caller alone
 
   explicit Impl(const WorldDef& d);
   ~Impl();

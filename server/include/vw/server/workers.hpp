@@ -12,19 +12,24 @@
 #include <thread>
 #include <vector>
 
+#include "vw/world/jobs.hpp"
+
 namespace vw::server {
 
-class WorkerPool {
+// Also the rigid-body step's job runner (World::set_jobs): its parallel phases run here.
+class WorkerPool final : public sim::JobRunner {
  public:
   // `threads` counts the calling thread: 1 runs everything on it, with no thread started.
   explicit WorkerPool(std::size_t threads);
-  ~WorkerPool();
+  ~WorkerPool() override;
   WorkerPool(const WorkerPool&) = delete;
   WorkerPool& operator=(const WorkerPool&) = delete;
 
-  std::size_t threads() const { return workers_.size() + 1; }
+  std::size_t threads() const override { return workers_.size() + 1; }
   // task(i) for every i in [0, count), spread over the threads in chunks.
   void run(std::size_t count, const std::function<void(std::size_t)>& task);
+  void parallel_for(std::size_t count, std::size_t chunk,
+                    const std::function<void(std::size_t, std::size_t)>& task) override;
 
  private:
   void work();

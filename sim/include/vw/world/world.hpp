@@ -18,6 +18,7 @@
 #include "vw/geometry/pose.hpp"
 #include "vw/geometry/types.hpp"
 #include "vw/ids.hpp"
+#include "vw/world/jobs.hpp"
 
 namespace vw {
 
@@ -179,6 +180,9 @@ class World {
 
   // One fixed step of dt seconds (the caller's rate: 1/60, 1/90, 1/120).
   void step(float dt);
+  // The step's parallel phases run through `jobs` (not owned; it must outlive its use here).
+  // Null, the default: all on the calling thread. The result is the same either way.
+  void set_jobs(sim::JobRunner* jobs);
   std::uint64_t tick() const;
   const StepProfile& profile() const;
   std::span<const ModelId> moved() const;  // awake dynamic and moved kinematic bodies
