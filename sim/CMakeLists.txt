@@ -25,7 +25,7 @@ target_link_libraries(vw_world PUBLIC vw_geometry vw_meshio PRIVATE embree
 # vwsim: the offline command-line tool over the geometry core (and, later, the world).
 file(GLOB VWSIM_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/tools/*.cpp)
 add_executable(vwsim ${VWSIM_SOURCES})
-target_link_libraries(vwsim PRIVATE vw_world vw_cli vw_options)
+target_link_libraries(vwsim PRIVATE vw_world vw_workers vw_cli vw_options)  # vw_workers: server/
 
 # vw_cli: what the command-line tools share: parsing "a,b,c" arguments and printing JSON numbers.
 add_library(vw_cli STATIC ${CMAKE_CURRENT_SOURCE_DIR}/cli/cli_util.cpp)

@@ -16,6 +16,7 @@
 #include <vector>
 
 #include "cli_util.hpp"
+#include "vw/server/workers.hpp"
 #include "vw/world/scenes.hpp"
 #include "vw/world/world.hpp"
 #include "vw/world/world_file.hpp"
@@ -50,9 +51,18 @@ double steady_ms() {
 }
 
 struct OpenWorld {
+  std::unique_ptr<vw::server::WorkerPool> pool;  // --threads > 1: the step's jobs
   std::unique_ptr<vw::World> world;
   vw::scenes::SceneInfo info;
 };
+
+// More than one thread: the step's parallel phases run on a pool of that many (the caller's
+// thread included), as vwserver's do.
+void use_threads(OpenWorld& out, int threads) {
+  if (threads <= 1) return;
+  out.pool = std::make_unique<vw::server::WorkerPool>(static_cast<std::size_t>(threads));
+  out.world->set_jobs(out.pool.get());
+}
 
 vw::Result<OpenWorld> open_world(const WorldArgs& a) {
   if (a.ticks < 0 || a.ticks > kMaxTicks) {
@@ -78,6 +88,7 @@ vw::Result<OpenWorld> open_world(const WorldArgs& a) {
     if (!loaded) return vw::fail("--world: " + loaded.error().message);
     out.world = std::move(loaded->world);
     out.info = std::move(loaded->info);
+    use_threads(out, a.threads);
     return out;
   }
   const std::string scene = a.scene.empty() ? "default" : a.scene;
@@ -85,6 +96,7 @@ vw::Result<OpenWorld> open_world(const WorldArgs& a) {
     return vw::fail("--bodies: only for --scene pile, stack or large");
   }
   out.world = std::make_unique<vw::World>(def);
+  use_threads(out, a.threads);
   vw::Result<vw::scenes::SceneInfo> info = vw::fail("");
   if (scene == "default") {
     info = vw::scenes::build_default_world(*out.world);
@@ -116,7 +128,8 @@ void add_world_options(CLI::App* cmd, WorldArgs& a) {
   cmd->add_option("--seed", a.seed, "Seed of the pile or the large world");
   cmd->add_option("--rate", a.rate, "Tick rate in Hz, 30..240 (60)");
   cmd->add_option("--threads", a.threads,
-                  "Threads of the step and Embree's builder (WorldDef::threads), 1.." +
+                  "Threads of the step (a worker pool as its jobs, World::set_jobs) and of "
+                  "Embree's builder (WorldDef::threads), 1.." +
                       std::to_string(kMaxThreads) + " (1)");
 }
 
