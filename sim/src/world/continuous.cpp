@@ -307,9 +307,13 @@ void Step::sweep_pair(SolverBody& a, SolverBody& b) {
 
 void Step::sweep() {
   if (w.static_scene && !w.static_geom_to_slot.empty()) {
-    for (SolverBody& b : bodies) {
-      if (b.near_static && fast(b) && !is_sphere(b)) sweep_static(b);
-    }
+    // Each body against the stationary scene alone: independent, so in tasks on the jobs.
+    in_tasks(bodies.size(), 64, [this](std::size_t begin, std::size_t end) {
+      for (std::size_t i = begin; i < end; ++i) {
+        SolverBody& b = bodies[i];
+        if (b.near_static && fast(b) && !is_sphere(b)) sweep_static(b);
+      }
+    });
   }
   for (const Manifold& m : manifolds) {
     if (m.b == kNone || m.count == 0) continue;

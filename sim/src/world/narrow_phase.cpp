@@ -966,6 +966,18 @@ void Step::narrow_phase() {
   static_contacts_all();
 }
 
+// task(begin, end) over [0, count) in ranges of `chunk`: on the world's jobs when it has more
+// than one thread and there is more than one range, else in order on this thread.
+
+void Step::in_tasks(std::size_t count, std::size_t chunk,
+                    const std::function<void(std::size_t, std::size_t)>& task) const {
+  if (w.jobs && w.jobs->threads() > 1 && count > chunk) {
+    w.jobs->parallel_for(count, chunk, task);
+    return;
+  }
+  for (std::size_t b = 0; b < count; b += chunk) task(b, std::min(count, b + chunk));
+}
+
 // Every awake body's contacts with stationary geometry: independent of each other, in tasks of
 // kLaneBodies bodies on the world's jobs, merged in slot order.
 
@@ -983,13 +995,7 @@ void Step::static_contacts_all() {
     Step lane(*this, lanes[begin / kLaneBodies]);
     for (std::size_t k = begin; k < end; ++k) lane.static_contacts(movers[k]);
   };
-  if (w.jobs && w.jobs->threads() > 1 && tasks > 1) {
-    w.jobs->parallel_for(movers.size(), kLaneBodies, run);
-  } else {
-    for (std::size_t b = 0; b < movers.size(); b += kLaneBodies) {
-      run(b, std::min(movers.size(), b + kLaneBodies));
-    }
-  }
+  in_tasks(movers.size(), kLaneBodies, run);
   for (std::size_t t = 0; t < tasks; ++t) {
     const ContactLane& lane = lanes[t];
     const auto offset = static_cast<std::uint32_t>(points.size());

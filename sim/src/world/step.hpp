@@ -2,10 +2,12 @@
 // The rigid-body step's shared state, not a public header. World::Impl::dynamics_step
 // (dynamics.cpp) runs the phases in order, one file each:
 //   broad_phase.cpp     sweep and prune over the swept AABBs
-//   narrow_phase.cpp    contact manifolds from the shapes, waking touched islands
+//   narrow_phase.cpp    contact manifolds from the shapes, waking touched islands (the
+//                       stationary contacts in tasks on World::set_jobs' runner)
 //   contact_solver.cpp  soft-step sequential impulses: warm start, solve, relax, restitution
 //   integrate.cpp       kinematic targets, gravity and gyroscopic term, positions, write-back
-//   continuous.cpp      swept hull points and time of impact, each substep
+//   continuous.cpp      swept hull points and time of impact, each substep (against the
+//                       stationary scene in tasks on World::set_jobs' runner)
 //   islands.cpp         islands and sleep, sleeping bodies woken by pushes
 // Ordered by slot; the parallel phases (World::set_jobs) merge their tasks' outputs in task
 // order: the same inputs give the same bits, on any number of threads.
@@ -14,6 +16,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <functional>
 #include <utility>
 #include <vector>
 
@@ -350,6 +353,8 @@ struct Step {
   void add_frozen(std::uint32_t slot);
   bool wake_touched();
   void static_contacts_all();
+  void in_tasks(std::size_t count, std::size_t chunk,
+                const std::function<void(std::size_t, std::size_t)>& task) const;
   void narrow_phase();
 
   // --- contact_solver.cpp ---
