@@ -19,7 +19,7 @@ namespace {
 // A change to the step, the scenes or the float flags changes these. When that is intended,
 // replace them with the values the failing test prints (and say so in the commit message).
 constexpr std::uint64_t kDefaultWorldHash = 0xab8c521b375acad7ull;
-constexpr std::uint64_t kLargeWorldHash = 0x820a9e5697fd5df9ull;
+constexpr std::uint64_t kLargeWorldHash = 0x0268f6d32338bf63ull;
 // -----------------------------------------------------------------------------------------------
 
 constexpr int kSteps = 300;  // 5 s at 60 Hz

@@ -949,9 +949,17 @@ void Step::narrow_phase() {
       add_body(i);
     }
   }
+  // Pairs with a sleeping side first, in order: the sleeper joins the solver frozen (this adds
+  // bodies, so on this thread); then the awake pairs and the stationary contacts in tasks.
+  auto& awake_pairs = w.scratch->awake_pairs;
+  awake_pairs.clear();
   for (auto [a, b] : pairs) {
     const bool sa = w.slots[a].sleeping, sb = w.slots[b].sleeping;
     if (sa && sb) continue;
+    if (!sa && !sb) {
+      awake_pairs.emplace_back(a, b);
+      continue;
+    }
     const std::size_t m0 = manifolds.size();
     const bool fresh = (sa || sb) && body_of[sa ? a : b] == kNone;
     if (sa || sb) add_frozen(sa ? a : b);
@@ -963,7 +971,31 @@ void Step::narrow_phase() {
       bodies.pop_back();
     }
   }
+  constexpr std::size_t kLanePairs = 64;
+  auto& lanes = w.scratch->lanes;
+  const std::size_t pair_tasks = (awake_pairs.size() + kLanePairs - 1) / kLanePairs;
+  if (lanes.size() < pair_tasks) lanes.resize(pair_tasks);
+  in_tasks(awake_pairs.size(), kLanePairs, [&](std::size_t begin, std::size_t end) {
+    Step lane(*this, lanes[begin / kLanePairs]);
+    for (std::size_t k = begin; k < end; ++k)
+      lane.pair_contacts(awake_pairs[k].first, awake_pairs[k].second);
+  });
+  merge_lanes(pair_tasks);
   static_contacts_all();
+}
+
+// The first `tasks` lanes' manifolds and points appended to the step's, in lane order.
+
+void Step::merge_lanes(std::size_t tasks) {
+  for (std::size_t t = 0; t < tasks; ++t) {
+    const ContactLane& lane = w.scratch->lanes[t];
+    const auto offset = static_cast<std::uint32_t>(points.size());
+    for (Manifold m : lane.manifolds) {
+      m.first += offset;
+      manifolds.push_back(m);
+    }
+    points.insert(points.end(), lane.points.begin(), lane.points.end());
+  }
 }
 
 // task(begin, end) over [0, count) in ranges of `chunk`: on the world's jobs when it has more
@@ -996,15 +1028,7 @@ void Step::static_contacts_all() {
     for (std::size_t k = begin; k < end; ++k) lane.static_contacts(movers[k]);
   };
   in_tasks(movers.size(), kLaneBodies, run);
-  for (std::size_t t = 0; t < tasks; ++t) {
-    const ContactLane& lane = lanes[t];
-    const auto offset = static_cast<std::uint32_t>(points.size());
-    for (Manifold m : lane.manifolds) {
-      m.first += offset;
-      manifolds.push_back(m);
-    }
-    points.insert(points.end(), lane.points.begin(), lane.points.end());
-  }
+  merge_lanes(tasks);
 }
 
 }  // namespace vw::dyn

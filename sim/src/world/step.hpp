@@ -209,8 +209,9 @@ struct DynamicsScratch {  // world_impl.hpp holds it
   std::vector<dyn::ClosestQuery> hits;          // static_contacts: a sphere's, per geometry
   std::vector<std::pair<std::uint32_t, dyn::RawPoint>> found;  // and a hull's, per point
   std::vector<std::uint32_t> movers;  // awake dynamic slots, for the stationary contacts
-  std::vector<ContactLane> lanes;     // their tasks' outputs
-  std::vector<std::pair<std::uint32_t, Vec3>> pushed_across;  // wake_pushed: per sleeper
+  std::vector<std::pair<std::uint32_t, std::uint32_t>> awake_pairs;  // neither side asleep
+  std::vector<ContactLane> lanes;                                    // their tasks' outputs
+  std::vector<std::pair<std::uint32_t, Vec3>> pushed_across;         // wake_pushed: per sleeper
 };
 
 namespace dyn {
@@ -353,6 +354,7 @@ struct Step {
   void add_frozen(std::uint32_t slot);
   bool wake_touched();
   void static_contacts_all();
+  void merge_lanes(std::size_t tasks);
   void in_tasks(std::size_t count, std::size_t chunk,
                 const std::function<void(std::size_t, std::size_t)>& task) const;
   void narrow_phase();
