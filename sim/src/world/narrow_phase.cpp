@@ -694,6 +694,63 @@ void Step::pair_contacts(std::uint32_t a, std::uint32_t b) {
   emit(a, b, false);
 }
 
+// The face of `scene` (stationary) that a point p inside the geometry leaves by on its way to the
+// body's centre: r becomes the contact on it (its depth, its outward normal reversed); geom its
+// Embree geometry. False: no such face.
+
+bool Step::face_toward(RTCScene scene, const Vec3& p, const Vec3& centre, RawPoint& r,
+                       std::uint32_t& geom) {
+  const Vec3 d = centre - p;
+  const float len = glm::length(d);
+  if (len < 1e-6f) return false;
+  const RTCRayHit rh = first_hit(scene, p, d / len, len);
+  if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID) return false;
+  const Vec3 ng(rh.hit.Ng_x, rh.hit.Ng_y, rh.hit.Ng_z);
+  const float nl = glm::length(ng);
+  if (nl < 1e-12f || glm::dot(ng, d) <= 0) return false;  // not a face seen from inside
+  r.n = -ng / nl;
+  r.s = -rh.ray.tfar * glm::dot(d / len, ng / nl);
+  r.pb = p + d * (rh.ray.tfar / len);
+  geom = rh.hit.geomID;
+  return true;
+}
+
+// The closest point to p on stationary triangle `prim` of Embree geometry `geom`.
+
+Vec3 Step::static_closest(std::uint32_t geom, std::uint32_t prim, const Vec3& p) const {
+  const Slot& s = w.slots[w.static_geom_to_slot[geom]];
+  const Triangle& t = w.meshes[s.mesh.slot()].mesh.triangles[prim];
+  return closest_point_on_triangle(p, s.world_vertices[t[0]], s.world_vertices[t[1]],
+                                   s.world_vertices[t[2]])
+      .point;
+}
+
+// A sphere on a face whose centre will be at `ahead` by the step's end: when its face ends
+// there, the geometry's closest triangle then, if the sphere meets it at an edge or corner
+// (its normal tilted from the face's); else kNone. Internal edges between coplanar triangles
+// give the next triangle's face, not an edge.
+
+std::uint32_t Step::edge_ahead(const ClosestQuery& hit, const Vec3& ahead, float radius) const {
+  const Slot& s = w.slots[w.static_geom_to_slot[hit.geom]];
+  const Triangle& t = w.meshes[s.mesh.slot()].mesh.triangles[hit.prim];
+  const TriangleClosest near = closest_point_on_triangle(
+      ahead, s.world_vertices[t[0]], s.world_vertices[t[1]], s.world_vertices[t[2]]);
+  if (near.feature == TriangleFeature::Face) return kNone;
+  std::vector<ClosestQuery> per_geom;
+  ClosestQuery all;
+  all.world = &w;
+  all.p = ahead;
+  all.per_geom = &per_geom;
+  closest_on(w.static_scene, all, radius);
+  for (const ClosestQuery& q : per_geom) {
+    if (q.geom != hit.geom || !q.found || q.on_face) continue;
+    const Vec3 d = q.point - ahead;
+    const float len = glm::length(d);
+    if (len > 1e-6f && glm::dot(d / len, q.normal) > -kEdgeTilt) return q.prim;
+  }
+  return kNone;
+}
+
 void Step::static_contacts(std::uint32_t a) {
   if (!w.static_scene || w.static_geom_to_slot.empty()) return;
   const MeshData& ma = w.meshes[w.slots[a].mesh.slot()];
@@ -702,7 +759,6 @@ void Step::static_contacts(std::uint32_t a) {
   const Vec3 centre = pa.apply(ma.com);
   raw.clear();
   if (ma.shape == ShapeKind::Sphere) {
-    std::vector<ClosestQuery>& hits = w.scratch->hits;
     hits.clear();
     ClosestQuery all;
     all.world = &w;
@@ -721,7 +777,25 @@ void Step::static_contacts(std::uint32_t a) {
         raw.clear();
         continue;
       }
+      // Beside the triangle's face (at an edge or corner, the normal tilted from the face's),
+      // or on the face (or just past it) but over an edge of the geometry by the step's end: the
+      // normal turns as the sphere moves, so refresh_sphere_normals re-takes it each substep.
+      std::uint32_t edge_prim = kNone;
+      if (!hit.on_face && glm::dot(r.n, hit.normal) > -kEdgeTilt) {
+        edge_prim = hit.prim;
+      } else {
+        edge_prim = edge_ahead(hit, centre + w.states[a].v * dt, ma.radius + limit);
+      }
+      const std::size_t before = manifolds.size();
       emit(a, w.static_geom_to_slot[hit.geom], true);
+      if (edge_prim != kNone && manifolds.size() > before) {
+        Manifold& m = manifolds.back();
+        m.edge_geom = hit.geom;
+        m.edge_prim[0] = hit.prim;
+        m.edge_prim[1] = edge_prim;
+        m.edge_point = hit.point;
+        m.edge_radius = ma.radius;
+      }
     }
     return;
   }
@@ -736,7 +810,6 @@ void Step::static_contacts(std::uint32_t a) {
   if (gathered.empty()) return;
   const bool use_gathered = gathered.size() <= 64;
   // Each point's manifold goes with the stationary model it touches.
-  auto& found = w.scratch->found;
   found.clear();
   for (std::uint32_t i = 0; i < ma.points.size(); ++i) {
     const Vec3 p = pa.apply(ma.points[i]);
@@ -748,7 +821,14 @@ void Step::static_contacts(std::uint32_t a) {
     if (!hit) continue;
     raw.clear();
     point_against(q, p, limit, i, nullptr);
-    if (!raw.empty()) found.emplace_back(w.static_geom_to_slot[q.geom], raw.back());
+    if (raw.empty()) continue;
+    // A point inside a thin wall, nearer its far face than the face it came in by: that face
+    // would push it on through. The face between it and the body's centre is the one.
+    if (raw.back().s < 0 && glm::dot(centre - q.point, q.normal) < 0 &&
+        !face_toward(w.static_scene, p, centre, raw.back(), q.geom)) {
+      continue;
+    }
+    found.emplace_back(w.static_geom_to_slot[q.geom], raw.back());
   }
   raw.clear();
   if (ma.shape == ShapeKind::Convex && use_gathered) {
@@ -869,9 +949,17 @@ void Step::narrow_phase() {
       add_body(i);
     }
   }
+  // Pairs with a sleeping side first, in order: the sleeper joins the solver frozen (this adds
+  // bodies, so on this thread); then the awake pairs and the stationary contacts in tasks.
+  auto& awake_pairs = w.scratch->awake_pairs;
+  awake_pairs.clear();
   for (auto [a, b] : pairs) {
     const bool sa = w.slots[a].sleeping, sb = w.slots[b].sleeping;
     if (sa && sb) continue;
+    if (!sa && !sb) {
+      awake_pairs.emplace_back(a, b);
+      continue;
+    }
     const std::size_t m0 = manifolds.size();
     const bool fresh = (sa || sb) && body_of[sa ? a : b] == kNone;
     if (sa || sb) add_frozen(sa ? a : b);
@@ -883,9 +971,64 @@ void Step::narrow_phase() {
       bodies.pop_back();
     }
   }
-  for (std::uint32_t i = 0; i < w.slots.size(); ++i) {
-    if (awake_dynamic(i)) static_contacts(i);
+  constexpr std::size_t kLanePairs = 64;
+  auto& lanes = w.scratch->lanes;
+  const std::size_t pair_tasks = (awake_pairs.size() + kLanePairs - 1) / kLanePairs;
+  if (lanes.size() < pair_tasks) lanes.resize(pair_tasks);
+  in_tasks(awake_pairs.size(), kLanePairs, [&](std::size_t begin, std::size_t end) {
+    Step lane(*this, lanes[begin / kLanePairs]);
+    for (std::size_t k = begin; k < end; ++k)
+      lane.pair_contacts(awake_pairs[k].first, awake_pairs[k].second);
+  });
+  merge_lanes(pair_tasks);
+  static_contacts_all();
+}
+
+// The first `tasks` lanes' manifolds and points appended to the step's, in lane order.
+
+void Step::merge_lanes(std::size_t tasks) {
+  for (std::size_t t = 0; t < tasks; ++t) {
+    const ContactLane& lane = w.scratch->lanes[t];
+    const auto offset = static_cast<std::uint32_t>(points.size());
+    for (Manifold m : lane.manifolds) {
+      m.first += offset;
+      manifolds.push_back(m);
+    }
+    points.insert(points.end(), lane.points.begin(), lane.points.end());
   }
+}
+
+// task(begin, end) over [0, count) in ranges of `chunk`: on the world's jobs when it has more
+// than one thread and there is more than one range, else in order on this thread.
+
+void Step::in_tasks(std::size_t count, std::size_t chunk,
+                    const std::function<void(std::size_t, std::size_t)>& task) const {
+  if (w.jobs && w.jobs->threads() > 1 && count > chunk) {
+    w.jobs->parallel_for(count, chunk, task);
+    return;
+  }
+  for (std::size_t b = 0; b < count; b += chunk) task(b, std::min(count, b + chunk));
+}
+
+// Every awake body's contacts with stationary geometry: independent of each other, in tasks of
+// kLaneBodies bodies on the world's jobs, merged in slot order.
+
+void Step::static_contacts_all() {
+  constexpr std::size_t kLaneBodies = 32;
+  auto& movers = w.scratch->movers;
+  movers.clear();
+  for (std::uint32_t i = 0; i < w.slots.size(); ++i) {
+    if (awake_dynamic(i)) movers.push_back(i);
+  }
+  const std::size_t tasks = (movers.size() + kLaneBodies - 1) / kLaneBodies;
+  auto& lanes = w.scratch->lanes;
+  if (lanes.size() < tasks) lanes.resize(tasks);
+  auto run = [&](std::size_t begin, std::size_t end) {
+    Step lane(*this, lanes[begin / kLaneBodies]);
+    for (std::size_t k = begin; k < end; ++k) lane.static_contacts(movers[k]);
+  };
+  in_tasks(movers.size(), kLaneBodies, run);
+  merge_lanes(tasks);
 }
 
 }  // namespace vw::dyn

@@ -2,17 +2,21 @@
 // The rigid-body step's shared state, not a public header. World::Impl::dynamics_step
 // (dynamics.cpp) runs the phases in order, one file each:
 //   broad_phase.cpp     sweep and prune over the swept AABBs
-//   narrow_phase.cpp    contact manifolds from the shapes, waking touched islands
+//   narrow_phase.cpp    contact manifolds from the shapes, waking touched islands (the
+//                       stationary contacts in tasks on World::set_jobs' runner)
 //   contact_solver.cpp  soft-step sequential impulses: warm start, solve, relax, restitution
 //   integrate.cpp       kinematic targets, gravity and gyroscopic term, positions, write-back
-//   continuous.cpp      swept hull points and time of impact, each substep
+//   continuous.cpp      swept hull points and time of impact, each substep (against the
+//                       stationary scene in tasks on World::set_jobs' runner)
 //   islands.cpp         islands and sleep, sleeping bodies woken by pushes
-// Single-threaded and ordered by slot: the same inputs give the same bits.
+// Ordered by slot; the parallel phases (World::set_jobs) merge their tasks' outputs in task
+// order: the same inputs give the same bits, on any number of threads.
 #include <embree3/rtcore.h>
 
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <functional>
 #include <utility>
 #include <vector>
 
@@ -28,6 +32,9 @@ namespace dyn {
 inline constexpr float kLinearSlop = 0.005f;  // m: touching, and the tolerance of face tests
 inline constexpr float kMaxAngularSpeed = 100.0f;
 inline constexpr std::uint32_t kSideB = 0x80000000u;
+// A sphere's contact normal more than about 2.5 degrees off a stationary triangle's face
+// normal (cos > this): at the triangle's edge or corner, re-taken each substep.
+inline constexpr float kEdgeTilt = 0.999f;
 
 inline std::uint64_t pair_key(std::uint32_t a, std::uint32_t b) {
   return (std::uint64_t{a} << 32) | b;
@@ -55,6 +62,25 @@ struct ClosestQuery {
   };
   std::vector<Candidate>* gather = nullptr;
 };
+
+// The first triangle of `scene` on the ray from o along the unit direction d within len.
+inline RTCRayHit first_hit(RTCScene scene, const Vec3& o, const Vec3& d, float len) {
+  RTCIntersectContext ctx;
+  rtcInitIntersectContext(&ctx);
+  RTCRayHit rh;
+  rh.ray.org_x = o.x, rh.ray.org_y = o.y, rh.ray.org_z = o.z;
+  rh.ray.dir_x = d.x, rh.ray.dir_y = d.y, rh.ray.dir_z = d.z;
+  rh.ray.tnear = 0;
+  rh.ray.tfar = len;
+  rh.ray.time = 0;
+  rh.ray.mask = 0xffffffffu;
+  rh.ray.id = 0;
+  rh.ray.flags = 0;
+  rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+  rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+  rtcIntersect1(scene, &ctx, &rh);
+  return rh;
+}
 
 // --- solver data ------------------------------------------------------------------------------
 
@@ -113,6 +139,13 @@ struct Manifold {
   // Two spheres: the normal is the line of centres, re-evaluated every substep (radii > 0).
   float sphere_a = 0, sphere_b = 0;
   bool apart = false;  // spheres that will not meet within this substep: nothing to solve
+  // A sphere at a stationary edge or corner: the normal is the line from the centre to the
+  // closest point of the two triangles (the one touched at the step's start and the one met at
+  // an edge), re-taken every substep as the sphere turns about the edge (edge_geom is kNone
+  // otherwise).
+  std::uint32_t edge_geom = kNone, edge_prim[2] = {0, 0};
+  Vec3 edge_point{0.0f};
+  float edge_radius = 0;
   // Rolling resistance: the most angular impulse per unit normal impulse (coefficient times
   // the sphere's radius; 0: none), the accumulated angular impulse on B and its mass.
   float rolling = 0;
@@ -148,6 +181,17 @@ struct SortedBox {
 
 }  // namespace dyn
 
+// One task's share of the narrow phase (a run of bodies' stationary contacts): its manifolds
+// and points, merged into the step's in task order, and the shape tests' working arrays.
+struct ContactLane {
+  std::vector<dyn::Manifold> manifolds;
+  std::vector<dyn::ContactPoint> points;
+  std::vector<dyn::RawPoint> raw, near;
+  std::vector<dyn::ClosestQuery::Candidate> gathered;
+  std::vector<dyn::ClosestQuery> hits;                         // a sphere's, per geometry
+  std::vector<std::pair<std::uint32_t, dyn::RawPoint>> found;  // and a hull's, per point
+};
+
 // The step's working arrays, kept by the world between steps so that a step allocates nothing
 // once the world has settled in.
 struct DynamicsScratch {  // world_impl.hpp holds it
@@ -164,6 +208,10 @@ struct DynamicsScratch {  // world_impl.hpp holds it
   std::vector<std::uint32_t> frozen_manifolds;  // manifolds with a frozen side
   std::vector<dyn::ClosestQuery> hits;          // static_contacts: a sphere's, per geometry
   std::vector<std::pair<std::uint32_t, dyn::RawPoint>> found;  // and a hull's, per point
+  std::vector<std::uint32_t> movers;  // awake dynamic slots, for the stationary contacts
+  std::vector<std::pair<std::uint32_t, std::uint32_t>> awake_pairs;  // neither side asleep
+  std::vector<ContactLane> lanes;                                    // their tasks' outputs
+  std::vector<std::pair<std::uint32_t, Vec3>> pushed_across;         // wake_pushed: per sleeper
 };
 
 namespace dyn {
@@ -180,12 +228,33 @@ struct Step {
         raw(world.scratch->raw),
         near_points(world.scratch->near),
         gathered(world.scratch->gathered),
-        frozen_manifolds(world.scratch->frozen_manifolds) {
+        frozen_manifolds(world.scratch->frozen_manifolds),
+        hits(world.scratch->hits),
+        found(world.scratch->found) {
     bodies.clear();
     manifolds.clear();
     points.clear();
     raw.clear();
     frozen_manifolds.clear();
+  }
+  // A task of the narrow phase: the step's bodies, its own outputs and working arrays.
+  Step(const Step& main, ContactLane& lane)
+      : w(main.w),
+        dt(main.dt),
+        bodies(main.bodies),
+        body_of(main.body_of),
+        pairs(main.pairs),
+        manifolds(lane.manifolds),
+        points(lane.points),
+        raw(lane.raw),
+        near_points(lane.near),
+        gathered(lane.gathered),
+        frozen_manifolds(main.frozen_manifolds),
+        hits(lane.hits),
+        found(lane.found) {
+    manifolds.clear();
+    points.clear();
+    raw.clear();
   }
   World::Impl& w;
   float dt;
@@ -198,6 +267,8 @@ struct Step {
   std::vector<RawPoint>& near_points;
   std::vector<ClosestQuery::Candidate>& gathered;
   std::vector<std::uint32_t>& frozen_manifolds;
+  std::vector<ClosestQuery>& hits;
+  std::vector<std::pair<std::uint32_t, RawPoint>>& found;
 
   double clock() const { return w.def.clock ? w.def.clock() : 0.0; }
 
@@ -223,6 +294,7 @@ struct Step {
   // eight layers a sleeper under a column of settling bodies carries that much, and woke over
   // and over (the 2,000-body pile stayed about 65 % asleep).
   static constexpr float kWakeLoad = 10.0f;
+  static constexpr float kPushApproach = 0.5f;
   bool runs_into(std::uint32_t slot) const { return reach(slot) > wake_speed() * dt; }
 
   // How far a body's surface can travel this step: for speculative contacts and the AABBs.
@@ -253,6 +325,7 @@ struct Step {
     int count = 0;      // points summed into `point`
   };
   static constexpr float kSameTime = 0.05f;
+  static constexpr float kChordLead = 0.05f;  // m, see sweep_chords
 
   // --- broad_phase.cpp ---
   void broad_phase();
@@ -273,9 +346,17 @@ struct Step {
   void emit(std::uint32_t slot_a, std::uint32_t slot_b, bool b_static);
   void pair_contacts(std::uint32_t a, std::uint32_t b);
   void static_contacts(std::uint32_t a);
+  static bool face_toward(RTCScene scene, const Vec3& p, const Vec3& centre, RawPoint& r,
+                          std::uint32_t& geom);
+  Vec3 static_closest(std::uint32_t geom, std::uint32_t prim, const Vec3& p) const;
+  std::uint32_t edge_ahead(const ClosestQuery& hit, const Vec3& ahead, float radius) const;
   void add_body(std::uint32_t slot);
   void add_frozen(std::uint32_t slot);
   bool wake_touched();
+  void static_contacts_all();
+  void merge_lanes(std::size_t tasks);
+  void in_tasks(std::size_t count, std::size_t chunk,
+                const std::function<void(std::size_t, std::size_t)>& task) const;
   void narrow_phase();
 
   // --- contact_solver.cpp ---
@@ -284,6 +365,8 @@ struct Step {
                         float ma, float mb, const Mat3& ia, const Mat3& ib);
   void refresh_turning(float h);
   void refresh_sphere_normals(float h);
+  void refresh_edge_normal(Manifold& m);
+  void turn_normal(Manifold& m, const Vec3& n, const Vec3& ra, const Vec3& rb);
   void mark_touched();
   float relative(const Manifold& m, const ContactPoint& c, int d) const;
   void apply(const Manifold& m, const ContactPoint& c, float ln, float l1, float l2);
@@ -304,7 +387,8 @@ struct Step {
   bool is_sphere(const SolverBody& b) const;
   struct Surface {  // what hull points are swept through, in its own frame
     RTCScene scene;
-    const MeshData* mesh;  // null: the stationary scene (Embree rays)
+    const MeshData* mesh;          // null: the stationary scene (Embree rays)
+    const Vec3* centre = nullptr;  // stationary: the body's centre at the substep's end
     bool enter(const Vec3& a, const Vec3& d, float len, float& s, Vec3& n,
                std::uint32_t& geom) const;
     bool inside(const Vec3& p) const;  // Sphere or Convex mesh only
@@ -313,7 +397,7 @@ struct Step {
   static void sweep_chords(const Surface& surface, const std::vector<Vec3>& pts, const Pose& p0,
                            const Pose& ps, const Pose& p1, Sweep& best, std::uint32_t& geom,
                            float reach = -1);
-  static void rewind(SolverBody& b, float t);
+  void rewind(SolverBody& b, float t) const;
   static void impact(SolverBody& a, SolverBody* b, const Vec3& p, const Vec3& n, float e,
                      float threshold);
   void sweep_static(SolverBody& b);
