@@ -433,6 +433,29 @@ TEST(ServerSecurity, HalfOpenConnectionsFromOneAddressCannotKeepNewcomersOut) {
   EXPECT_GE(server->stats().connections_refused, 150u);
 }
 
+// Issue 11: 500 bots from one address failed to join ("too many handshakes in progress from your
+// address") because a Hello counted as a handshake in progress until the tick, slowed by load,
+// got to it. A whole Hello leaves the pool when it arrives; only slow senders stay in it.
+TEST(ServerSecurity, HellosQueuedBehindASlowTickDoNotFillTheHandshakePool) {
+  server::ServerConfig c;
+  c.max_clients = 32;
+  c.max_handshakes_per_address = 3;
+  // Every tick takes 0.3 s: the Hellos below arrive faster than the tick handles them.
+  auto server = start_server(c, {.handle_signals = false, .extra_tick_seconds = 0.3});
+  ASSERT_TRUE(server);
+  std::vector<std::unique_ptr<TestClient>> clients;
+  for (int i = 0; i < 10; ++i) {
+    clients.push_back(std::make_unique<TestClient>(server->tcp_port()));
+    ASSERT_TRUE(clients.back()->connected());
+    clients.back()->hello("queued-" + std::to_string(i));
+    std::this_thread::sleep_for(50ms);  // the network reads the Hello well within this
+  }
+  int welcomed = 0;
+  for (auto& x : clients) welcomed += x->wait_for(M::Welcome, 4000ms).has_value();
+  EXPECT_EQ(welcomed, 10);
+  EXPECT_EQ(server->stats().connections_refused, 0u);
+}
+
 TEST(ServerSecurity, AMeshRequestOfUnknownHashesGetsOneError) {
   auto server = start_server();
   ASSERT_TRUE(server);

@@ -46,7 +46,9 @@ inline vw::scenes::SceneInfo build_wall_and_ball(vw::World& world, float ball_he
 }
 
 // The server on build_wall_and_ball (ball 6 m up), started on its own threads.
-inline std::unique_ptr<vw::server::Server> start_server(vw::server::ServerConfig config = {}) {
+inline std::unique_ptr<vw::server::Server> start_server(vw::server::ServerConfig config = {},
+                                                        vw::server::ServerOptions options = {
+                                                            .handle_signals = false}) {
   auto world = std::make_unique<vw::World>();
   auto scene = build_wall_and_ball(*world, 6, "test");
   config.tcp_port = 0;
@@ -54,7 +56,7 @@ inline std::unique_ptr<vw::server::Server> start_server(vw::server::ServerConfig
   config.stats_interval = 0;
   config.log_level = "warn";
   spdlog::set_level(spdlog::level::warn);
-  auto s = vw::server::Server::create(config, std::move(world), scene, {.handle_signals = false});
+  auto s = vw::server::Server::create(config, std::move(world), scene, options);
   EXPECT_TRUE(s) << (s ? "" : s.error().message);
   if (!s) return nullptr;
   (*s)->start();

@@ -49,6 +49,7 @@ struct Args {
   int threads = 1;
   std::string report;
   bool tcp_only = false;
+  bool still = false;  // bots stand at their spawn and grab nothing (a still world's cost)
   std::optional<double> max_p99_ms, max_kbps, min_snapshot_rate;
   int max_drops = 0;  // a run in which any bot failed to join or was dropped did not pass
   std::optional<int> min_grabs;
@@ -194,13 +195,20 @@ struct Box {
   vw::Vec3 lo{0}, hi{0};
 };
 
+// Joins refused with "retry shortly" are tried again this many times (0.25 s, doubling: 7.75 s).
+constexpr int kMaxJoinRetries = 5;
+
 struct Bot {
   int index = 0;
   std::unique_ptr<Connection> conn;
   std::shared_ptr<BotMotion> motion;
+  std::shared_ptr<vw::client::FixedMotion> motion_still;  // --still
   std::int64_t start_at_us = 0;
   bool started = false, joined = false, dropped = false, failed = false;
   std::int64_t joined_us = 0, ended_us = 0, connect_started_us = 0;
+  // Refused with "retry shortly" (the server's handshake pool was full): tried again later.
+  int join_retries = 0;
+  std::vector<std::unique_ptr<Connection>> refused;  // kept until the end: handlers may be queued
   std::string error;
   vw::client::SessionStats stats;
   std::uint64_t commands_rejected = 0, corrections = 0;
@@ -547,7 +555,7 @@ void raise_fd_limit(std::size_t wanted) {
 }
 
 struct Summary {
-  int joined = 0, dropped = 0, failed = 0;
+  int joined = 0, dropped = 0, failed = 0, join_retries = 0;
   std::uint64_t errors = 0, corrections = 0, commands = 0, rejected = 0;
   double snap_mean = 0, snap_min = 0, snap_max = 0;
   double down_mean = 0, down_max = 0, up_mean = 0, up_max = 0;
@@ -589,6 +597,9 @@ int main(int argc, char** argv) {
   app.add_option("--threads", a.threads, "I/O threads, one context each (1 or 2, default 1)");
   app.add_option("--report", a.report, "Write the JSON report to this file");
   app.add_flag("--tcp-only", a.tcp_only, "Snapshots and inputs over TCP");
+  app.add_flag("--still", a.still,
+               "Bots stand still at their spawn and grab nothing: with a world at rest, what a "
+               "still world costs (kbps_down)");
   app.add_option("--max-p99-ms", a.max_p99_ms, "Fail when the pose age p99 exceeds this (ms)");
   app.add_option("--max-kbps", a.max_kbps, "Fail when a bot's downstream exceeds this (kbit/s)");
   app.add_option("--max-drops", a.max_drops,
@@ -654,7 +665,7 @@ int main(int argc, char** argv) {
         Bot& b = bots[static_cast<std::size_t>(i)];
         if (!b.started && now >= b.start_at_us) {
           b.started = true;
-          b.connect_started_us = now;
+          if (b.join_retries == 0) b.connect_started_us = now;
           vw::client::ClientOptions o;
           o.name = "bot-" + std::to_string(i);
           o.tcp_only = a.tcp_only;
@@ -667,7 +678,16 @@ int main(int argc, char** argv) {
             if (token) o.auth_token = vw::net::encode_token(*token);
           }
           b.conn = std::make_unique<Connection>(io, *addr, o, cache);
-          b.conn->set_on_tick([&b](Connection& c, std::int64_t t) {
+          b.conn->set_on_tick([&b, still = a.still](Connection& c, std::int64_t t) {
+            if (still) {
+              if (!b.motion_still) {
+                b.motion_still = std::make_shared<vw::client::FixedMotion>(
+                    vw::client::spawn_avatar(c.session().spawn()));
+                c.session().set_pose_source(b.motion_still);
+              }
+              note_events(b, c.session());
+              return;
+            }
             if (!b.motion) {
               b.motion = std::make_shared<BotMotion>(
                   c.session().spawn(), static_cast<std::uint64_t>(b.index) * 7919 + 1);
@@ -682,6 +702,15 @@ int main(int argc, char** argv) {
         if (!b.joined && s.streaming()) {
           b.joined = true;
           b.joined_us = now;
+        }
+        if (s.closed() && !b.joined && b.join_retries < kMaxJoinRetries &&
+            s.close_reason().find("retry shortly") != std::string::npos) {
+          // As a person would: wait a moment (0.25 s, doubling) and join again.
+          b.refused.push_back(std::move(b.conn));
+          b.started = false;
+          b.start_at_us = now + (std::int64_t{250'000} << b.join_retries);
+          ++b.join_retries;
+          continue;
         }
         if (s.closed()) {
           b.ended_us = now;
@@ -701,6 +730,13 @@ int main(int argc, char** argv) {
   // The end: every live bot says Bye; the contexts run until the Byes are out (bounded).
   const std::int64_t stop = Connection::now_us();
   for (auto& b : bots) {
+    if (!b.conn && !b.ended_us && b.join_retries > 0) {
+      b.ended_us = stop;
+      b.failed = true;
+      b.error = "refused " + std::to_string(b.join_retries) +
+                " times (\"retry shortly\"), waiting to retry at the end";
+      continue;
+    }
     if (!b.conn || b.ended_us) continue;
     auto& s = b.conn->session();
     if (!b.joined && s.streaming()) {
@@ -747,6 +783,7 @@ int main(int argc, char** argv) {
     }
     sm.dropped += b.dropped;
     sm.failed += b.failed;
+    sm.join_retries += b.join_retries;
     sm.errors += b.stats.errors;
     sm.corrections += b.stats.corrections;
     sm.commands += b.stats.commands_sent;
@@ -818,9 +855,11 @@ int main(int argc, char** argv) {
   report["ramp_s"] = a.ramp;
   report["threads"] = a.threads;
   report["tcp_only"] = a.tcp_only;
+  report["still"] = a.still;
   report["joined"] = sm.joined;
   report["dropped"] = sm.dropped;
   report["failed"] = sm.failed;
+  report["join_retries"] = sm.join_retries;
   report["errors"] = sm.errors;
   report["corrections"] = sm.corrections;
   report["commands_sent"] = sm.commands;
@@ -846,6 +885,7 @@ int main(int argc, char** argv) {
   std::printf("  %-22s %d / %d\n", "joined", sm.joined, a.bots);
   std::printf("  %-22s %d\n", "dropped", sm.dropped);
   std::printf("  %-22s %d\n", "failed to join", sm.failed);
+  std::printf("  %-22s %d\n", "join retries", sm.join_retries);
   std::printf("  %-22s mean %.1f  min %.1f  max %.1f\n", "snapshots/s", sm.snap_mean, sm.snap_min,
               sm.snap_max);
   std::printf("  %-22s p50 %.2f  p95 %.2f  p99 %.2f  max %.2f  (%llu samples)\n", "pose age ms",

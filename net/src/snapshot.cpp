@@ -249,13 +249,16 @@ void SnapshotSender::rebase(Delta& acked) {
   acked_state_.removed = acked.removed;
   for (Delta& d : pending_) {
     if (d.tick <= acked.tick || d.full) continue;
-    add_entries(d, -1);
     merged_.clear();
     std::size_t i = 0, j = 0;
     while (i < d.entries.size() || j < undo_.size()) {
       if (j == undo_.size() || (i < d.entries.size() && d.entries[i].entity < undo_[j].entity)) {
         merged_.push_back(d.entries[i++]);
       } else if (i == d.entries.size() || undo_[j].entity < d.entries[i].entity) {
+        // Only the entries the merge adds change the mentions (not the whole delta, twice).
+        const std::uint32_t e = undo_[j].entity;
+        if (e >= mentions_.size()) mentions_.resize(std::size_t{e} + 1, 0);
+        ++mentions_[e];
         merged_.push_back(undo_[j++]);
       } else {
         merged_.push_back(d.entries[i++]);
@@ -263,7 +266,6 @@ void SnapshotSender::rebase(Delta& acked) {
       }
     }
     std::swap(d.entries, merged_);
-    add_entries(d, +1);
   }
   add_entries(acked, +1);  // balanced by acknowledge()'s removal
 }

@@ -562,6 +562,9 @@ void ServerCore::broadcast_catalogue_changes() {
       s->needs_catalogue = false;
     } else if (changes) {
       send(*s, delta);
+      // Catalogue changes (every join and leave, to everyone) come out of the snapshot budget.
+      if (s->interest)
+        s->interest->charge(delta.size() + net::kFrameHeaderBytes + net::kFrameTagBytes);
     }
   }
   catalogue_added_.clear();

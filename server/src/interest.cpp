@@ -117,7 +117,10 @@ bool ClientInterest::culled(std::uint32_t unit_key) const {
 }
 
 void ClientInterest::grow(std::uint32_t max_entity, std::uint32_t max_key) {
-  if (entities_.size() < max_entity) entities_.resize(max_entity);
+  if (entities_.size() < max_entity) {
+    entities_.resize(max_entity);
+    dirty_flag_.resize(max_entity, 0);
+  }
   if (units_.size() < max_key) units_.resize(max_key);
 }
 
@@ -211,9 +214,8 @@ std::uint32_t ClientInterest::bucket_of(const InterestTick& t, std::uint32_t ind
 
 void ClientInterest::mark_dirty(const InterestTick& t, std::uint32_t index) {
   const std::uint32_t ent = t.entities[index].entity;
-  EntityState& es = entities_[ent];
-  if (es.dirty) return;
-  es.dirty = 1;
+  if (dirty_flag_[ent]) return;
+  dirty_flag_[ent] = 1;
   dirty_[bucket_of(t, index)].push_back(ent);
   ++dirty_count_;
 }
@@ -290,7 +292,7 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
   // that changed lately in the cells looked at this tick (plus those still dirty from before).
   const bool full = sender.full_at(t.tick);
   if (full || !seeded_) {
-    for (auto& es : entities_) es.dirty = 0;
+    std::fill(dirty_flag_.begin(), dirty_flag_.end(), std::uint8_t{0});
     for (auto& b : dirty_) b.clear();
     dirty_count_ = 0;
     for (std::uint32_t i = 0; i < t.entities.size(); ++i) mark_dirty(t, i);
@@ -357,15 +359,27 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
   // Nearly overdue (the floor rate) far entities wait in the near bucket, ranked every tick.
   const double due = floor_period - 0.2;
   const std::uint32_t buckets[2] = {0, ix.far_every > 1 ? phase_ : 0};
+  // What the budget can carry this tick, in records (a record is at least 3 bytes; half the
+  // recent mean leaves room to spare).
+  const double record_bytes = std::max(3.0, 0.5 * record_bytes_);
+  const std::size_t sendable =
+      static_cast<std::size_t>(static_cast<double>(out.max_bytes) / record_bytes) + 8;
+  // A crowd (every avatar near every other) is ranked in turns: a bucket of more dirty entities
+  // than this is ranked a slice a tick, each slice gaining as many ticks' priority as there are
+  // slices, so a client's cost per tick follows its budget, not the crowd.
+  const std::size_t slice = std::max(cfg_.min_ranked_per_tick, cfg_.ranked_per_sendable * sendable);
   for (int pass = 0; pass < (ix.far_every > 1 ? 2 : 1); ++pass) {
     const std::uint32_t bucket = buckets[pass];
+    std::vector<std::uint32_t>& waiting = dirty_[bucket];
+    const std::size_t slices = std::max<std::size_t>(1, (waiting.size() + slice - 1) / slice);
     // A far cell is looked at every far_every ticks: it gains that many ticks' priority.
-    const float scale = bucket == 0 ? 1.0f : static_cast<float>(ix.far_every);
-    std::erase_if(dirty_[bucket], [&](std::uint32_t ent) {
+    const float scale =
+        (bucket == 0 ? 1.0f : static_cast<float>(ix.far_every)) * static_cast<float>(slices);
+    const auto rank = [&](std::uint32_t ent) {
       EntityState& es = entities_[ent];
       const std::uint32_t i = ent < entity_index.size() ? entity_index[ent] : kNone;
       if (i == kNone || i >= t.entities.size() || t.entities[i].entity != ent) {
-        es.dirty = 0;  // gone from the world
+        dirty_flag_[ent] = 0;  // gone from the world
         es.acc = 0;
         --dirty_count_;
         return true;
@@ -375,7 +389,7 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
       const bool relevant = !u.cullable || u.owner == client_ || units_[u.key].relevant;
       if (!relevant || es.removing) return false;  // stays dirty for when it comes back
       if (settled(ent, t.codes[i].code)) {
-        es.dirty = 0;
+        dirty_flag_[ent] = 0;
         es.acc = 0;
         es.held = 1;
         --dirty_count_;
@@ -400,12 +414,22 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
           waited >= floor_period ? 1e9f + static_cast<float>(std::min(waited, 1e6)) : es.acc;
       ranked_.push_back({key, i});
       return b != bucket;  // came near: it waits in the near bucket from now on
-    });
+    };
+    if (slices == 1) {
+      std::erase_if(waiting, rank);
+    } else {
+      // This tick's slice is the front; what stays of it goes to the back, behind the next one.
+      const auto end = waiting.begin() + static_cast<std::ptrdiff_t>(slice);
+      const auto kept = std::remove_if(waiting.begin(), end, rank);
+      const auto stays = kept - waiting.begin();
+      waiting.erase(kept, end);
+      std::rotate(waiting.begin(), waiting.begin() + stays, waiting.end());
+    }
   }
   out.dirty = dirty_count_;
-  // Only the head of the ranking can fit the budget (a record is at least 3 bytes; moving
-  // bodies' deltas are 5 to 10): select that much in linear time, then sort it.
-  const std::size_t keep = std::min(ranked_.size(), out.max_bytes / 3 + 8);
+  // Only the head of the ranking can fit the budget: select that much in linear time, then sort
+  // it.
+  const std::size_t keep = std::min(ranked_.size(), sendable);
   const auto by_key = [](const Ranked& a, const Ranked& b) {
     return a.key != b.key ? a.key > b.key : a.index < b.index;
   };
@@ -428,6 +452,11 @@ void ClientInterest::sent(const InterestTick& t, const net::SnapshotSender& send
   const auto& stats = sender.last_stats();
   tokens_ -= static_cast<double>(stats.bytes + stats.parts * part_overhead);
   last_snapshot_ = t.now;
+  if (stats.sent > 0) {
+    const double mean =
+        static_cast<double>(stats.data_bits) / 8.0 / static_cast<double>(stats.sent);
+    record_bytes_ = 0.8 * record_bytes_ + 0.2 * mean;
+  }
   for (std::uint32_t ent : sender.last_sent()) {
     if (ent >= entities_.size()) continue;
     EntityState& es = entities_[ent];

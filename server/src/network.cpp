@@ -80,7 +80,7 @@ struct Connection {
   asio::steady_timer linger;  // closes the socket if the peer never answers our FIN
   ConnId id;
   std::array<std::uint8_t, 16> address{};  // the peer's IP (IPv6 or IPv4-mapped)
-  bool admitted = false;                   // its Hello was accepted: out of the handshake pool
+  bool admitted = false;  // out of the handshake pool: its first frame (the Hello) arrived whole
   net::FrameReader reader;
   net::TokenBucket frames, bytes;
   std::deque<SharedBytes> queue;
@@ -429,10 +429,14 @@ class AsioNetwork final : public Network, public Transport {
 
   // Handshakes (connections before an accepted Hello) have their own pool, so that half-open or
   // slow connections cannot hold the client slots, and one address cannot hold the whole pool.
-  const char* refuse_reason(const std::array<std::uint8_t, 16>& address) const {
+  // `hello_waiting`: its whole first frame is in the socket already (hello_waiting()), so it
+  // would leave the pool at its first read: the pool's limits do not apply.
+  const char* refuse_reason(const std::array<std::uint8_t, 16>& address,
+                            bool hello_waiting = false) const {
     if (connections_.size() >=
         static_cast<std::size_t>(config_.max_clients + config_.max_handshakes))
       return "too many connections";
+    if (hello_waiting) return nullptr;
     if (handshakes_ >= static_cast<std::size_t>(config_.max_handshakes))
       return "too many handshakes in progress; retry shortly";
     if (config_.max_connections_per_address > 0 &&
@@ -459,7 +463,8 @@ class AsioNetwork final : public Network, public Transport {
       asio::error_code ignored;
       const auto peer = socket.remote_endpoint(ignored);
       const UdpEndpoint peer_address = to_endpoint(udp::endpoint(peer.address(), peer.port()));
-      if (const char* why = refuse_reason(peer_address.address)) {
+      const bool waiting = hello_waiting(socket);
+      if (const char* why = refuse_reason(peer_address.address, waiting)) {
         ++counters_.refused;
         // Fits any socket buffer: written at once or not at all, never waited for.
         auto frame = net::frame(net::build_error(proto::ErrorCode::ServerFull, why, true));
@@ -469,21 +474,42 @@ class AsioNetwork final : public Network, public Transport {
         socket.close(ignored);
         continue;
       }
-      adopt(std::move(socket), peer_address.address, std::nullopt, {});
+      adopt(std::move(socket), peer_address.address, std::nullopt, {}, !waiting);
     }
   }
 
+  // A whole frame is already waiting in a just-accepted socket (peeked, not read). Connections
+  // queue in the listen backlog while the io thread shares a loaded core, and are then accepted
+  // in a burst before any of them is read: those that sent their Hello are not slow.
+  static bool hello_waiting(tcp::socket& socket) {
+    asio::error_code ec;
+    const std::size_t available = socket.available(ec);
+    if (ec || available < net::kFrameHeaderBytes) return false;
+    std::array<std::uint8_t, net::kFrameHeaderBytes> header{};
+    if (socket.receive(asio::buffer(header), tcp::socket::message_peek, ec) != header.size() || ec)
+      return false;
+    const std::size_t length = std::size_t{header[0]} | std::size_t{header[1]} << 8 |
+                               std::size_t{header[2]} << 16 | std::size_t{header[3]} << 24;
+    return available >= net::kFrameHeaderBytes + length;
+  }
+
   // A new session's connection (TCP, or a WebSocket with the bytes that followed its handshake).
+  // `in_pool`: false when its Hello is waiting whole already (hello_waiting()).
   void adopt(tcp::socket socket, const std::array<std::uint8_t, 16>& address,
-             std::optional<net::WsReader> ws, std::span<const std::uint8_t> early) {
+             std::optional<net::WsReader> ws, std::span<const std::uint8_t> early,
+             bool in_pool = true) {
     asio::error_code ignored;
     socket.set_option(tcp::no_delay(true), ignored);
     ++counters_.accepted;
     auto c = std::make_shared<Connection>(std::move(socket), next_id_++, budget_);
     c->address = address;
     c->ws = std::move(ws);
-    ++handshakes_;
-    ++handshakes_by_address_[c->address];
+    if (in_pool) {
+      ++handshakes_;
+      ++handshakes_by_address_[c->address];
+    } else {
+      c->admitted = true;
+    }
     ++connections_by_address_[c->address];
     connections_[c->id] = c;
     ++connection_count_;
@@ -578,6 +604,9 @@ class AsioNetwork final : public Network, public Transport {
             "more than " + std::to_string(int(budget_.frames_per_second)) + " frames per second");
         break;
       }
+      // A whole first frame (the Hello) is all a client can do: what remains of its handshake
+      // waits on the tick, and a tick slowed by load must not refuse the joins queued behind it.
+      leave_handshake_pool(c);
       NetEvent e;
       e.kind = NetEvent::Kind::Frame;
       e.conn = c.id;

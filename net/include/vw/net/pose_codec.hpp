@@ -100,7 +100,12 @@ PoseCodecConfig default_codec();
 // mode: v[0..2] float bits of p.x, p.y, p.z; v[3..6] of q.a, q.b, q.c, q.d.
 struct QuantisedPose {
   std::array<std::uint32_t, 7> v{};
-  bool operator==(const QuantisedPose&) const = default;
+  // Word by word, inline: the defaulted one called memcmp, 8% of a 1,000-client tick.
+  bool operator==(const QuantisedPose& o) const {
+    std::uint32_t diff = 0;
+    for (std::size_t i = 0; i < v.size(); ++i) diff |= v[i] ^ o.v[i];
+    return diff == 0;
+  }
 };
 
 // Never fails: a non-finite position component becomes world_min on that axis, an

@@ -24,6 +24,9 @@
 //     ticks (staggered over cells and clients), gaining far_every ticks' priority at once. So a
 //     client's cost per tick grows with what is near it, and only by 1 / far_every with the rest
 //     of the world; far_every = 1 ranks every cell every tick (the brute-force ranking).
+//   - crowds: where more entities wait than a few times what the budget carries in a tick (every
+//     avatar near every other), they are ranked a slice a tick, round robin, each slice gaining
+//     the ticks' priority it waited: the cost per client per tick follows its budget.
 
 #include <cmath>
 #include <cstddef>
@@ -67,6 +70,10 @@ struct InterestConfig {
   float cell_size = 2.5f;        // m: the interest grid's cells (x and z)
   int near_cells = 1;            // cells this close (Chebyshev, in cells) are ranked every tick
   std::uint32_t far_every = 4;   // the other cells every this many ticks (1: all every tick)
+  // A bucket of more dirty entities than ranked_per_sendable times what the budget can carry
+  // this tick (and than min_ranked_per_tick) is ranked in slices of that size, one a tick.
+  std::size_t ranked_per_sendable = 2;
+  std::size_t min_ranked_per_tick = 128;
 };
 
 // One movable model this tick, shared by every client.
@@ -154,6 +161,9 @@ class ClientInterest {
   // After the sender encoded the selection: bookkeeping of what went out. `part_overhead`: the
   // bytes the transport adds to each part (a sealed datagram's header and tag, a frame's length).
   void sent(const InterestTick& t, const net::SnapshotSender& sender, std::size_t part_overhead);
+  // Other bytes sent to the client that share its budget (catalogue changes): the snapshots
+  // that follow fill only what is left, so its whole downstream stays within budget_kbps.
+  void charge(std::size_t bytes) { tokens_ -= static_cast<double>(bytes); }
 
   // The client's own view (Hello.display: OpenXR angles from the view axis, radians, left and
   // down negative) for the view-cone priority; until set, a symmetric cone of fov_degrees.
@@ -171,7 +181,7 @@ class ClientInterest {
     float acc = 0;
     double last_sent = -1e9;
     Vec3 sent_position{0.0f};
-    std::uint8_t dirty = 0, held = 0, removing = 0;
+    std::uint8_t held = 0, removing = 0;
     std::uint32_t removed_tick = 0;
   };
   struct UnitState {
@@ -191,7 +201,10 @@ class ClientInterest {
 
   InterestConfig cfg_;
   std::uint64_t client_ = 0;
-  std::vector<EntityState> entities_;              // by entity
+  std::vector<EntityState> entities_;  // by entity
+  // By entity: waiting in a bucket. Apart from the rest, so that marking the tick's changes
+  // (every moving entity near the client) reads a byte each, not a cache line.
+  std::vector<std::uint8_t> dirty_flag_;
   std::vector<UnitState> units_;                   // by unit key
   std::vector<std::vector<std::uint32_t>> dirty_;  // buckets of entities (bucket_of)
   std::size_t dirty_count_ = 0;
@@ -206,6 +219,7 @@ class ClientInterest {
   std::uint32_t rounds_ = 0;              // ticks ranked so far
   std::vector<std::uint32_t> flipped_;    // units whose relevance may have changed this tick
   double tokens_ = 0, last_now_ = -1, last_snapshot_ = -1e9;
+  double record_bytes_ = 3;  // mean bytes of a pose record lately (how much of the ranking to sort)
   // Scratch, kept to avoid allocation per tick.
   std::vector<Vec3> targets_;
   std::vector<std::uint8_t> visible_;
