@@ -245,6 +245,36 @@ TEST(Interest, NearMovingBodyIsRefreshedMoreOftenThanAFarOne) {
   EXPECT_GE(s.updates[1], 4u);  // the far one does not starve
 }
 
+// A crowd (issue 11: every avatar near every other): 1,200 bodies moving within 2 m of the
+// client, far more than its budget carries in a tick. They are ranked a slice a tick, not all
+// every tick, and still every one of them gets a fresh pose within the floor period.
+TEST(Interest, ACrowdIsRankedASliceATickAndNoneStarves) {
+  auto world = walled_world(false);
+  server::InterestConfig cfg;  // 256 kbit/s, floor 1 Hz
+  Stream s(cfg);
+  const std::vector<server::InterestUnit> units{{}};
+  constexpr int kBodies = 1200;
+  std::vector<Vec3> pos(kBodies);
+  std::size_t most_ranked = 0;
+  for (int k = 0; k < 300; ++k) {  // 5 s
+    const double now = k / 60.0;
+    for (int e = 0; e < kBodies; ++e) {
+      const float r = 0.3f + 1.7f * static_cast<float>(e) / kBodies;
+      const float a = static_cast<float>(now) * 0.7f + static_cast<float>(e);
+      pos[e] = Vec3(r * std::cos(a), 1, r * std::sin(a));
+    }
+    s.run(*world, pos, Pose::translation({0, 1.7f, 0}), now, units, {});
+    if (k >= 60 && !s.sel.skip) most_ranked = std::max(most_ranked, s.sel.ranked);
+  }
+  // 256 kbit/s is ~530 bytes a tick, ~90 records: a slice is twice what fits, not the crowd.
+  EXPECT_LT(most_ranked, std::size_t{kBodies} / 2) << "ranked in one tick";
+  EXPECT_GT(most_ranked, 0u);
+  RecordProperty("most_ranked", static_cast<int>(most_ranked));
+  for (int e = 0; e < kBodies; ++e) {
+    EXPECT_LE(s.max_gap[e], 1.0 / cfg.floor_hz + 0.25) << "body " << e;
+  }
+}
+
 // The grid against the brute-force ranking it replaces (far_every = 1: every cell every tick),
 // on random worlds: bodies near the client (its own and the neighbouring cells) are refreshed as
 // often, within 15 % (+2 updates); far ones at least once per floor period plus far_every ticks;

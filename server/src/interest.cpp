@@ -249,7 +249,7 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
                             std::size_t max_bytes_cap, InterestSelection& out) {
   out.send.clear();
   out.removed.clear();
-  out.rays = out.relevant = out.culled = out.dirty = 0;
+  out.rays = out.relevant = out.culled = out.dirty = out.ranked = 0;
   const InterestIndex& ix = *t.index;
   out.skip = false;
   grow(t.max_entity, ix.max_unit_key);
@@ -427,6 +427,7 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
     }
   }
   out.dirty = dirty_count_;
+  out.ranked = ranked_.size();
   // Only the head of the ranking can fit the budget: select that much in linear time, then sort
   // it.
   const std::size_t keep = std::min(ranked_.size(), sendable);

@@ -148,6 +148,7 @@ struct InterestSelection {
   std::size_t relevant = 0;            // entities not culled
   std::size_t culled = 0;              // entities culled
   std::size_t dirty = 0;               // relevant entities the client does not hold yet
+  std::size_t ranked = 0;              // of those, ranked this tick (a crowd: a slice of them)
   bool skip = false;                   // send no snapshot this tick (idle, or saving up budget)
 };
 
