@@ -657,100 +657,195 @@ TEST(ServerCore, RefusedCommandsGetTheirCodeAndSequence) {
   EXPECT_EQ(f.last_error(1), proto::ErrorCode::None);
 }
 
-// A Release without a velocity throws with the hand's motion before it, taken when the command
-// arrives: Inputs that come after it, before the tick judges it (a page's hand going back to
-// rest at 8 m/s once the button is up), moved the estimate and threw a dropped ball 7 m.
-TEST(ServerCore, AReleaseThrowsWithTheHandsMotionBeforeItNotAfter) {
+// One client in the Fixture's world walked up to the ball: its head 1.2 m up beside it, its
+// right hand 0.35 m over the ball's centre (0.15 m over its top), Inputs with a steady
+// client clock, and commands on the ball.
+struct AtTheBall {
   Fixture f;
-  const proto::Welcome* w = f.join(1);
-  ASSERT_NE(w, nullptr);
-  const ModelId ball = *f.world.find("ball");
-  for (int i = 0; i < 120; ++i) f.tick();  // the ball (0, 2, -2) falls to the floor
-  const Vec3 rest = f.world.info(ball)->pose.p;
-  ASSERT_NEAR(rest.y, 0.2f, 0.02f);
-  const AvatarPoses spawn = spawn_poses(net::from_proto(*w->spawn()));
+  const proto::Welcome* w = nullptr;
+  ModelId ball, right;
+  AvatarPoses at;
   std::uint32_t seq = 0;
   std::uint64_t client_us = 1'000'000;
-  AvatarPoses at = spawn;
-  auto input = [&](const AvatarPoses& p) {
+
+  // Lets the ball (0, 2, -2) fall to the floor and walks there in 90 steps (about 1.7 m/s).
+  void walk() {
+    w = f.join(1);
+    ASSERT_NE(w, nullptr);
+    ball = *f.world.find("ball");
+    right = ModelId::unpack(w->avatar_right_hand());
+    for (int i = 0; i < 120; ++i) f.tick();
+    const Vec3 rest = f.world.info(ball)->pose.p;
+    ASSERT_NEAR(rest.y, 0.2f, 0.02f);
+    const AvatarPoses spawn = spawn_poses(net::from_proto(*w->spawn()));
+    AvatarPoses goal = spawn;
+    goal.head.p = {0, 1.2f, -1.2f};
+    goal.left.p = goal.head.p + (spawn.left.p - spawn.head.p);
+    goal.right.p = rest + Vec3{0, 0.35f, 0};
+    at = spawn;
+    for (int i = 1; i <= 110; ++i) {
+      const float t = std::min(1.0f, static_cast<float>(i) / 90.0f);
+      for (Part part : {Part::Head, Part::LeftHand, Part::RightHand}) {
+        at[part].p = spawn[part].p + (goal[part].p - spawn[part].p) * t;
+      }
+      input();
+      f.tick();
+    }
+    ASSERT_TRUE(f.transport.of(1, M::Correction).empty());
+  }
+  void input() {
     net::InputInfo in;
     in.sequence = ++seq;
     in.client_time_us = client_us += 16'667;
-    in.head = p.head;
-    in.left_hand = p.left;
-    in.right_hand = p.right;
+    in.head = at.head;
+    in.left_hand = at.left;
+    in.right_hand = at.right;
     f.frame(1, net::build_input(in));
-  };
-  // Walk the head to 1.2 m over the ball's side and the right hand to 0.15 m over the ball, in
-  // 90 steps (about 1.7 m/s), then stand still.
-  AvatarPoses goal = spawn;
-  goal.head.p = {0, 1.2f, -1.2f};
-  goal.left.p = goal.head.p + (spawn.left.p - spawn.head.p);
-  goal.right.p = rest + Vec3{0, 0.35f, 0};
-  for (int i = 1; i <= 110; ++i) {
-    const float t = std::min(1.0f, static_cast<float>(i) / 90.0f);
-    for (Part part : {Part::Head, Part::LeftHand, Part::RightHand}) {
-      at[part].p = spawn[part].p + (goal[part].p - spawn[part].p) * t;
-    }
-    input(at);
-    f.tick();
   }
-  ASSERT_TRUE(f.transport.of(1, M::Correction).empty());
-  const ModelId right = ModelId::unpack(w->avatar_right_hand());
-  auto command = [&](proto::CommandKind kind) {
+  void command(proto::CommandKind kind) {
     net::CommandInfo c;
     c.sequence = ++seq;
     c.kind = kind;
     c.target = ball.pack();
     f.frame(1, net::build_command(c));
-  };
-  auto grab = [&] {
+  }
+  void grab() {
     command(proto::CommandKind::Grab);
     f.tick();
     ASSERT_EQ(f.world.held_by(right), ball);
     for (int i = 0; i < 10; ++i) {
-      input(at);
+      input();
       f.tick();
     }
-  };
-  ASSERT_NO_FATAL_FAILURE(grab());
+  }
+  void expect_no_correction() {
+    for (const Sent& c : f.transport.of(1, M::Correction)) {
+      ADD_FAILURE() << "corrected: " << c.env()->message_as_Correction()->reason()->str();
+    }
+  }
+};
+
+// A Release without a velocity throws with the hand's motion before it, taken when the command
+// arrives: Inputs that come after it, before the tick judges it (a page's hand going back to
+// rest at 8 m/s once the button is up), moved the estimate and threw a dropped ball 7 m.
+TEST(ServerCore, AReleaseThrowsWithTheHandsMotionBeforeItNotAfter) {
+  AtTheBall a;
+  ASSERT_NO_FATAL_FAILURE(a.walk());
+  ASSERT_NO_FATAL_FAILURE(a.grab());
   // Let go, then two Inputs at 8 m/s sideways before the tick (16 m/s for that step, inside the
   // hand's limit): the ball drops, not thrown.
-  command(proto::CommandKind::Release);
+  a.command(proto::CommandKind::Release);
   for (int i = 0; i < 2; ++i) {
-    at.right.p.x += 8.0f / 60;
-    input(at);
+    a.at.right.p.x += 8.0f / 60;
+    a.input();
   }
-  f.tick();
-  EXPECT_FALSE(f.world.held_by(right));
-  const Vec3 dropped = f.world.info(ball)->linear_velocity;
+  a.f.tick();
+  EXPECT_FALSE(a.f.world.held_by(a.right));
+  const Vec3 dropped = a.f.world.info(a.ball)->linear_velocity;
   EXPECT_LT(std::hypot(dropped.x, dropped.z), 0.05f) << dropped.x << ", " << dropped.z;
-  EXPECT_TRUE(f.transport.of(1, M::CommandResult).empty());
+  EXPECT_TRUE(a.f.transport.of(1, M::CommandResult).empty());
 
   // A hand carried at 2 m/s when it lets go throws at about 2 m/s, whatever comes after.
   for (int i = 0; i < 120; ++i) {
-    at.right.p = f.world.info(ball)->pose.p + Vec3{0, 0.35f, 0};
-    input(at);
-    f.tick();
+    a.at.right.p = a.f.world.info(a.ball)->pose.p + Vec3{0, 0.35f, 0};
+    a.input();
+    a.f.tick();
   }
-  ASSERT_NO_FATAL_FAILURE(grab());
+  ASSERT_NO_FATAL_FAILURE(a.grab());
   for (int i = 0; i < 8; ++i) {
-    at.right.p.x += 2.0f / 60;
-    input(at);
-    f.tick();
+    a.at.right.p.x += 2.0f / 60;
+    a.input();
+    a.f.tick();
   }
-  command(proto::CommandKind::Release);
+  a.command(proto::CommandKind::Release);
   for (int i = 0; i < 2; ++i) {
-    at.right.p.x -= 8.0f / 60;
-    input(at);
+    a.at.right.p.x -= 8.0f / 60;
+    a.input();
   }
-  f.tick();
-  const Vec3 thrown = f.world.info(ball)->linear_velocity;
+  a.f.tick();
+  const Vec3 thrown = a.f.world.info(a.ball)->linear_velocity;
   EXPECT_NEAR(thrown.x, 2.0f, 0.1f);
   EXPECT_NEAR(thrown.z, 0.0f, 0.1f);
+  a.expect_no_correction();
+}
+
+// A grab within reach of where the server accepted the hand is obeyed though the kinematic hand,
+// driven at 20 m/s, is still on its way there: on a loaded server the hand lags its Inputs by
+// several ticks, and the page's grabs, sent once its own hand was there, came back OutOfReach.
+TEST(ServerCore, AGrabIsInReachOfTheAcceptedHandWhileTheHandCatchesUp) {
+  AtTheBall a;
+  ASSERT_NO_FATAL_FAILURE(a.walk());
+  const Vec3 over = a.at.right.p;
+  // The hand up 0.6 m (out of reach), settled there; then back over the ball in one Input after
+  // a 0.25 s gap (2.4 m/s), and the Grab in the same tick.
+  for (int i = 0; i < 20; ++i) {
+    a.at.right.p.y += i < 10 ? 0.06f : 0.0f;
+    a.input();
+    a.f.tick();
+  }
+  for (int i = 0; i < 15; ++i) a.f.tick();
+  a.at.right.p = over;
+  a.input();
+  a.command(proto::CommandKind::Grab);
+  a.f.tick();
+  EXPECT_GT(a.f.world.info(a.right)->pose.p.y, over.y + 0.2f) << "the hand was already there";
+  for (const Sent& r : a.f.transport.of(1, M::CommandResult)) {
+    ADD_FAILURE() << "refused: " << r.env()->message_as_CommandResult()->reason()->str();
+  }
+  EXPECT_EQ(a.f.world.held_by(a.right), a.ball);
+  // Out of reach of both is still refused.
+  a.command(proto::CommandKind::Release);
+  a.f.tick();
+  for (int i = 0; i < 20; ++i) {
+    a.at.right.p.y += i < 10 ? 0.06f : 0.0f;
+    a.input();
+    a.f.tick();
+  }
+  a.command(proto::CommandKind::Grab);
+  a.f.tick();
+  const auto results = a.f.transport.of(1, M::CommandResult);
+  ASSERT_EQ(results.size(), 1u);
+  EXPECT_EQ(results[0].env()->message_as_CommandResult()->code(), proto::CommandCode::OutOfReach);
+  a.expect_no_correction();
+}
+
+// Inputs are judged in the core clock's time: a late tick that dropped steps (the catch-up
+// limit) stood for more than its one step, and a head that walked on at 5 m/s meanwhile is not
+// "too fast".
+TEST(ServerCore, AnInputAfterALateTickIsJudgedInWallTime) {
+  Fixture f;
+  const proto::Welcome* w = f.join(1);
+  ASSERT_NE(w, nullptr);
+  AvatarPoses at = spawn_poses(net::from_proto(*w->spawn()));
+  std::uint32_t seq = 0;
+  auto input = [&] {
+    net::InputInfo in;
+    in.sequence = ++seq;
+    in.head = at.head;
+    in.left_hand = at.left;
+    in.right_hand = at.right;
+    f.frame(1, net::build_input(in));
+  };
+  for (int i = 0; i < 10; ++i) {
+    input();
+    f.tick();
+  }
+  // Each tick 0.1 s late (one step for six), the head 0.5 m further each time: 5 m/s of wall time.
+  for (int i = 0; i < 3; ++i) {
+    for (Part part : {Part::Head, Part::LeftHand, Part::RightHand}) at[part].p.x -= 0.5f;
+    input();
+    f.now += 0.1 - 1.0 / 60;
+    f.tick();
+  }
   for (const Sent& c : f.transport.of(1, M::Correction)) {
     ADD_FAILURE() << "corrected: " << c.env()->message_as_Correction()->reason()->str();
   }
+  // Twice as far in the same time (10 m/s plus the slack is the limit) is corrected.
+  for (Part part : {Part::Head, Part::LeftHand, Part::RightHand}) at[part].p.x -= 1.2f;
+  input();
+  f.now += 0.1 - 1.0 / 60;
+  f.tick();
+  EXPECT_EQ(f.transport.of(1, M::Correction).size(), 1u);
 }
 
 TEST(ServerCore, SilentClientsTimeOut) {

@@ -39,7 +39,8 @@ float bounding_radius(const World& world, const ModelInfo& info) {
 // Common to grab and push: the hand exists, the target is dynamic, near the hand and visible
 // from the head.
 CommandVerdict check_reach(const World& world, const AvatarIds& avatar, Part hand, ModelId target,
-                           const AuthorityLimits& limits, const char* what) {
+                           const AuthorityLimits& limits, const char* what,
+                           std::optional<Vec3> accepted_hand) {
   if (hand == Part::Head)
     return refuse(C::NoHand, std::string(what) + ": a head has no hand to use");
   const auto h = world.info(hand_id(avatar, hand));
@@ -51,7 +52,11 @@ CommandVerdict check_reach(const World& world, const AvatarIds& avatar, Part han
     return refuse(C::NotDynamic, std::string(what) + ": model '" + std::string(t->name) + "' is " +
                                      to_string(t->kind) + ", not dynamic");
   }
-  const float dist = glm::length(t->pose.p - h->pose.p) - bounding_radius(world, *t);
+  float centre = glm::length(t->pose.p - h->pose.p);
+  if (accepted_hand && finite(*accepted_hand)) {
+    centre = std::min(centre, glm::length(t->pose.p - *accepted_hand));
+  }
+  const float dist = centre - bounding_radius(world, *t);
   if (dist > limits.grab_reach) {
     return refuse(C::OutOfReach,
                   std::string(what) + ": model '" + std::string(t->name) + "' is out of reach");
@@ -242,8 +247,8 @@ InputVerdict check_input(const World& world, const AvatarIds& avatar, const Avat
 }
 
 CommandVerdict command_grab(World& world, const AvatarIds& avatar, Part hand, ModelId target,
-                            const AuthorityLimits& limits) {
-  CommandVerdict v = check_reach(world, avatar, hand, target, limits, "grab");
+                            const AuthorityLimits& limits, std::optional<Vec3> accepted_hand) {
+  CommandVerdict v = check_reach(world, avatar, hand, target, limits, "grab", accepted_hand);
   if (!v.ok) return v;
   const ModelId h = hand_id(avatar, hand);
   if (auto held = world.held_by(h); held && *held != target) {
@@ -279,9 +284,10 @@ CommandVerdict command_release(World& world, const AvatarIds& avatar, Part hand,
 }
 
 CommandVerdict command_push(World& world, const AvatarIds& avatar, Part hand, ModelId target,
-                            const Vec3& impulse, const AuthorityLimits& limits) {
+                            const Vec3& impulse, const AuthorityLimits& limits,
+                            std::optional<Vec3> accepted_hand) {
   if (!finite(impulse)) return refuse(C::NotFinite, "push: impulse is not finite");
-  CommandVerdict v = check_reach(world, avatar, hand, target, limits, "push");
+  CommandVerdict v = check_reach(world, avatar, hand, target, limits, "push", accepted_hand);
   if (!v.ok) return v;
   Vec3 j = impulse;
   const float m = glm::length(j);

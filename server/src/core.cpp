@@ -121,6 +121,7 @@ struct ServerCore::Session {
   AvatarIds avatar;
   AvatarPoses accepted;
   std::uint64_t judged_step = 0;  // world tick when the last input was judged
+  double judged_at = -1;          // and the core clock then (-1: none yet)
   bool has_input = false;
   AvatarPoses proposed;
   std::array<HandVelocity, 2> hand_velocity;  // left, right: what a Release without one throws
@@ -355,6 +356,7 @@ void ServerCore::on_hello(Session& s, const proto::Hello& m, double now) {
   }
   world_changed_ = true;
   s.judged_step = world_.tick();
+  s.judged_at = now_;
 
   net::SenderConfig sc;
   sc.codec = net::default_codec();
@@ -612,8 +614,13 @@ void ServerCore::judge_input(Session& s, float dt) {
   s.has_input = false;
   const std::uint64_t steps = std::max<std::uint64_t>(1, world_.tick() - s.judged_step);
   s.judged_step = world_.tick();
-  // A head moves in wall time: under time dilation each step stands for 1 / factor as long.
+  // A head moves in wall time: under time dilation each step stands for 1 / factor as long, and
+  // a late tick that dropped steps (the catch-up limit) stood for longer still, so the time is
+  // the core clock's since the last judgement (counting steps alone corrected clients that
+  // moved at their real speed while the server was behind).
   float elapsed = static_cast<float>(steps) * dt / static_cast<float>(time_dilation_);
+  if (s.judged_at >= 0) elapsed = std::max(elapsed, static_cast<float>(now_ - s.judged_at));
+  s.judged_at = now_;
   AuthorityLimits limits = opt_.limits;
   if (s.arrived_from >= 0) {
     // Handed over by a region: the client walked on while it loaded this world, so its head
@@ -657,14 +664,15 @@ void ServerCore::apply_commands() {
       CommandVerdict v;
       switch (c.kind) {
         case proto::CommandKind::Grab:
-          v = command_grab(world_, s.avatar, c.hand, c.target, opt_.limits);
+          v = command_grab(world_, s.avatar, c.hand, c.target, opt_.limits, s.accepted[c.hand].p);
           break;
         case proto::CommandKind::Release:
           v = command_release(world_, s.avatar, c.hand, c.release_velocity, opt_.limits,
                               c.hand_velocity);
           break;
         case proto::CommandKind::Push:
-          v = command_push(world_, s.avatar, c.hand, c.target, c.impulse, opt_.limits);
+          v = command_push(world_, s.avatar, c.hand, c.target, c.impulse, opt_.limits,
+                           s.accepted[c.hand].p);
           break;
       }
       if (!v.ok) {

@@ -148,7 +148,9 @@ void expect_crossed(const WalkResult& r, const vwtest::TwoRegions& two) {
   EXPECT_LE(r.max_gap_ms, 250.0);
   // 5 ms of walking is 7.5 mm; 10 cm would be a jump.
   EXPECT_LT(r.switch_step_m, 0.1) << "at the switch";
-  EXPECT_LT(r.max_step_m, 0.1) << "at " << r.max_step_at_s << " s";
+  // Elsewhere the shown head may catch up after such a gap (a stalled process shows nothing,
+  // then the walk so far: 1.5 m/s of it), but never more than that: no teleport.
+  EXPECT_LT(r.max_step_m, 0.1 + 1.5 * r.max_gap_ms * 1e-3) << "at " << r.max_step_at_s << " s";
   std::printf(
       "walk across the border: switched at %.2f s; gap across the switch %.1f ms, largest "
       "gap %.1f ms (at %.2f s); largest step of the shown head between 5 ms polls %.1f mm "

@@ -449,11 +449,13 @@ window.addEventListener("beforeunload", () => session.close());
     return null;
   },
   serverTimeUs: () => session.serverTimeUs(),
+  timeDilation: () => session.timeDilation,
   holding: () => {
     const h = grabbing ?? xrHands.right.holding ?? xrHands.left.holding;
     return h === null ? null : h.toString();
   },
   corrections: () => corrections,
+  refusals: () => JSON.stringify(Object.fromEntries(session.refusedByCode)),
   // The server's pose of this page's own avatar part (0 head, 1 left hand, 2 right hand), as its
   // snapshots carry it (the page does not draw its own avatar).
   own(part: number): Pose | null {

@@ -297,6 +297,9 @@ export class Session {
     for (let i = 0; i < missing.length; i += 4096) this.send(buildMeshRequest(missing.slice(i, i + 4096)));
   }
 
+  // World seconds per wall second in the newest snapshot (< 1: the server is overloaded and
+  // slows its world uniformly; docs/PROTOCOL.md, section 7).
+  timeDilation = 1;
   decodeMs = 0; // time spent in onSnapshot (decode, dequantise, buffer), summed; for the stats
   private onSnapshot(s: P.Snapshot) {
     const t0 = performance.now();
@@ -314,6 +317,7 @@ export class Session {
     });
     if (result.status !== "completed") return;
     ++this.snapshots;
+    this.timeDilation = s.timeDilation();
     const tick = s.tick();
     const poses = this.changed.take(this.receiver.cfg, this.receiver.state(tick)!, removed);
     this.buffer.push(tick, Number(s.serverTimeUs()), poses);

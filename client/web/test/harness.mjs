@@ -128,7 +128,8 @@ export async function grabAndCarry(page, checks, { pixel, ballAt, walkMs = 600 }
   await page.mouse.down();
   const held = await until(() => world(() => window.vwWorld.holding()), 10000);
   checks.check(held !== null, `the page grabbed the ball (clicked at ${pixel[0].toFixed(0)}, ${pixel[1].toFixed(0)}; ` +
-                              `status "${await statusLine(page)}")`);
+                              `status "${await statusLine(page)}"; ${(await stats(page)).refused} commands refused: ` +
+                              `${await world(() => window.vwWorld.refusals())})`);
   await sleep(300);
   // Walk back at least walkMs and until the page draws the held ball 0.6 m off its plate (at
   // most 6 s): on a loaded machine the page's frames, and so its walking, slow down.

@@ -125,13 +125,17 @@ try {
   const [f0, f1] = await world((t) => [window.vwWorld.sampleAt("grab_ball", t + 100000), window.vwWorld.sampleAt("grab_ball", t + 250000)], tr);
   const vz = (f1[2] - f0[2]) / 0.15;
   const sent = await world(() => window.vwWorld.lastThrow());
+  // Server time is wall time; an overloaded server slows its world by this factor (the ball flies
+  // slower in wall time by as much).
+  const dilation = await world(() => window.vwWorld.timeDilation());
   // The page throws with the controller's motion over its last 100 ms of frames: the emulated
   // swing is 2 m/s, seen in few, uneven frames on a loaded machine, so the sent velocity is held
   // to the swing's direction and a broad range, and the ball's flight to what was sent.
   check(sent && sent[2] > 1 && sent[2] < 5 && Math.hypot(sent[0], sent[1]) < 0.35 * sent[2],
         `the release sent the swing's velocity (${fmt(sent)} m/s; the swing: 2 m/s along +z)`);
-  check(sent && f0[1] > 0.3 && f1[1] > 0.3 && Math.abs(vz - sent[2]) < 0.15 * sent[2],
-        `the ball flies at the thrown speed (${vz.toFixed(2)} m/s along +z, ${sent?.[2].toFixed(2)} sent; heights ${f0[1].toFixed(2)}, ${f1[1].toFixed(2)})`);
+  check(sent && f0[1] > 0.3 && f1[1] > 0.3 && Math.abs(vz - dilation * sent[2]) < 0.2 * dilation * sent[2],
+        `the ball flies at the thrown speed (${vz.toFixed(2)} m/s along +z of wall time, ${sent?.[2].toFixed(2)} sent, ` +
+        `time dilation ${dilation.toFixed(2)}; heights ${f0[1].toFixed(2)}, ${f1[1].toFixed(2)})`);
   const releasedAt = f1;
   const after = await settled(page, "grab_ball");
   const s2 = await stats(page);

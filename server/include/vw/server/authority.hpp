@@ -125,8 +125,13 @@ struct CommandVerdict {
 
 // Grab: the target is dynamic, within grab_reach of the hand, in line of sight of the head (no
 // stationary model between), and held by no one else (World::grab refuses a second holder).
+// `accepted_hand`: where the server last accepted the client's hand (its newest Input), which
+// the kinematic hand, driven at its speed limit, may not have reached yet: the target is in
+// reach of either (a loaded server's hand lags its Inputs by several ticks; that lag is the
+// server's, and refused grabs the client made at arm's length).
 CommandVerdict command_grab(World& world, const AvatarIds& avatar, Part hand, ModelId target,
-                            const AuthorityLimits& limits = {});
+                            const AuthorityLimits& limits = {},
+                            std::optional<Vec3> accepted_hand = std::nullopt);
 // Release: lets go of what the hand holds, with the client's throw velocity capped at
 // max_throw_speed. A zero velocity keeps the hand's own, also capped: `hand_velocity` when
 // given (the server's HandVelocity estimate), else the simulation's last step of the hand
@@ -163,8 +168,10 @@ class HandVelocity {
   std::size_t head_ = 0, n_ = 0;  // ring_[(head_ + i) % kMax], i < n_, oldest first
   double arrived_s_ = 0;          // when the newest sample arrived
 };
-// Push: an impulse (capped at max_push_impulse) on a dynamic target within reach and in sight.
+// Push: an impulse (capped at max_push_impulse) on a dynamic target within reach (of the hand
+// or its accepted pose, as for a grab) and in sight.
 CommandVerdict command_push(World& world, const AvatarIds& avatar, Part hand, ModelId target,
-                            const Vec3& impulse, const AuthorityLimits& limits = {});
+                            const Vec3& impulse, const AuthorityLimits& limits = {},
+                            std::optional<Vec3> accepted_hand = std::nullopt);
 
 }  // namespace vw::server
