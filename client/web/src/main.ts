@@ -266,8 +266,11 @@ const isAvatarHead = (name: string) => /^avatar_\d+\/head$/.test(name);
 
 // ---- the frame ----
 let lastFrame = performance.now(), lastInput = 0;
+// The render time: 2.5 ticks behind the server's clock.
+const renderTimeUs = (serverNowUs: number) => serverNowUs - 2.5e6 / session.tickRate;
+
 function drawWorld(serverNowUs: number) {
-  const t = serverNowUs - 2.5e6 / session.tickRate / 1; // render 2.5 ticks behind the server
+  const t = renderTimeUs(serverNowUs);
   for (const [entity, obj] of objects) {
     const pose = session.buffer.sample(entity, t);
     if (!pose) continue;
@@ -460,7 +463,7 @@ window.addEventListener("beforeunload", () => session.close());
   // snapshots carry it (the page does not draw its own avatar).
   own(part: number): Pose | null {
     for (const [entity, entry] of session.entries) {
-      if (entry.modelId === session.avatar[part]) return session.buffer.sample(entity, session.serverTimeUs() - 2.5e6 / session.tickRate) ?? null;
+      if (entry.modelId === session.avatar[part]) return session.buffer.sample(entity, renderTimeUs(session.serverTimeUs())) ?? null;
     }
     return null;
   },
