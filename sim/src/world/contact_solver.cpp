@@ -234,11 +234,10 @@ float Step::separation(const Manifold& m, const ContactPoint& c) const {
   return glm::dot(pb - pa, m.n) + c.base_separation;
 }
 
-// The angular impulse against B's spin relative to A, up to the limit of rolling resistance.
+// The angular impulse against B's spin relative to A, up to the limit of rolling resistance
+// (`normal`: the manifold's normal impulse, summed over its points).
 
-void Step::roll_resistance(Manifold& m) {
-  float normal = 0;
-  for (std::uint32_t k = m.first; k < m.first + m.count; ++k) normal += points[k].normal_impulse;
+void Step::roll_resistance(Manifold& m, float normal) {
   SolverBody& A = bodies[m.a];
   SolverBody* B = m.b == kNone ? nullptr : &bodies[m.b];
   const Vec3 spin = (B ? B->w : Vec3(0.0f)) - A.w;
@@ -252,52 +251,89 @@ void Step::roll_resistance(Manifold& m) {
   if (B) B->w += B->inv_inertia * delta;
 }
 
+// The inner loop: each manifold's two bodies' velocities held in locals over its points (the
+// same arithmetic, in the same order, as relative() and apply(), so the same bits), the rolling
+// resistance's normal impulse summed on the way.
+
 void Step::solve(float h, bool use_bias) {
   const float hz = std::min(w.def.contact_hertz, 0.25f / h);
   const float omega = 2 * kPi * hz, zeta = w.def.contact_damping;
   const float a1 = 2 * zeta + h * omega, a2 = h * omega * a1, a3 = 1 / (1 + a2);
   const float bias_rate = omega / a1, mass_scale = a2 * a3, impulse_scale = a3;
+  const float max_push = w.def.max_push_speed;
   for (Manifold& m : manifolds) {
     if (m.apart) continue;
-    for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
-      ContactPoint& c = points[k];
-      const float s = separation(m, c);
+    SolverBody& A = bodies[m.a];
+    SolverBody* B = m.b == kNone ? nullptr : &bodies[m.b];
+    const Vec3 n = m.n, t1 = m.t1, t2 = m.t2;
+    const float ima = A.inv_mass, imb = B ? B->inv_mass : 0.0f;
+    Vec3 va = A.v, wa = A.w;
+    Vec3 vb = B ? B->v : Vec3(0.0f), wb = B ? B->w : Vec3(0.0f);
+    // relative(): B's velocity against A's at the point along dir.
+    auto rel = [&](const Vec3& dir, const Jacobian& j) {
+      float v = -glm::dot(va, dir) - glm::dot(wa, j.ra);
+      if (B) v += glm::dot(vb, dir) + glm::dot(wb, j.rb);
+      return v;
+    };
+    ContactPoint* const first = points.data() + m.first;
+    ContactPoint* const last = first + m.count;
+    float normal_sum = 0;
+    for (ContactPoint* c = first; c != last; ++c) {
+      const float s = separation(m, *c);
       float bias = 0, ms = 1, is = 0;
       if (s > 0) {
         bias = s / h;  // speculative: may close the gap, not more
       } else if (use_bias) {
-        bias = std::max(bias_rate * s, -w.def.max_push_speed);
+        bias = std::max(bias_rate * s, -max_push);
         ms = mass_scale;
         is = impulse_scale;
       }
-      const float vn = relative(m, c, 0);
+      const float vn = rel(n, c->j[0]);
       // Until the contact first pushes, remember the approach speed: restitution bounces
       // with the speed at impact, not the speed at the start of the step.
-      if (use_bias && c.max_normal_impulse == 0) c.relative_velocity = vn;
-      float impulse = -c.normal_mass * ms * (vn + bias) - is * c.normal_impulse;
-      const float next = std::max(c.normal_impulse + impulse, 0.0f);
-      impulse = next - c.normal_impulse;
-      c.normal_impulse = next;
-      c.max_normal_impulse = std::max(c.max_normal_impulse, impulse);
-      apply(m, c, impulse, 0, 0);
+      if (use_bias && c->max_normal_impulse == 0) c->relative_velocity = vn;
+      float impulse = -c->normal_mass * ms * (vn + bias) - is * c->normal_impulse;
+      const float next = std::max(c->normal_impulse + impulse, 0.0f);
+      impulse = next - c->normal_impulse;
+      c->normal_impulse = next;
+      c->max_normal_impulse = std::max(c->max_normal_impulse, impulse);
+      normal_sum += next;
+      const Vec3 p = impulse * n;
+      va -= ima * p;
+      wa -= impulse * c->j[0].ia;
+      if (B) {
+        vb += imb * p;
+        wb += impulse * c->j[0].ib;
+      }
     }
-    for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
-      ContactPoint& c = points[k];
-      const float limit = m.friction * c.normal_impulse;
-      float l1 = c.tangent_impulse[0] - c.tangent_mass[0] * relative(m, c, 1);
-      float l2 = c.tangent_impulse[1] - c.tangent_mass[1] * relative(m, c, 2);
+    for (ContactPoint* c = first; c != last; ++c) {
+      const float limit = m.friction * c->normal_impulse;
+      float l1 = c->tangent_impulse[0] - c->tangent_mass[0] * rel(t1, c->j[1]);
+      float l2 = c->tangent_impulse[1] - c->tangent_mass[1] * rel(t2, c->j[2]);
       const float len2 = l1 * l1 + l2 * l2;
       if (len2 > limit * limit && len2 > 0) {  // Coulomb's cone
         const float len = std::sqrt(len2);
         l1 *= limit / len;
         l2 *= limit / len;
       }
-      const float d1 = l1 - c.tangent_impulse[0], d2 = l2 - c.tangent_impulse[1];
-      c.tangent_impulse[0] = l1;
-      c.tangent_impulse[1] = l2;
-      apply(m, c, 0, d1, d2);
+      const float d1 = l1 - c->tangent_impulse[0], d2 = l2 - c->tangent_impulse[1];
+      c->tangent_impulse[0] = l1;
+      c->tangent_impulse[1] = l2;
+      const Vec3 p = d1 * t1 + d2 * t2;
+      va -= ima * p;
+      wa -= d1 * c->j[1].ia + d2 * c->j[2].ia;
+      if (B) {
+        vb += imb * p;
+        wb += d1 * c->j[1].ib + d2 * c->j[2].ib;
+      }
     }
-    if (m.rolling > 0 && m.count > 0) roll_resistance(m);
+    A.v = va;
+    A.w = wa;
+    if (B) {
+      B->v = vb;
+      B->w = wb;
+    }
+    if (m.rolling > 0 && m.count > 0) roll_resistance(m, normal_sum);
   }
 }
 

@@ -371,7 +371,7 @@ struct Step {
   float relative(const Manifold& m, const ContactPoint& c, int d) const;
   void apply(const Manifold& m, const ContactPoint& c, float ln, float l1, float l2);
   void warm_start();
-  void roll_resistance(Manifold& m);
+  void roll_resistance(Manifold& m, float normal);
   float separation(const Manifold& m, const ContactPoint& c) const;
   void solve(float h, bool use_bias);
   void restitution();
