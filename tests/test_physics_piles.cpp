@@ -165,4 +165,52 @@ TEST(PhysicsSleep, ASingleSlowTouchLeavesASleeperAsleep) {
   }
 }
 
+// The slow push's build-up is part of the world's state: a snapshot taken while it adds up and
+// restored (after the sleeper woke in the meantime) wakes the sleeper at the same tick, with the
+// same state hash, as the run that was never restored. Without push_excess in the snapshot the
+// restored run started the build-up again from the later state and woke later.
+TEST(PhysicsSleep, SlowPushBuildUpSurvivesSnapshotAndRestore) {
+  World w;
+  physics_test::add_slab(w, "floor", {10, 0.5f, 10}, {0, -0.5f, 0}, 0.0f, 0.05f);
+  const MeshId cube = physics_test::box_mesh(w, Vec3(0.1f), "crate");
+  auto crate = physics_test::add_model(w, "crate", cube, Pose::translation({0, 0.1f, 0}),
+                                       ModelKind::Dynamic, 0.0f, 0.05f);
+  auto pusher = physics_test::add_model(w, "pusher", cube, Pose::translation({-0.2f, 0.1f, 0}),
+                                        ModelKind::Dynamic, 0.0f, 0.0f);
+  ASSERT_TRUE(
+      w.set_body_state(crate, w.info(crate)->pose, Vec3(0.0f), Vec3(0.0f), true).has_value());
+  constexpr float kDt = 1.0f / 60.0f;
+  constexpr int kTicks = 60;
+  // One tick of the push: the pusher driven at 0.03 m/s (a few ticks of build-up before the
+  // crate wakes); the tick the crate woke, or -1.
+  auto tick = [&](int i) {
+    EXPECT_TRUE(w.set_velocity(pusher, {0.03f, 0, 0}, Vec3(0.0f)).has_value());
+    w.step(kDt);
+    for (ModelId id : w.woke()) {
+      if (id == crate) return i;
+    }
+    return -1;
+  };
+  WorldSnapshot mid;
+  int woke_at = -1, snapshot_at = -1;
+  std::uint64_t end_hash = 0;
+  for (int i = 0; i < kTicks; ++i) {
+    // Snapshot once the push has gone on for two ticks and the crate is still asleep.
+    if (snapshot_at < 0 && i >= 2 && w.info(crate)->sleeping) {
+      mid = w.snapshot();
+      snapshot_at = i;
+    }
+    if (const int t = tick(i); t >= 0 && woke_at < 0) woke_at = t;
+  }
+  end_hash = w.state_hash();
+  ASSERT_GT(woke_at, snapshot_at + 1) << "the crate must wake some ticks after the snapshot";
+  ASSERT_TRUE(w.restore(mid).has_value());
+  int woke_again = -1;
+  for (int i = snapshot_at; i < kTicks; ++i) {
+    if (const int t = tick(i); t >= 0 && woke_again < 0) woke_again = t;
+  }
+  EXPECT_EQ(woke_again, woke_at);
+  EXPECT_EQ(w.state_hash(), end_hash);
+}
+
 }  // namespace

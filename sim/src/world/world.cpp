@@ -611,7 +611,7 @@ struct Reader {
   }
 };
 
-constexpr std::uint32_t kSnapshotMagic = 0x56575331;  // "VWS1"
+constexpr std::uint32_t kSnapshotMagic = 0x56575332;  // "VWS2": push_excess added
 
 }  // namespace
 
@@ -631,6 +631,7 @@ WorldSnapshot World::snapshot() const {
     wr.put(w.states[i]);
     wr.put(static_cast<std::uint8_t>(sl.sleeping));
     wr.put(sl.sleep_timer);
+    wr.put(sl.push_excess);  // a slow push's build-up (islands.cpp wake_pushed)
     wr.put(static_cast<std::uint8_t>(sl.has_target));
     wr.put(static_cast<std::uint8_t>(sl.target_driven));
     wr.put(sl.target);
@@ -665,6 +666,7 @@ Result<void> World::restore(const WorldSnapshot& snap) {
     states[i] = rd.get<BodyState>();
     slots[i].sleeping = rd.get<std::uint8_t>() != 0;
     slots[i].sleep_timer = rd.get<float>();
+    slots[i].push_excess = rd.get<float>();
     slots[i].has_target = rd.get<std::uint8_t>() != 0;
     slots[i].target_driven = rd.get<std::uint8_t>() != 0;
     slots[i].target = rd.get<Pose>();
