@@ -122,16 +122,27 @@ struct PushResult {
   float moved = 0;  // m, the sleeper's centre
 };
 
-PushResult push_sleeper(float hz, float speed, int driven_ticks, int ticks) {
+// A sleeping crate on the low-friction floor and a pusher touching it from -x.
+struct PushScene {
   World w;
-  physics_test::add_slab(w, "floor", {10, 0.5f, 10}, {0, -0.5f, 0}, 0.0f, 0.05f);
-  const MeshId cube = physics_test::box_mesh(w, Vec3(0.1f), "crate");
-  auto crate = physics_test::add_model(w, "crate", cube, Pose::translation({0, 0.1f, 0}),
-                                       ModelKind::Dynamic, 0.0f, 0.05f);
-  auto pusher = physics_test::add_model(w, "pusher", cube, Pose::translation({-0.2f, 0.1f, 0}),
-                                        ModelKind::Dynamic, 0.0f, 0.0f);
+  ModelId crate, pusher;
+  PushScene() {
+    physics_test::add_slab(w, "floor", {10, 0.5f, 10}, {0, -0.5f, 0}, 0.0f, 0.05f);
+    const MeshId cube = physics_test::box_mesh(w, Vec3(0.1f), "crate");
+    crate = physics_test::add_model(w, "crate", cube, Pose::translation({0, 0.1f, 0}),
+                                    ModelKind::Dynamic, 0.0f, 0.05f);
+    pusher = physics_test::add_model(w, "pusher", cube, Pose::translation({-0.2f, 0.1f, 0}),
+                                     ModelKind::Dynamic, 0.0f, 0.0f);
+    EXPECT_TRUE(
+        w.set_body_state(crate, w.info(crate)->pose, Vec3(0.0f), Vec3(0.0f), true).has_value());
+  }
+};
+
+PushResult push_sleeper(float hz, float speed, int driven_ticks, int ticks) {
+  PushScene scene;
+  World& w = scene.w;
+  const ModelId crate = scene.crate, pusher = scene.pusher;
   const Pose at_rest = w.info(crate)->pose;
-  EXPECT_TRUE(w.set_body_state(crate, at_rest, Vec3(0.0f), Vec3(0.0f), true).has_value());
   PushResult out;
   for (int i = 0; i < ticks; ++i) {
     if (i < driven_ticks) {
@@ -170,15 +181,9 @@ TEST(PhysicsSleep, ASingleSlowTouchLeavesASleeperAsleep) {
 // same state hash, as the run that was never restored. Without push_excess in the snapshot the
 // restored run started the build-up again from the later state and woke later.
 TEST(PhysicsSleep, SlowPushBuildUpSurvivesSnapshotAndRestore) {
-  World w;
-  physics_test::add_slab(w, "floor", {10, 0.5f, 10}, {0, -0.5f, 0}, 0.0f, 0.05f);
-  const MeshId cube = physics_test::box_mesh(w, Vec3(0.1f), "crate");
-  auto crate = physics_test::add_model(w, "crate", cube, Pose::translation({0, 0.1f, 0}),
-                                       ModelKind::Dynamic, 0.0f, 0.05f);
-  auto pusher = physics_test::add_model(w, "pusher", cube, Pose::translation({-0.2f, 0.1f, 0}),
-                                        ModelKind::Dynamic, 0.0f, 0.0f);
-  ASSERT_TRUE(
-      w.set_body_state(crate, w.info(crate)->pose, Vec3(0.0f), Vec3(0.0f), true).has_value());
+  PushScene scene;
+  World& w = scene.w;
+  const ModelId crate = scene.crate, pusher = scene.pusher;
   constexpr float kDt = 1.0f / 60.0f;
   constexpr int kTicks = 60;
   // One tick of the push: the pusher driven at 0.03 m/s (a few ticks of build-up before the
