@@ -368,7 +368,8 @@ void Step::tally_pushes() {
 void Step::store_and_events() {
   ContactCache& cache = *w.contacts;
   cache.impulses.clear();
-  std::vector<std::uint64_t> touching;
+  std::vector<std::uint64_t>& touching = w.scratch->touching;
+  touching.clear();
   for (const Manifold& m : manifolds) {
     for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
       const ContactPoint& c = points[k];
@@ -398,7 +399,8 @@ void Step::store_and_events() {
     return ContactEvent{w.id_of(static_cast<std::uint32_t>(k >> 32)),
                         w.id_of(static_cast<std::uint32_t>(k))};
   };
-  std::vector<std::uint64_t> diff;
+  std::vector<std::uint64_t>& diff = w.scratch->diff;
+  diff.clear();
   std::set_difference(touching.begin(), touching.end(), cache.touching.begin(),
                       cache.touching.end(), std::back_inserter(diff));
   for (std::uint64_t k : diff) w.begun.push_back(event(k));
@@ -411,7 +413,7 @@ void Step::store_and_events() {
       w.ended.push_back(event(k));
     }
   }
-  cache.touching = std::move(touching);
+  cache.touching.swap(touching);  // the old list's storage is reused next step
 }
 
 }  // namespace vw::dyn

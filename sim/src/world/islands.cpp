@@ -66,7 +66,12 @@ void Step::wake_pushed() {
 
 void Step::sleep() {
   const std::size_t n = bodies.size();
-  std::vector<std::uint8_t> keep_awake(n, 0), ready(n, 0), supported(n, 0), blocked(n, 0);
+  DynamicsScratch& scratch = *w.scratch;
+  auto& keep_awake = scratch.keep_awake;
+  auto& ready = scratch.ready;
+  auto& supported = scratch.supported;
+  auto& blocked = scratch.blocked;
+  for (auto* flags : {&keep_awake, &ready, &supported, &blocked}) flags->assign(n, 0);
   for (const Manifold& m : manifolds) {
     if (!m.touching) continue;
     const bool da = bodies[m.a].dynamic, db = m.b != kNone && bodies[m.b].dynamic;
@@ -83,7 +88,8 @@ void Step::sleep() {
     s.sleep_timer = slow && !keep_awake[i] && s.held_by == kNone ? s.sleep_timer + dt : 0.0f;
     ready[i] = s.sleep_timer >= w.def.sleep_time;
   }
-  std::vector<std::uint32_t> parent(n);
+  auto& parent = scratch.parent;
+  parent.resize(n);
   std::iota(parent.begin(), parent.end(), 0u);
   auto root = [&parent](std::uint32_t x) {
     while (parent[x] != x) x = parent[x] = parent[parent[x]];

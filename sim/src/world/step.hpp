@@ -212,6 +212,10 @@ struct DynamicsScratch {  // world_impl.hpp holds it
   std::vector<std::pair<std::uint32_t, std::uint32_t>> awake_pairs;  // neither side asleep
   std::vector<ContactLane> lanes;                                    // their tasks' outputs
   std::vector<std::pair<std::uint32_t, Vec3>> pushed_across;         // wake_pushed: per sleeper
+  // sleep(): per solver body, and the islands of ready bodies.
+  std::vector<std::uint8_t> keep_awake, ready, supported, blocked;
+  std::vector<std::uint32_t> parent;
+  std::vector<std::uint64_t> touching, diff;  // store_and_events: this step's touching pairs
 };
 
 namespace dyn {
