@@ -1,8 +1,9 @@
 // The handoff protocol (server/src/region/handoff.cpp) as pure logic: three regions in a row,
 // bodies moving across their borders, messages through a simulated bus that loses, repeats and
 // delays them (seeded, so every run is the same). Every tick: at most one owner per model, and
-// none only while it is in a Release in transit; a body resumes on the far side exactly where
-// it waited. Then the neighbour down, and hostile or malformed peer messages.
+// none only while it is in a Release in transit; a body goes on on the far side exactly from
+// where its old owner let it go (it kept moving while offered). Then the neighbour down, and
+// hostile or malformed peer messages.
 #include <algorithm>
 #include <map>
 #include <random>
@@ -40,6 +41,7 @@ struct Cluster {
   std::vector<HandoffEngine> engines;
   std::vector<std::map<std::uint32_t, BodyState>> bodies;  // what each region holds
   std::map<std::uint32_t, BodyState> frozen_at;            // model -> state it waits in
+  std::map<std::uint32_t, BodyState> released_at;          // model -> its old owner's last state
   struct InFlight {
     int due;
     HandoffMessage m;
@@ -64,11 +66,20 @@ struct Cluster {
     HandoffEvents e = engines[r].take_events();
     for (auto m : e.frozen) frozen_at[m] = bodies[r].at(m);
     for (auto m : e.thawed) frozen_at.erase(m);
-    for (auto m : e.released) bodies[r].erase(m);
+    for (auto m : e.released) {
+      released_at[m] = bodies[r].at(m);
+      bodies[r].erase(m);
+    }
     for (auto& [m, s] : e.adopted) {
-      // Continuity: the body goes on from exactly where it waited.
+      // Continuity: the body goes on from exactly where its old owner let it go (where it
+      // waited, if it was held).
+      if (!released_at.contains(m) || released_at[m].pose.p != s.pose.p ||
+          released_at[m].linear != s.linear) {
+        ++continuity_errors;
+      }
       if (frozen_at.contains(m) && frozen_at[m].pose.p != s.pose.p) ++continuity_errors;
       frozen_at.erase(m);
+      released_at.erase(m);
       bodies[r][m] = s;
     }
     std::uniform_real_distribution<double> u(0, 1);
@@ -184,9 +195,11 @@ TEST(RegionHandoff, ABodyWaitsAtTheBorderWhileTheNeighbourIsDownThenGoes) {
   EXPECT_TRUE(c.engines[1].owns(0));
   EXPECT_TRUE(c.engines[1].frozen(0));
   const BodyState waiting = c.bodies[1].at(0);
-  EXPECT_GE(waiting.pose.p.x, 10.0f);
-  EXPECT_LT(waiting.pose.p.x, 10.0f + 2.0f / 60.0f + 1e-4f);  // stopped within a tick of it
-  EXPECT_EQ(c.engines[1].counters().failed, 1u);              // counted (and logged) once
+  // Offered on the first tick past x = 10, it went on for hold_after, then stopped there.
+  const double hold = HandoffConfig{}.hold_after;
+  EXPECT_GE(waiting.pose.p.x, 10.0f + 2.0 * hold - 1e-4);
+  EXPECT_LT(waiting.pose.p.x, 10.0f + 2.0 * (hold + 2.0 / 60.0) + 1e-4);
+  EXPECT_EQ(c.engines[1].counters().failed, 1u);  // counted (and logged) once
   c.down[2] = false;
   for (int t = 0; t < 60; ++t) c.step();
   EXPECT_TRUE(c.engines[2].owns(0));
@@ -246,15 +259,19 @@ TEST(RegionHandoff, HostileOrConfusedPeerMessagesAreRefusedAndChangeNothing) {
   west.tick(2.0, moved);
   auto offer = west.take_outbox();
   ASSERT_EQ(offer.size(), 1u);
+  EXPECT_FALSE(west.frozen(0));  // simulated on while the neighbour answers
+  west.tick(2.3, moved);         // unanswered for hold_after (0.25 s): held where it is
   EXPECT_TRUE(west.frozen(0));
-  west.receive(2.1, {HandoffKind::Refuse, offer[0].id, 1, 0, 0, {}, "test"});
+  EXPECT_EQ(west.take_events().frozen, std::vector<std::uint32_t>{0});
+  (void)west.take_outbox();  // the Offer again
+  west.receive(2.35, {HandoffKind::Refuse, offer[0].id, 1, 0, 0, {}, "test"});
   EXPECT_TRUE(west.owns(0));
   EXPECT_FALSE(west.frozen(0));
   EXPECT_EQ(west.take_events().thawed, std::vector<std::uint32_t>{0});
   // Not offered again before refused_wait (1 s), then offered again.
   west.tick(2.5, moved);
   EXPECT_TRUE(west.take_outbox().empty());
-  west.tick(3.2, moved);
+  west.tick(3.4, moved);
   EXPECT_EQ(west.take_outbox().size(), 1u);
 }
 

@@ -60,8 +60,9 @@ TEST(RegionLink, ABodyCrossesOverTheBusWithOneOwnerAndAContinuousPose) {
   hostile.to = 1;
   hostile.model = 7;  // no such model
   ASSERT_TRUE(nodes[0].bus->publish(handoff_subject("centre"), encode(hostile)));
-  std::optional<BodyState> frozen_at;
+  std::optional<BodyState> released_at;
   bool continuous = true;
+  int held_ticks = 0;  // ticks west held the offered body still (none on a quick bus)
   const auto start = std::chrono::steady_clock::now();
   std::uint64_t tick = 0;
   while (!nodes[1].engine->owns(0) || nodes[0].engine->pending() > 0) {
@@ -72,7 +73,11 @@ TEST(RegionLink, ABodyCrossesOverTheBusWithOneOwnerAndAContinuousPose) {
     for (auto& n : nodes) {
       std::vector<IndexedBody> owned;
       for (auto& [m, s] : n.bodies) {
-        if (!n.engine->frozen(m)) s.pose.p += s.linear / 60.0f;
+        if (!n.engine->frozen(m)) {
+          s.pose.p += s.linear / 60.0f;
+        } else {
+          ++held_ticks;
+        }
         owned.emplace_back(m, s);
       }
       n.engine->tick(now, owned);
@@ -81,10 +86,13 @@ TEST(RegionLink, ABodyCrossesOverTheBusWithOneOwnerAndAContinuousPose) {
       for (const auto& g : n.ghosts) n.ghost_bodies += g.bodies.size();
       n.ghosts.clear();
       HandoffEvents e = n.engine->take_events();
-      for (auto m : e.frozen) frozen_at = n.bodies.at(m);
-      for (auto m : e.released) n.bodies.erase(m);
+      for (auto m : e.released) {
+        released_at = n.bodies.at(m);
+        n.bodies.erase(m);
+      }
+      // Centre goes on from where west let it go (west kept moving it while it offered it).
       for (auto& [m, s] : e.adopted) {
-        continuous = continuous && frozen_at && frozen_at->pose.p == s.pose.p;
+        continuous = continuous && released_at && released_at->pose.p == s.pose.p;
         n.bodies[m] = s;
       }
     }
@@ -107,8 +115,8 @@ TEST(RegionLink, ABodyCrossesOverTheBusWithOneOwnerAndAContinuousPose) {
   EXPECT_GT(nodes[1].ghost_bodies, 0u);
   EXPECT_GT(nodes[0].link->counters().ghosts_sent, 0u);
   EXPECT_GT(nodes[0].bus->stats().bytes_out, 0u);
-  std::printf("handoff over the bus finished %llu ticks after the throw\n",
-              static_cast<unsigned long long>(tick));
+  std::printf("handoff over the bus finished %llu ticks after the throw; held %d ticks\n",
+              static_cast<unsigned long long>(tick), held_ticks);
 }
 
 // A border body asleep is sent once as it falls asleep, then once a second (kSleepingGhostRefresh)

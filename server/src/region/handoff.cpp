@@ -64,13 +64,23 @@ void HandoffEngine::refuse(const HandoffMessage& m, const std::string& why) {
 
 void HandoffEngine::tick(double now, std::span<const std::pair<std::uint32_t, BodyState>> owned) {
   for (const auto& [model, state] : owned) {
-    if (model >= mine_.size() || !mine_[model] || outgoing_.contains(model)) continue;
+    if (model >= mine_.size() || !mine_[model]) continue;
+    if (auto o = outgoing_.find(model); o != outgoing_.end()) {
+      // Offered and still simulated here: its Release carries where it is now. Unanswered for
+      // hold_after, it is held where it is until the neighbour answers.
+      if (o->second.released || o->second.held) continue;
+      o->second.state = state;
+      if (now - o->second.started >= config_.hold_after) {
+        o->second.held = true;
+        events_.frozen.push_back(model);
+      }
+      continue;
+    }
     const auto target = static_cast<std::uint32_t>(map_.owner_of(state.pose.p));
     if (target == self_) continue;
     if (auto r = refused_until_.find(model); r != refused_until_.end() && r->second > now) continue;
     const std::uint64_t id = (static_cast<std::uint64_t>(self_) + 1) << 48 | ++sequence_;
-    outgoing_[model] = {id, target, state, false, false, now, now};
-    events_.frozen.push_back(model);
+    outgoing_[model] = {id, target, state, false, false, false, now, now};
     send(HandoffKind::Offer, id, target, model, state);
   }
   for (auto& [model, o] : outgoing_) {
@@ -226,9 +236,9 @@ void HandoffEngine::on_refuse(double now, const HandoffMessage& m) {
   spdlog::warn("handoff: region {} refused model {} (handoff {:#x}): {}; it stays here",
                map_.regions[m.from].name, m.model, m.id, log_escape(m.reason));
   ++counters_.refused_by_peer;
+  if (o->second.held) events_.thawed.push_back(m.model);
   outgoing_.erase(o);
   refused_until_[m.model] = now + config_.refused_wait;
-  events_.thawed.push_back(m.model);
 }
 
 void HandoffEngine::note_owner(std::uint32_t model, std::uint32_t region) {
@@ -252,7 +262,7 @@ bool HandoffEngine::owns(std::uint32_t model) const {
 
 bool HandoffEngine::frozen(std::uint32_t model) const {
   auto o = outgoing_.find(model);
-  return o != outgoing_.end() && !o->second.released;
+  return o != outgoing_.end() && !o->second.released && o->second.held;
 }
 
 bool HandoffEngine::in_transit(std::uint32_t model) const {

@@ -16,6 +16,7 @@ namespace vw::server::region {
 namespace {
 
 constexpr double kOwnersTimeout = 2.0;  // s a starting region waits for the live ones' answers
+constexpr double kFreshGhost = 0.25;  // s since the last ghost within which a proxy tracks its body
 
 std::int64_t wall_ns() {
   return std::chrono::duration_cast<std::chrono::nanoseconds>(
@@ -240,11 +241,9 @@ void RegionNode::after_steps(World& world, double now) {
     }
   }
   s.engine->tick(now, owned);
-  std::vector<IndexedBody> simulated;
-  for (const auto& b : owned) {
-    if (!s.engine->frozen(b.first)) simulated.push_back(b);
-  }
-  s.link->publish_ghosts(s.tick, simulated, now);
+  // Offered bodies too: the neighbour's proxy follows them up to the Release (a frozen one as
+  // held still), so that the neighbour goes on from there when it adopts it.
+  s.link->publish_ghosts(s.tick, owned, now);
   s.link->pump(*s.engine, now, s.ghosts, &s.avatar_inbox);
   HandoffEvents e = s.engine->take_events();
   for (auto m : e.frozen) {
@@ -262,15 +261,19 @@ void RegionNode::after_steps(World& world, double now) {
     unwait(m);
   }
   for (auto m : e.released) {
-    for (const auto& w : s.waiting) {
-      if (w.first == m) s.last_seen[m] = w.second;
+    // Simulated here on (not held back) until the new owner's ghosts take it from here.
+    for (const auto& b : owned) {
+      if (b.first == m) s.last_seen[m] = b.second;
     }
     unwait(m);
-    s.ghost_at[m] = now;  // the new owner's ghosts take it from here
+    s.ghost_at[m] = now;
   }
   for (const auto& [m, state] : e.adopted) {
     unwait(m);
-    s.hold(world, m, state);
+    // A proxy that followed the old owner's ghosts up to its Release has gone on from the last
+    // one in our own step: that is where the body is now (the Release's state is a bus trip
+    // old). One whose ghosts stopped starts from the Release's state.
+    if (now - s.ghost_at[m] > kFreshGhost) s.hold(world, m, state);
     spdlog::debug("region {}: model {} is ours now", s.config.region, m);
   }
   if (now >= s.next_heartbeat && !s.fenced) {

@@ -7,20 +7,26 @@
 //
 //   owner A                                      neighbour B
 //   Offer(id, state) ------------------------->  checks it (B's box, A the owner B knows);
-//     A freezes the body at `state`              Accept(id)  (B holds the state, owns nothing)
+//     A goes on simulating the body              Accept(id)  (B holds the state, owns nothing)
+//     (and sending its ghosts)                   B's proxy follows A's ghosts
 //                    <-------------------------
-//   Release(id, state): A stops owning --------> B owns it from `state`: Done(id)
+//   Release(id, A's state now): A stops owning -> B owns it, going on from its proxy (which
+//                                                    followed A's ghosts up to the Release), or
+//                                                    from the Release's state: Done(id)
 //                    <-------------------------
 //   Done: A forgets the handoff
 //
+// So a body that crosses does not stop at the border nor step back: A simulates it until it
+// lets it go, and B goes on from where A's last ghost put it.
 // At most one region owns a model at any time: A owns it until Accept, B from Release; between
 // them the model is "in transit" in A's Release, re-sent until Done, never given up, so a lost
 // message delays a handoff and cannot lose a model. Every message is idempotent by handoff id
-// (a repeat gets the same answer again). A neighbour that does not answer leaves the body frozen
-// at the border, offered again every `retry` seconds until it can go (a failure is counted and
-// logged once after `fail_after`). A message that does not fit (wrong addressee, unknown model,
-// a sender that does not own the model, a centre outside B's box, a non-finite state, a Release
-// never accepted) is refused, logged and counted, and changes nothing.
+// (a repeat gets the same answer again). A neighbour that does not answer within `hold_after`
+// leaves the body frozen where it then is, just past the border, offered again every `retry`
+// seconds until it can go (a failure is counted and logged once after `fail_after`). A message that
+// does not fit (wrong addressee, unknown model, a sender that does not own the model, a centre
+// outside B's box, a non-finite state, a Release never accepted) is refused, logged and counted,
+// and changes nothing.
 
 #include <cstdint>
 #include <map>
@@ -55,7 +61,10 @@ struct HandoffMessage {
 };
 
 struct HandoffConfig {
-  double retry = 0.1;          // s between re-sends of an unanswered Offer or Release
+  double retry = 0.1;  // s between re-sends of an unanswered Offer or Release
+  // s an offered body goes on moving before it is held where it is until the neighbour answers
+  // (a few bus round trips of a loaded server: at 5 m/s it waits 1.25 m past the border)
+  double hold_after = 0.25;
   double fail_after = 2.0;     // s without Accept before the handoff counts as failed (logged)
   double refused_wait = 1.0;   // s before a refused model is offered again
   double forget_after = 30.0;  // s a finished or abandoned handoff is remembered (repeats)
@@ -71,8 +80,8 @@ struct HandoffCounters {
 
 // What the server does with its World after a call (pull after each call, cleared by it).
 struct HandoffEvents {
-  std::vector<std::uint32_t> frozen;    // offered: hold at the offered state until released
-  std::vector<std::uint32_t> thawed;    // offer refused: simulate it again (still ours)
+  std::vector<std::uint32_t> frozen;    // offered, unanswered for hold_after: hold it still
+  std::vector<std::uint32_t> thawed;    // a frozen one's offer refused: simulate it again
   std::vector<std::uint32_t> released;  // no longer ours (B's ghost from now on)
   std::vector<std::pair<std::uint32_t, BodyState>> adopted;  // ours from this state
 };
@@ -84,8 +93,9 @@ class HandoffEngine {
   HandoffEngine(const RegionMap& map, std::uint32_t self, std::vector<std::uint32_t> owners,
                 HandoffConfig config = {});
 
-  // Each tick: the states of the models this region owns and simulates (frozen ones are
-  // ignored). Starts an Offer for each whose centre lies in another region; re-sends what is due.
+  // Each tick: the states of the models this region owns. Starts an Offer for each whose centre
+  // lies in another region; keeps an offered one's state (what its Release carries) up to date
+  // until it is frozen; re-sends what is due.
   void tick(double now, std::span<const std::pair<std::uint32_t, BodyState>> owned);
   void receive(double now, const HandoffMessage& m);
   // Another region says it owns `model` (its border ghosts): who B expects an Offer from.
@@ -95,7 +105,7 @@ class HandoffEngine {
   HandoffEvents take_events();
 
   bool owns(std::uint32_t model) const;        // simulating or offering it
-  bool frozen(std::uint32_t model) const;      // offered, waiting at the border
+  bool frozen(std::uint32_t model) const;      // offered, unanswered, held where it is
   bool in_transit(std::uint32_t model) const;  // released by us, Done not yet received
   std::size_t owned_count() const;
   // What this region answers an OwnersQuery with (wire.hpp): the models it owns or has in
@@ -112,6 +122,7 @@ class HandoffEngine {
     std::uint32_t to;
     BodyState state;
     bool released = false;
+    bool held = false;  // frozen: unanswered for hold_after
     bool failure_counted = false;
     double started, last_sent;
   };
