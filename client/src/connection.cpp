@@ -8,6 +8,7 @@
 #include <deque>
 
 #include <asio.hpp>
+#include <nlohmann/json.hpp>
 
 namespace vw::client {
 
@@ -254,6 +255,11 @@ struct Connection::Impl : std::enable_shared_from_this<Connection::Impl> {
   void close_sockets() {
     if (sockets_closed) return;
     sockets_closed = true;
+    if (owner) {  // the shown session (or one following a Redirect) ended: look up where to go
+      asio::post(tcp.get_executor(), [o = owner, alive = owner->alive_] {
+        if (*alive) o->lost();
+      });
+    }
     asio::error_code ec;
     timer.cancel();
     tcp.shutdown(asio::ip::tcp::socket::shutdown_both, ec);
@@ -264,6 +270,177 @@ struct Connection::Impl : std::enable_shared_from_this<Connection::Impl> {
   }
 };
 
+namespace {
+
+// GET /directory on one server, on the context, at most 1 s: the body, or "" (no answer, not
+// 200).
+struct DirectoryGet : std::enable_shared_from_this<DirectoryGet> {
+  DirectoryGet(asio::io_context& io, std::function<void(std::string)> done)
+      : sock(io), timer(io), done_(std::move(done)) {}
+  asio::ip::tcp::socket sock;
+  asio::steady_timer timer;
+  std::string request, reply;
+  std::array<char, 4096> buf{};
+  std::function<void(std::string)> done_;
+
+  void start(const ServerAddress& at) {
+    asio::error_code ec;
+    const auto address = asio::ip::make_address(at.host, ec);
+    if (ec) return finish("");
+    request = "GET /directory HTTP/1.1\r\nHost: " + at.host + "\r\nConnection: close\r\n\r\n";
+    auto self = shared_from_this();
+    timer.expires_after(1s);
+    timer.async_wait([self](asio::error_code e) {
+      if (!e) self->finish("");
+    });
+    sock.async_connect({address, at.port}, [self](asio::error_code e) {
+      if (e) return self->finish("");
+      asio::async_write(self->sock, asio::buffer(self->request),
+                        [self](asio::error_code w, std::size_t) {
+                          if (w) return self->finish("");
+                          self->read();
+                        });
+    });
+  }
+  void read() {
+    auto self = shared_from_this();
+    sock.async_read_some(asio::buffer(buf), [self](asio::error_code e, std::size_t n) {
+      self->reply.append(self->buf.data(), n);
+      if (!e) return self->read();
+      const auto body = self->reply.find("\r\n\r\n");
+      const bool ok = self->reply.starts_with("HTTP/1.1 200") && body != std::string::npos;
+      self->finish(ok ? self->reply.substr(body + 4) : "");
+    });
+  }
+  void finish(std::string body) {
+    if (!done_) return;
+    asio::error_code ignored;
+    timer.cancel();
+    sock.close(ignored);
+    auto done = std::move(done_);
+    done_ = nullptr;
+    done(std::move(body));
+  }
+};
+
+// In a GET /directory body: the name listed for `address`, and where `name` is served now ("" when
+// not listed or not serving).
+struct Listing {
+  std::string name_of_address, serving_at;
+};
+Listing read_listing(const std::string& body, const std::string& address, const std::string& name) {
+  Listing out;
+  const auto j = nlohmann::json::parse(body, nullptr, /*allow_exceptions=*/false);
+  if (!j.is_object()) return out;
+  for (const char* field : {"regions", "worlds"}) {
+    if (!j.contains(field) || !j[field].is_array()) continue;
+    for (const auto& e : j[field]) {
+      if (!e.is_object() || !e.contains("name") || !e.contains("address")) continue;
+      if (!e["name"].is_string() || !e["address"].is_string()) continue;
+      const auto n = e["name"].get<std::string>(), a = e["address"].get<std::string>();
+      const bool serving =
+          e.contains("serving") && e["serving"].is_boolean() && e["serving"].get<bool>();
+      if (a == address) out.name_of_address = n;
+      if (n == name && serving) out.serving_at = a;
+    }
+  }
+  return out;
+}
+
+}  // namespace
+
+void Connection::set_directory(std::vector<ServerAddress> http_servers) {
+  directory_ = std::move(http_servers);
+}
+
+void Connection::ask_directory(std::function<void(const std::string& json)> answer) {
+  // Each server in turn until one answers.
+  auto ask = std::make_shared<std::function<void(std::size_t)>>();
+  *ask = [this, alive = alive_, answer = std::move(answer), ask](std::size_t i) {
+    if (!*alive) return;
+    if (i >= directory_.size()) {
+      *ask = nullptr;  // breaks the cycle
+      return answer("");
+    }
+    auto get =
+        std::make_shared<DirectoryGet>(io_->impl().io, [ask, i, alive, answer](std::string body) {
+          if (!*alive) return;
+          if (!body.empty()) {
+            auto keep = *ask;
+            *ask = nullptr;
+            return answer(body);
+          }
+          if (*ask) (*ask)(i + 1);
+        });
+    get->start(directory_[i]);
+  };
+  (*ask)(0);
+}
+
+void Connection::learn_region() {
+  asking_ = true;
+  next_learn_us_ = now_us() + 1'000'000;  // again in a second if not listed yet
+  ask_directory([this, alive = alive_, at = server_.str()](const std::string& body) {
+    if (!*alive) return;
+    asking_ = false;
+    if (body.empty() || at != server_.str()) return;
+    region_ = read_listing(body, at, "").name_of_address;
+  });
+}
+
+void Connection::lost() {
+  if (closing_ || directory_.empty() || asking_ || !impl_->sockets_closed) return;
+  if (lookup_deadline_us_ == 0) lookup_deadline_us_ = now_us() + 30'000'000;
+  look_up(lookup_deadline_us_, server_.str());
+}
+
+// A quarter of a second first, then the directory: a server just killed is listed as serving
+// until its heartbeat lapses, and connecting to it again fails at once (and comes back here).
+void Connection::look_up(std::int64_t deadline_us, std::string lost_address) {
+  asking_ = true;
+  auto timer = std::make_shared<asio::steady_timer>(io_->impl().io, 250ms);
+  timer->async_wait([this, alive = alive_, timer, deadline_us,
+                     lost_address = std::move(lost_address)](asio::error_code) {
+    if (!*alive) return;
+    if (closing_) {
+      asking_ = false;
+      return;
+    }
+    ask_directory([this, alive, deadline_us, lost_address](const std::string& body) {
+      if (!*alive) return;
+      asking_ = false;
+      if (closing_) return;
+      if (region_.empty() && !body.empty()) {
+        region_ = read_listing(body, lost_address, "").name_of_address;
+      }
+      const auto to = region_.empty() ? std::string{} : read_listing(body, "", region_).serving_at;
+      if (auto address = ServerAddress::parse(to, "the directory's address");
+          !to.empty() && address) {
+        ClientOptions o = impl_->session.options();
+        o.auth_token = auth_token_;
+        auto fresh = std::make_shared<Impl>(io_->impl().io, *address, std::move(o), cache_);
+        fresh->on_tick = std::move(impl_->on_tick);
+        fresh->owner = this;
+        impl_->owner = nullptr;
+        impl_ = std::move(fresh);
+        server_ = *address;
+        reconnecting_ = true;  // counted once it streams
+        impl_->start();
+        return;
+      }
+      if (now_us() >= deadline_us) {
+        directory_failure_ = "the connection to " + lost_address + " was lost and the directory (" +
+                             directory_.front().str() + (directory_.size() > 1 ? ", ..." : "") +
+                             ") named no server for " +
+                             (region_.empty() ? "its region (not listed)" : "region " + region_) +
+                             " within 30 s";
+        return;
+      }
+      look_up(deadline_us, lost_address);
+    });
+  });
+}
+
 Connection::Connection(IoContext& io, ServerAddress server, ClientOptions options,
                        std::shared_ptr<MeshCache> cache)
     : io_(&io),
@@ -271,9 +448,11 @@ Connection::Connection(IoContext& io, ServerAddress server, ClientOptions option
       cache_(cache ? std::move(cache) : std::make_shared<MeshCache>()),
       impl_(std::make_shared<Impl>(io.impl().io, std::move(server), std::move(options), cache_)) {
   impl_->owner = this;
+  auth_token_ = impl_->session.options().auth_token;
 }
 
 Connection::~Connection() {
+  *alive_ = false;
   for (auto* impl : {&impl_, &next_}) {
     if (!*impl) continue;
     (*impl)->owner = nullptr;
@@ -286,6 +465,15 @@ Connection::~Connection() {
 // Both sessions tick on this context; this runs from either one's tick.
 void Connection::follow_redirect(std::int64_t now) {
   const ClientSession& shown = impl_->session;
+  if (!directory_.empty() && shown.streaming()) {
+    lookup_deadline_us_ = 0;
+    if (reconnecting_) {
+      reconnecting_ = false;
+      ++directory_reconnects_;
+      directory_failure_.clear();
+    }
+    if (region_.empty() && !asking_ && now >= next_learn_us_) learn_region();
+  }
   const auto& target = shown.redirect();
   if (!next_ && target && followed_token_ != target->token && !shown.closed()) {
     followed_token_ = target->token;
@@ -339,6 +527,7 @@ void Connection::follow_redirect(std::int64_t now) {
   impl_ = std::move(next_);
   impl_->on_tick = std::move(old->on_tick);
   server_ = impl_->server_;
+  region_.clear();  // learnt again from the directory for the new server
   ++redirects_;
   redirect_failure_.clear();
   old->owner = nullptr;
@@ -357,6 +546,7 @@ void Connection::poll(std::chrono::milliseconds d) {
 }
 
 void Connection::close(const std::string& reason) {
+  closing_ = true;
   if (next_) {
     next_->owner = nullptr;
     next_->session.close(reason, now_us());

@@ -1,9 +1,12 @@
 // vwserver --standby, end to end: west and east (real vwserver processes, each checkpointing to
 // its own database beside the map) and a standby over a real nats-server. West is killed with
 // SIGKILL (by its PID); the standby sees west's heartbeat lapse (3 s), claims west in the
-// directory, restores west's bodies from west's database and serves it. Measured: the time from
-// the kill to the standby serving; checked: every second after, the owned models of the
-// standby and east add up to the world's movable models (none lost, none twice).
+// directory, restores west's bodies from west's database and serves it. Two clients (the C++
+// client library) on west, given the directory (GET /directory of west and of east), find
+// west's new server there and come back by themselves. Measured: the time from the kill to the
+// standby serving and to the clients streaming from it; checked: every second after, the owned
+// models of the standby and east add up to the world's movable models (none lost, none twice).
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
@@ -15,6 +18,7 @@
 #include <gtest/gtest.h>
 
 #include "region/region_processes.hpp"
+#include "vw/client/connection.hpp"
 #include "vw/server/region/link.hpp"
 
 namespace {
@@ -28,7 +32,8 @@ std::string write_yard(const std::filesystem::path& dir, const std::string& name
                "crate": {"primitive": "box", "half_extents": [0.25, 0.25, 0.25]}},
     "models": [
       {"name": "floor", "mesh": "slab", "kind": "stationary", "pose": {"p": [0, -0.25, 0]}},)"
-                                        << models << "]}";
+                                        << models << R"(],
+    "spawns": [{"name": "west", "pose": {"p": [-3, 1.6, 0]}}]})";
   const std::string map = (dir / (name + "-regions.json")).string();
   std::ofstream(map) << R"({"world": ")" << name << R"(.json")" << vwtest::kSplitAtZero;
   return map;
@@ -57,13 +62,54 @@ TEST(RegionStandby, AKilledRegionIsTakenOverFromItsDatabaseWithEveryModelOwnedOn
                                 std::chrono::seconds(20)))
       << standby.text;
   EXPECT_EQ(two.total("vw_region_owned_models"), kMovable);
-  std::this_thread::sleep_for(std::chrono::milliseconds(1500));  // west checkpoints (0.5 s)
+  // The clients, on this thread's context: every wait below runs it.
+  vw::client::IoContext io;
+  std::vector<std::unique_ptr<vw::client::Connection>> clients;
+  for (int i = 0; i < 2; ++i) {
+    vw::client::ClientOptions o;
+    o.name = "client-" + std::to_string(i);
+    clients.push_back(std::make_unique<vw::client::Connection>(
+        io, vw::client::ServerAddress{"127.0.0.1", static_cast<std::uint16_t>(two.tcp[0])}, o));
+    clients.back()->set_directory(
+        {{"127.0.0.1", static_cast<std::uint16_t>(two.http[0])},  // west's: dead after the kill
+         {"127.0.0.1", static_cast<std::uint16_t>(two.http[1])}});
+    clients.back()->start();
+  }
+  auto run_until = [&](auto&& done, std::chrono::milliseconds timeout) {
+    const auto deadline = std::chrono::steady_clock::now() + timeout;
+    while (!done() && std::chrono::steady_clock::now() < deadline) {
+      io.run_for(std::chrono::milliseconds(20));
+      standby.read_some(0);
+    }
+    return done();
+  };
+  auto all_on = [&](int port) {
+    return std::all_of(clients.begin(), clients.end(), [&](auto& c) {
+      return c->server().port == port && c->session().streaming() && !c->region_name().empty();
+    });
+  };
+  ASSERT_TRUE(run_until([&] { return all_on(two.tcp[0]); }, std::chrono::seconds(20)));
+  for (auto& c : clients) EXPECT_EQ(c->region_name(), "west");
+  run_until([] { return false; }, std::chrono::milliseconds(1500));  // west checkpoints (0.5 s)
   const auto killed = std::chrono::steady_clock::now();
   two.servers[0]->kill9();
-  ASSERT_TRUE(standby.wait_line(std::regex("metrics and health on HTTP"), std::chrono::seconds(20)))
+  ASSERT_TRUE(run_until(
+      [&] { return standby.text.find("metrics and health on HTTP") != std::string::npos; },
+      std::chrono::seconds(20)))
       << standby.text;
   const double serving =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - killed).count();
+  // The clients lost west at the kill, and come back through the directory.
+  EXPECT_TRUE(run_until([&] { return all_on(standby_tcp); }, std::chrono::seconds(15)));
+  const double back =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - killed).count();
+  for (auto& c : clients) {
+    EXPECT_EQ(c->server().port, standby_tcp) << c->directory_failure();
+    EXPECT_EQ(c->directory_reconnects(), 1u) << c->directory_failure();
+    EXPECT_EQ(c->directory_failure(), "");
+    EXPECT_TRUE(c->session().streaming()) << c->session().close_reason();
+  }
+  std::printf("clients streaming from the standby %.2f s after west was killed\n", back);
   EXPECT_NE(standby.text.find("standby: region west lapsed"), std::string::npos) << standby.text;
   EXPECT_TRUE(std::regex_search(
       standby.text,
@@ -72,7 +118,7 @@ TEST(RegionStandby, AKilledRegionIsTakenOverFromItsDatabaseWithEveryModelOwnedOn
       << standby.text;
   std::printf("standby serving west %.2f s after west was killed (heartbeat lapse 3 s)\n", serving);
   for (int second = 0; second < 3; ++second) {
-    std::this_thread::sleep_for(std::chrono::seconds(1));
+    run_until([] { return false; }, std::chrono::seconds(1));
     double owned = -1;
     for (int tries = 0; tries < 5 && owned != kMovable; ++tries) {
       if (tries > 0) std::this_thread::sleep_for(std::chrono::milliseconds(50));
@@ -88,10 +134,15 @@ TEST(RegionStandby, AKilledRegionIsTakenOverFromItsDatabaseWithEveryModelOwnedOn
   std::string listed;
   const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(5);
   while (!std::regex_search(listed, moved) && std::chrono::steady_clock::now() < deadline) {
-    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    run_until([] { return false; }, std::chrono::milliseconds(100));
     listed = vwtest::http_get(two.http[1], "/directory");
   }
   EXPECT_TRUE(std::regex_search(listed, moved)) << listed;
+  for (auto& c : clients) {
+    EXPECT_TRUE(c->session().streaming()) << c->session().close_reason();
+    c->close("done");
+  }
+  run_until([&] { return false; }, std::chrono::milliseconds(200));
   std::filesystem::remove_all(dir);
 }
 

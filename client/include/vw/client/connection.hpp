@@ -21,6 +21,7 @@
 #include <functional>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "vw/client/session.hpp"
 #include "vw/geometry/types.hpp"
@@ -96,6 +97,21 @@ class Connection {
   // Why the last Redirect could not be followed (the new server refused or did not answer);
   // empty when none failed.
   const std::string& redirect_failure() const { return redirect_failure_; }
+  // Region servers' HTTP addresses, any of which answers GET /directory (docs/PROTOCOL.md §4a):
+  // when the shown session ends without our close() or a Redirect (its server died, a standby
+  // took the region over), the connection asks them every 250 ms, for at most 30 s, where its
+  // region is served now (the region it learnt from the directory when it began streaming, or
+  // the entry naming the lost server's address) and connects there as a new client (a new
+  // avatar at the new server's spawn; the same options, on_tick and pose source). Empty: off.
+  void set_directory(std::vector<ServerAddress> http_servers);
+  // Reconnections through the directory that reached Streaming, and why the last lookup gave up
+  // (empty: none).
+  std::uint64_t directory_reconnects() const { return directory_reconnects_; }
+  const std::string& directory_failure() const { return directory_failure_; }
+  // The region (or whole world) the directory lists for this connection's server; empty until
+  // learnt.
+  const std::string& region_name() const { return region_; }
+
   // Called on the context's thread at the session's input rate, before inputs are sent: bots
   // update their pose source or send commands here.
   void set_on_tick(std::function<void(Connection&, std::int64_t now_us)> fn);
@@ -107,6 +123,10 @@ class Connection {
 
  private:
   void follow_redirect(std::int64_t now_us);  // on the context's thread, from each tick
+  void learn_region();                        // once streaming: our server's directory name
+  void lost();                                // the shown session's sockets closed
+  void look_up(std::int64_t deadline_us, std::string lost_address);
+  void ask_directory(std::function<void(const std::string& json)> answer);
 
   std::unique_ptr<IoContext> own_io_;  // destroyed after impl_
   IoContext* io_ = nullptr;
@@ -117,6 +137,14 @@ class Connection {
   std::string followed_token_;  // the Redirect (by its one-time token) already followed
   std::uint64_t redirects_ = 0;
   std::string redirect_failure_;
+  std::vector<ServerAddress> directory_;
+  std::string region_, directory_failure_;
+  std::uint64_t directory_reconnects_ = 0;
+  bool closing_ = false, asking_ = false, reconnecting_ = false;
+  std::string auth_token_;               // the options' own (a Redirect's token is one-time)
+  std::int64_t next_learn_us_ = 0;       // when to ask the directory for our region again
+  std::int64_t lookup_deadline_us_ = 0;  // a lost connection's lookups give up then (0: none)
+  std::shared_ptr<bool> alive_ = std::make_shared<bool>(true);  // false once destroyed
 };
 
 }  // namespace vw::client
