@@ -74,6 +74,7 @@ class NatsServer {
     std::vector<std::string> args = {*binary,     "-js", "-a",
                                      "127.0.0.1", "-p",  port > 0 ? std::to_string(port) : "-1",
                                      "-sd",       store_};
+    args.insert(args.end(), auth_.begin(), auth_.end());
     std::vector<char*> argv;
     for (auto& a : args) argv.push_back(a.data());
     argv.push_back(nullptr);
@@ -119,9 +120,17 @@ class NatsServer {
     }
   }
 
+  // Before start(): clients must give this user and password (nats-server --user U --pass P).
+  void require_user(const std::string& user, const std::string& password) {
+    auth_ = {"--user", user, "--pass", password};
+  }
   int port() const { return port_; }
   std::string url() const { return "nats://127.0.0.1:" + std::to_string(port_); }
   const std::string& log() const { return log_; }
+  // The URL with a user and password in it (nats://U:P@127.0.0.1:PORT).
+  std::string url_with(const std::string& user, const std::string& password) const {
+    return "nats://" + user + ":" + password + "@127.0.0.1:" + std::to_string(port_);
+  }
 
  private:
   pid_t pid_ = -1;
@@ -129,6 +138,7 @@ class NatsServer {
   int port_ = 0;
   std::string store_;
   std::string log_;
+  std::vector<std::string> auth_;
 };
 
 }  // namespace vwtest

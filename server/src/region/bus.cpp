@@ -5,6 +5,7 @@
 #include <atomic>
 #include <chrono>
 #include <condition_variable>
+#include <cstdlib>
 #include <deque>
 #include <mutex>
 #include <thread>
@@ -104,13 +105,13 @@ struct Bus::Impl {
     auto* self = static_cast<Impl*>(closure);
     if (self->closing) return;
     ++self->disconnects;
-    spdlog::warn("bus: lost the NATS server at {}; reconnecting every {} s", self->options.url,
-                 self->options.reconnect_wait);
+    spdlog::warn("bus: lost the NATS server at {}; reconnecting every {} s",
+                 redacted_url(self->options.url), self->options.reconnect_wait);
   }
   static void on_reconnected(natsConnection*, void* closure) {
     auto* self = static_cast<Impl*>(closure);
     ++self->reconnects;
-    spdlog::info("bus: reconnected to {}", self->options.url);
+    spdlog::info("bus: reconnected to {}", redacted_url(self->options.url));
   }
 
   Result<void> need_bucket() const {
@@ -121,6 +122,16 @@ struct Bus::Impl {
 
 Bus::Bus(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
 Bus::~Bus() = default;
+
+std::string redacted_url(const std::string& url) {
+  const auto scheme = url.find("://");
+  const auto from = scheme == std::string::npos ? 0 : scheme + 3;
+  const auto at = url.find('@', from);
+  if (at == std::string::npos) return url;
+  const auto colon = url.find(':', from);
+  if (colon == std::string::npos || colon > at) return url.substr(0, from) + "***" + url.substr(at);
+  return url.substr(0, colon + 1) + "***" + url.substr(at);
+}
 
 Result<std::unique_ptr<Bus>> Bus::connect(const BusOptions& options) {
   auto impl = std::make_unique<Impl>();
@@ -136,11 +147,31 @@ Result<std::unique_ptr<Bus>> Bus::connect(const BusOptions& options) {
   if (s == NATS_OK) s = natsOptions_SetDisconnectedCB(raw->opts, &Impl::on_disconnected, raw);
   if (s == NATS_OK) s = natsOptions_SetReconnectedCB(raw->opts, &Impl::on_reconnected, raw);
   if (s == NATS_OK) s = natsOptions_SetClosedCB(raw->opts, &Impl::on_closed, raw);
-  if (s != NATS_OK) return fail("bus: --nats " + options.url + ": " + text(s));
+  const std::string shown = redacted_url(options.url);
+  const char* creds = std::getenv(kNatsCredsEnv);
+  const bool url_has_user = options.url.find('@') != std::string::npos;
+  if (s == NATS_OK && creds != nullptr && *creds != '\0' && !url_has_user) {
+    const std::string c = creds;
+    const auto colon = c.find(':');
+    s = colon == std::string::npos ? natsOptions_SetToken(raw->opts, c.c_str())
+                                   : natsOptions_SetUserInfo(raw->opts, c.substr(0, colon).c_str(),
+                                                             c.substr(colon + 1).c_str());
+  }
+  if (s != NATS_OK) return fail("bus: --nats " + shown + ": " + text(s));
   s = natsConnection_Connect(&raw->nc, raw->opts);
   if (s != NATS_OK) {
     raw->nc = nullptr;  // nothing to close: no callback will come
-    return fail("bus: cannot reach the NATS server at --nats " + options.url + ": " + text(s) +
+    const std::string why = text(s);
+    if (s == NATS_NOT_PERMITTED || why.find("uthorization") != std::string::npos) {
+      return fail("bus: the NATS server at --nats " + shown + " refused " +
+                  (url_has_user ? "the URL's user and password"
+                   : creds != nullptr && *creds != '\0'
+                       ? std::string("the credentials in ") + kNatsCredsEnv
+                       : std::string("to connect without credentials")) +
+                  ": " + why + " (give them as --nats nats://USER:PASSWORD@HOST:PORT, or in " +
+                  kNatsCredsEnv + " as USER:PASSWORD or a token)");
+    }
+    return fail("bus: cannot reach the NATS server at --nats " + shown + ": " + why +
                 " (start it: nats-server -js -a 127.0.0.1, or give its URL with --nats)");
   }
   return std::unique_ptr<Bus>(new Bus(std::move(impl)));
@@ -187,7 +218,8 @@ bool Bus::wait(double seconds) {
 
 Result<void> Bus::flush(double seconds) {
   const natsStatus s = natsConnection_FlushTimeout(impl_->nc, to_ms(seconds));
-  if (s != NATS_OK) return fail("bus: flush to " + impl_->options.url + ": " + text(s));
+  if (s != NATS_OK)
+    return fail("bus: flush to " + redacted_url(impl_->options.url) + ": " + text(s));
   return {};
 }
 
@@ -208,7 +240,8 @@ BusStats Bus::stats() const {
 Result<void> Bus::open_bucket(const std::string& bucket, int history) {
   natsStatus s = NATS_OK;
   if (impl_->js == nullptr) s = natsConnection_JetStream(&impl_->js, impl_->nc, nullptr);
-  if (s != NATS_OK) return fail("bus: JetStream at " + impl_->options.url + ": " + text(s));
+  if (s != NATS_OK)
+    return fail("bus: JetStream at " + redacted_url(impl_->options.url) + ": " + text(s));
   if (impl_->kv != nullptr) {
     kvStore_Destroy(impl_->kv);
     impl_->kv = nullptr;
@@ -229,8 +262,8 @@ Result<void> Bus::open_bucket(const std::string& bucket, int history) {
   }
   if (s != NATS_OK) {
     impl_->kv = nullptr;
-    return fail("bus: key-value bucket " + bucket + " at " + impl_->options.url + ": " + text(s) +
-                " (is JetStream on? start nats-server with -js)");
+    return fail("bus: key-value bucket " + bucket + " at " + redacted_url(impl_->options.url) +
+                ": " + text(s) + " (is JetStream on? start nats-server with -js)");
   }
   return {};
 }

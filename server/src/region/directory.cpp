@@ -199,7 +199,8 @@ Result<std::unique_ptr<WorldListing>> WorldListing::create(const std::string& na
   if (auto r = w->directory_->acquire(name, address, 0, wall_ns()); !r) {
     return fail("--instance " + name + ": " + r.error().message);
   }
-  spdlog::info("directory: this world is listed as '{}' at {} (bus {})", name, address, nats_url);
+  spdlog::info("directory: this world is listed as '{}' at {} (bus {})", name, address,
+               redacted_url(nats_url));
   return w;
 }
 

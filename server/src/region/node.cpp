@@ -198,7 +198,8 @@ Result<std::unique_ptr<RegionNode>> RegionNode::create(const RegionNodeConfig& c
   spdlog::info(
       "region {}: {} of the world's {} movable models are this region's; bus {}, "
       "directory bucket {}",
-      config.region, impl->engine->owned_count(), n, config.nats_url, kDirectoryBucket);
+      config.region, impl->engine->owned_count(), n, redacted_url(config.nats_url),
+      kDirectoryBucket);
   return std::unique_ptr<RegionNode>(new RegionNode(std::move(impl)));
 }
 

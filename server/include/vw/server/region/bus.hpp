@@ -19,6 +19,14 @@
 
 namespace vw::server::region {
 
+// The NATS server's credentials, when it wants them (nats-server --user U --pass P, or --auth
+// TOKEN): in the URL (nats://U:P@HOST:PORT), or, to keep them off the command line (which every
+// user of the machine can read in ps), in the environment variable VW_NATS_CREDS as "U:P" or a
+// token. The URL's user information wins. Logs and errors show the URL with its password
+// replaced by "***" (redacted_url).
+inline constexpr const char* kNatsCredsEnv = "VW_NATS_CREDS";
+std::string redacted_url(const std::string& url);
+
 struct BusOptions {
   std::string url = "nats://127.0.0.1:4222";
   std::string name = "vwserver";   // the connection's name, as the NATS server shows it
