@@ -357,18 +357,19 @@ void Connection::ask_directory(std::function<void(const std::string& json)> answ
   // Each server in turn until one answers.
   auto ask = std::make_shared<std::function<void(std::size_t)>>();
   *ask = [this, alive = alive_, answer = std::move(answer), ask](std::size_t i) {
-    if (!*alive) return;
-    if (i >= directory_.size()) {
+    if (!*alive || i >= directory_.size()) {
+      auto done = answer;  // *ask (this very lambda) is destroyed below: nothing of it after
+      const bool live = *alive;
       *ask = nullptr;  // breaks the cycle
-      return answer("");
+      if (live) done("");
+      return;
     }
     auto get =
         std::make_shared<DirectoryGet>(io_->impl().io, [ask, i, alive, answer](std::string body) {
-          if (!*alive) return;
-          if (!body.empty()) {
-            auto keep = *ask;
-            *ask = nullptr;
-            return answer(body);
+          if (!*alive || !body.empty()) {
+            *ask = nullptr;  // breaks the cycle (this callback holds `ask` and `answer` still)
+            if (*alive) answer(body);
+            return;
           }
           if (*ask) (*ask)(i + 1);
         });
