@@ -40,14 +40,12 @@ constexpr int kThrows = 3;  // per thrower
 // shown of a thrown body within 0.75 m of the border (its flight through the door: the throw
 // is from 1.25 m before it, the handoff when its centre crosses) follows the one before
 // within what it can move in the ticks between (a thrown body flies at 5 m/s; 12 m/s bounds it
-// with its fall) plus 0.4 m, and no body is ever shown below the floor. The 0.4 m is the
-// handoff's known rewind, not a tick's motion: the old owner holds the body still at its offered
-// state until it releases it, while the new owner's proxy flies on from the last ghost for
-// about one bus trip and goes back to the offered state when it adopts it (measured up to
-// 0.33-0.47 m in one tick at 5 m/s, three servers and 12 bots on 2 cores). Seen by both throwers:
-// the owner streams it to its clients, the neighbour its ghost, then the other way round.
+// with its fall) plus 0.15 m, and no body is ever shown below the floor. (Before the old owner
+// simulated an offered body until its Release, the new owner's clients saw it step back 0.33-0.47
+// m in one tick as it adopted the offered state: one run in four failed here.) Seen by both
+// throwers: the owner streams it to its clients, the neighbour its ghost, then the other way round.
 void check_throws(const std::vector<std::unique_ptr<vwtest::Thrower>>& throwers, float border) {
-  constexpr float kMaxSpeed = 12.0f, kSlack = 0.4f, kNear = 0.75f, kFloor = 0.05f;
+  constexpr float kMaxSpeed = 12.0f, kSlack = 0.15f, kNear = 0.75f, kFloor = 0.05f;
   int crossed_east = 0, crossed_west = 0;
   std::size_t pairs = 0, across = 0;  // steps checked, and those from one side to the other
   float worst = 0, largest = 0;       // the largest step as a fraction of its bound, and in m
