@@ -103,6 +103,7 @@ class Thrower {
     std::uint32_t tick;
     int port;  // the server showing it (ticks are that server's)
     vw::Vec3 p;
+    std::int64_t at_us;  // when this thrower's tick first saw that server tick
   };
   struct Thrown {
     std::string name;
@@ -169,7 +170,7 @@ class Thrower {
     }
     for (const auto& e : s.take_events())
       corrections_ += e.kind == vw::client::EventKind::Corrected;
-    record(c);
+    record(c, now);
     const double t = static_cast<double>(now - since_) * 1e-6;
     auto to = [&](State next) {
       state_ = next;
@@ -272,7 +273,7 @@ class Thrower {
     return std::nullopt;
   }
 
-  void record(const vw::client::Connection& c) {
+  void record(const vw::client::Connection& c, std::int64_t now_us) {
     const auto& s = c.session();
     const auto tick = s.latest_tick();
     if (!watched_ || !tick || (tick == last_tick_ && c.server().port == last_port_)) return;
@@ -282,7 +283,7 @@ class Thrower {
       // As received (none while the server does not stream it), not the catalogue's pose.
       const auto id = s.find_model(name);
       const auto p = id ? s.received_pose(s.models().at(*id).entity) : std::nullopt;
-      if (p) shown_[name].push_back({*tick, c.server().port, p->p});
+      if (p) shown_[name].push_back({*tick, c.server().port, p->p, now_us});
     }
   }
 

@@ -104,6 +104,8 @@ TEST(RegionLink, ABodyCrossesOverTheBusWithOneOwnerAndAContinuousPose) {
     nodes[1].bus->wait(1.0 / 120);
   }
   EXPECT_TRUE(continuous);
+  // West kept it moving while it waited for the Accept (a bus trip here: well under hold_after).
+  EXPECT_EQ(held_ticks, 0);
   EXPECT_TRUE(nodes[1].bodies.contains(0));
   EXPECT_FALSE(nodes[0].bodies.contains(0));
   EXPECT_EQ(nodes[1].bodies.at(0).linear, thrown.linear);

@@ -39,11 +39,12 @@ constexpr int kThrows = 3;  // per thrower
 // The thrown bodies: each thrower threw, bodies crossed the border both ways, and every pose
 // shown of a thrown body within 0.75 m of the border (its flight through the door: the throw
 // is from 1.25 m before it, the handoff when its centre crosses) follows the one before
-// within what it can move in the ticks between (a thrown body flies at 5 m/s; 12 m/s bounds it
-// with its fall) plus 0.15 m, and no body is ever shown below the floor. (Before the old owner
-// simulated an offered body until its Release, the new owner's clients saw it step back 0.33-0.47
-// m in one tick as it adopted the offered state: one run in four failed here.) Seen by both
-// throwers: the owner streams it to its clients, the neighbour its ghost, then the other way round.
+// within what it can move in the ticks between, or the wall time between if longer (a thrown body
+// flies at 5 m/s; 12 m/s bounds it with its fall) plus 0.15 m, and no body is ever shown below the
+// floor. (Before the old owner simulated an offered body until its Release, the new owner's clients
+// saw it step back 0.33-0.47 m in one tick as it adopted the offered state: one run in four failed
+// here.) Seen by both throwers: the owner streams it to its clients, the neighbour its ghost, then
+// the other way round.
 void check_throws(const std::vector<std::unique_ptr<vwtest::Thrower>>& throwers, float border) {
   constexpr float kMaxSpeed = 12.0f, kSlack = 0.15f, kNear = 0.75f, kFloor = 0.05f;
   int crossed_east = 0, crossed_west = 0;
@@ -75,7 +76,12 @@ void check_throws(const std::vector<std::unique_ptr<vwtest::Thrower>>& throwers,
         if (fresh && c.port != fresh->port) fresh = nullptr;  // another server's ticks
         const auto* a = std::exchange(fresh, &c);
         if (!a || std::abs(a->p.x - border) > kNear || std::abs(c.p.x - border) > kNear) continue;
-        const float bound = kMaxSpeed * static_cast<float>(c.tick - a->tick) / 60.0f + kSlack;
+        // What it can move in the ticks between, or in the wall time between, whichever is
+        // longer: a server under time dilation (or behind after a late tick) takes longer than
+        // 1/60 s a tick, while its neighbour's ghosts move the body at the neighbour's pace.
+        const float ticks = static_cast<float>(c.tick - a->tick) / 60.0f;
+        const float wall = static_cast<float>(c.at_us - a->at_us) * 1e-6f;
+        const float bound = kMaxSpeed * std::max(ticks, wall) + kSlack;
         const float step = glm::length(c.p - a->p);
         ++pairs;
         across += (a->p.x < border) != (c.p.x < border);
@@ -84,7 +90,7 @@ void check_throws(const std::vector<std::unique_ptr<vwtest::Thrower>>& throwers,
         EXPECT_LE(step, bound) << name << " jumped " << step << " m from (" << a->p.x << ", "
                                << a->p.y << ", " << a->p.z << ") at tick " << a->tick << " to ("
                                << c.p.x << ", " << c.p.y << ", " << c.p.z << ") at tick " << c.tick
-                               << " (thrower " << i << "'s view)";
+                               << ", " << wall * 1e3f << " ms later (thrower " << i << "'s view)";
       }
     }
   }

@@ -273,8 +273,9 @@ void RegionNode::after_steps(World& world, double now) {
     unwait(m);
     // A proxy that followed the old owner's ghosts up to its Release has gone on from the last
     // one in our own step: that is where the body is now (the Release's state is a bus trip
-    // old). One whose ghosts stopped starts from the Release's state.
-    if (now - s.ghost_at[m] > kFreshGhost) s.hold(world, m, state);
+    // old). One whose ghosts stopped, or that its owner held still (a ghost asleep: the Release
+    // has its velocities), starts from the Release's state.
+    if (now - s.ghost_at[m] > kFreshGhost || s.last_seen[m].sleeping) s.hold(world, m, state);
     spdlog::debug("region {}: model {} is ours now", s.config.region, m);
   }
   if (now >= s.next_heartbeat && !s.fenced) {
