@@ -152,6 +152,43 @@ TEST(RegionLink, SleepingBorderBodiesAreNotResentEveryTick) {
   EXPECT_EQ(link.counters().ghosts_sent, 63u);
 }
 
+// A body that leaves the neighbour's margin awake (rolling away from the border inside its own
+// region) is sent on until it falls asleep, then once more asleep, then no more: the
+// neighbour's copy ends where it came to rest, not where it left the margin.
+TEST(RegionLink, ABodyLeavingTheMarginAwakeIsSentUntilItSleeps) {
+  vwtest::NatsServer nats;
+  VW_REQUIRE_NATS(nats);
+  const RegionMap map = two_regions();  // margin 1 m at x = -10
+  BusOptions o;
+  o.url = nats.url();
+  auto bus = Bus::connect(o);
+  ASSERT_TRUE(bus) << bus.error().message;
+  HandoffLink link(**bus, map, 0);
+  BodyState s;
+  s.pose.p = Vec3(-10.5f, 0.5f, 0.0f);  // within centre's margin
+  s.linear = Vec3(-3.0f, 0.0f, 0.0f);   // rolling west, away from the border
+  std::vector<IndexedBody> owned{{0, s}};
+  double now = 0;
+  std::uint64_t tick = 0;
+  for (; tick < 60; ++tick, now += 1.0 / 60) {  // 1 s: from x = -10.5 to -13.5
+    link.publish_ghosts(tick, owned, now);
+    owned[0].second.pose.p.x += owned[0].second.linear.x / 60.0f;
+  }
+  EXPECT_LT(owned[0].second.pose.p.x, -11.5f);  // well out of the margin
+  EXPECT_EQ(link.counters().ghosts_sent, 60u);  // every tick, in the margin or not
+  owned[0].second.linear = Vec3(0.0f);
+  owned[0].second.sleeping = true;
+  for (int i = 0; i < 120; ++i, ++tick, now += 1.0 / 60) link.publish_ghosts(tick, owned, now);
+  EXPECT_EQ(link.counters().ghosts_sent, 61u);  // its resting state once, then nothing
+  // A body that was never near the neighbour is never sent there.
+  BodyState far;
+  far.pose.p = Vec3(-20.0f, 0.5f, 0.0f);
+  far.linear = Vec3(1.0f, 0.0f, 0.0f);
+  const std::vector<IndexedBody> other{{1, far}};
+  for (int i = 0; i < 10; ++i, ++tick, now += 1.0 / 60) link.publish_ghosts(tick, other, now);
+  EXPECT_EQ(link.counters().ghosts_sent, 61u);
+}
+
 TEST(RegionWire, EveryMessageRoundTripsAndTruncationsAreRefused) {
   HandoffMessage m{HandoffKind::Release, 0x1000000000002ull, 2, 1, 41, {}, "why"};
   m.state.pose.q = vw::Quat{0.5f, 0.5f, -0.5f, 0.5f};

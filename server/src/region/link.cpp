@@ -123,10 +123,31 @@ Result<std::vector<OwnersAnswer>> owners_now(Bus& bus, const RegionMap& map, std
 void HandoffLink::publish_ghosts(std::uint64_t tick, std::span<const IndexedBody> owned,
                                  double now) {
   std::vector<GhostBatch> batches(map_.regions.size());
+  std::vector<std::size_t> to;
   for (const auto& body : owned) {
-    for (std::size_t n : map_.near(self_, body.second.pose.p)) {
-      const auto key = std::pair{n, body.first};
-      if (!body.second.sleeping) {
+    const std::uint32_t m = body.first;
+    const bool asleep = body.second.sleeping;
+    to = map_.near(self_, body.second.pose.p);
+    for (std::size_t n : to) following_.insert({m, n});
+    // One that left a neighbour's margin awake (thrown through, rolling away) goes on to it
+    // until it sleeps, so that the neighbour's copy, which its clients see, ends where the body
+    // comes to rest instead of where it left the margin.
+    for (auto f = following_.lower_bound({m, 0}); f != following_.end() && f->first == m;) {
+      if (std::find(to.begin(), to.end(), f->second) != to.end()) {
+        ++f;
+        continue;
+      }
+      to.push_back(f->second);
+      if (asleep) {
+        asleep_sent_.erase({f->second, m});  // sent now, below, as its last
+        f = following_.erase(f);
+      } else {
+        ++f;
+      }
+    }
+    for (std::size_t n : to) {
+      const auto key = std::pair{n, m};
+      if (!asleep) {
         asleep_sent_.erase(key);
       } else if (auto at = asleep_sent_.find(key);
                  at != asleep_sent_.end() && now - at->second < kSleepingGhostRefresh) {

@@ -6,6 +6,7 @@
 
 #include <cstdint>
 #include <map>
+#include <set>
 #include <span>
 #include <vector>
 
@@ -35,7 +36,8 @@ class HandoffLink {
   void send_avatar(const AvatarMessage& m);
   // Publishes each owned body within the margin of a neighbour to that neighbour, one batch
   // per neighbour: every tick while it is awake, once as it falls asleep, then only every
-  // kSleepingGhostRefresh seconds (`now`) until it wakes.
+  // kSleepingGhostRefresh seconds (`now`) until it wakes. A body that leaves the margin awake
+  // is sent on to that neighbour until it falls asleep (and that last state once).
   void publish_ghosts(std::uint64_t tick, std::span<const IndexedBody> owned, double now);
 
   const LinkCounters& counters() const { return counters_; }
@@ -50,6 +52,9 @@ class HandoffLink {
   LinkCounters counters_;
   // By (neighbour, model): when a sleeping state was last sent there (awake: absent).
   std::map<std::pair<std::size_t, std::uint32_t>, double> asleep_sent_;
+  // (model, neighbour): owned bodies that were in that neighbour's margin and have not slept
+  // since; they are sent there until they do.
+  std::set<std::pair<std::uint32_t, std::size_t>> following_;
 };
 
 // s between re-sends of a sleeping border body's (unchanged) state to a neighbour.
