@@ -277,9 +277,18 @@ void Step::solve(float h, bool use_bias) {
     };
     ContactPoint* const first = points.data() + m.first;
     ContactPoint* const last = first + m.count;
+    // separation(), inline: spheres' and stationary edges' one distance for all the points
+    // (the positions do not change within a pass), else each point's levers.
+    const bool one_distance = m.count > 0 && (m.sphere_a > 0 || m.edge_geom != kNone);
+    const float s_all = one_distance ? separation(m, *first) : 0.0f;
     float normal_sum = 0;
     for (ContactPoint* c = first; c != last; ++c) {
-      const float s = separation(m, *c);
+      float s = s_all;
+      if (!one_distance) {
+        const Vec3 pa = A.x + A.lever(c->anchor_a);
+        const Vec3 pb = B ? B->x + B->lever(c->anchor_b) : A.x0 + c->anchor_a;
+        s = glm::dot(pb - pa, n) + c->base_separation;
+      }
       float bias = 0, ms = 1, is = 0;
       if (s > 0) {
         bias = s / h;  // speculative: may close the gap, not more

@@ -972,6 +972,13 @@ void Step::narrow_phase() {
     }
   }
   constexpr std::size_t kLanePairs = 64;
+  if (!in_parallel(awake_pairs.size(), kLanePairs)) {
+    // On one thread the lanes would be filled in order and copied in order: fill the step's
+    // own arrays instead (the same manifolds and points, without the copy).
+    for (auto [a, b] : awake_pairs) pair_contacts(a, b);
+    static_contacts_all();
+    return;
+  }
   auto& lanes = w.scratch->lanes;
   const std::size_t pair_tasks = (awake_pairs.size() + kLanePairs - 1) / kLanePairs;
   if (lanes.size() < pair_tasks) lanes.resize(pair_tasks);
@@ -1001,9 +1008,13 @@ void Step::merge_lanes(std::size_t tasks) {
 // task(begin, end) over [0, count) in ranges of `chunk`: on the world's jobs when it has more
 // than one thread and there is more than one range, else in order on this thread.
 
+bool Step::in_parallel(std::size_t count, std::size_t chunk) const {
+  return w.jobs && w.jobs->threads() > 1 && count > chunk;
+}
+
 void Step::in_tasks(std::size_t count, std::size_t chunk,
                     const std::function<void(std::size_t, std::size_t)>& task) const {
-  if (w.jobs && w.jobs->threads() > 1 && count > chunk) {
+  if (in_parallel(count, chunk)) {
     w.jobs->parallel_for(count, chunk, task);
     return;
   }
@@ -1019,6 +1030,10 @@ void Step::static_contacts_all() {
   movers.clear();
   for (std::uint32_t i = 0; i < w.slots.size(); ++i) {
     if (awake_dynamic(i)) movers.push_back(i);
+  }
+  if (!in_parallel(movers.size(), kLaneBodies)) {  // in order on this thread, as above
+    for (std::uint32_t a : movers) static_contacts(a);
+    return;
   }
   const std::size_t tasks = (movers.size() + kLaneBodies - 1) / kLaneBodies;
   auto& lanes = w.scratch->lanes;

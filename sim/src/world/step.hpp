@@ -359,6 +359,7 @@ struct Step {
   bool wake_touched();
   void static_contacts_all();
   void merge_lanes(std::size_t tasks);
+  bool in_parallel(std::size_t count, std::size_t chunk) const;
   void in_tasks(std::size_t count, std::size_t chunk,
                 const std::function<void(std::size_t, std::size_t)>& task) const;
   void narrow_phase();
