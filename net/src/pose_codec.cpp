@@ -12,15 +12,24 @@ namespace vw::net {
 // ---- Bits -------------------------------------------------------------------------------------
 
 void BitWriter::write(std::uint64_t value, unsigned bits) {
-  while (bits > 0) {
-    const unsigned offset = static_cast<unsigned>(bits_ % 8);
-    if (offset == 0) bytes_.push_back(0);
-    const unsigned n = std::min(8u - offset, bits);
-    const std::uint64_t chunk = value & ((std::uint64_t{1} << n) - 1);
-    bytes_.back() = static_cast<std::uint8_t>(bytes_.back() | (chunk << offset));
-    value = n < 64 ? value >> n : 0;
-    bits_ += n;
-    bits -= n;
+  if (bits == 0) return;
+  if (bits < 64) value &= (std::uint64_t{1} << bits) - 1;
+  // A byte at a time, not a bit run at a time: the new bytes are zeroed by the resize, so each is
+  // or-ed (the first, partly written) or stored.
+  const std::size_t end = (bits_ + bits + 7) / 8;
+  if (bytes_.size() < end) bytes_.resize(end, 0);
+  std::uint8_t* p = bytes_.data() + bits_ / 8;
+  const unsigned offset = static_cast<unsigned>(bits_ % 8);
+  bits_ += bits;
+  *p = static_cast<std::uint8_t>(*p | (value << offset));
+  const unsigned first = 8 - offset;
+  if (bits <= first) return;
+  value >>= first;
+  bits -= first;
+  for (++p; bits > 0; ++p) {
+    *p = static_cast<std::uint8_t>(value);
+    value >>= 8;
+    bits = bits > 8 ? bits - 8 : 0;
   }
 }
 

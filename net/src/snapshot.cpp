@@ -344,24 +344,24 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
   const std::uint32_t baseline_tick = base ? acked_ : 0;
 
   // Changed entities, in the caller's (priority) order, within the budget.
-  struct Change {
-    std::uint32_t entity;
-    QuantisedPose q;
-  };
-  std::vector<Change> changes;
-  changes.reserve(current.size());
-  std::vector<std::uint8_t>& seen = seen_;  // kept across calls: no allocation per tick
-  std::fill(seen.begin(), seen.end(), std::uint8_t{0});
+  std::vector<Change>& changes = changes_;  // kept across calls, as seen_
+  changes.clear();
+  // Kept across calls, stamped with the call (no allocation, nor a clearing pass, per tick).
+  std::vector<std::uint32_t>& seen = seen_;
+  if (++seen_stamp_ == 0) {
+    std::fill(seen.begin(), seen.end(), 0u);
+    seen_stamp_ = 1;
+  }
   for (const auto& ep : current) {
     if (ep.entity >= cfg_.max_entities) {
       return fail("snapshot: entity " + std::to_string(ep.entity) + " is past the limit of " +
                   std::to_string(cfg_.max_entities));
     }
     if (ep.entity >= seen.size()) seen.resize(std::size_t{ep.entity} + 1, 0);
-    if (seen[ep.entity]) {
+    if (seen[ep.entity] == seen_stamp_) {
       return fail("snapshot: entity " + std::to_string(ep.entity) + " is listed twice");
     }
-    seen[ep.entity] = 1;
+    seen[ep.entity] = seen_stamp_;
     if (std::binary_search(removed.begin(), removed.end(), ep.entity)) {
       return fail("snapshot: entity " + std::to_string(ep.entity) + " is both sent and removed");
     }
@@ -376,7 +376,7 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
   if (limits.max_bytes != std::numeric_limits<std::size_t>::max()) {
     // Bound the bytes before packing: a part wastes at most one record's worth of space, so
     // parts <= bits / (capacity - largest record) rounded up.
-    BitWriter scratch;
+    BitWriter& scratch = scratch_;
     const std::size_t largest_record = 41 + 224;  // the longest index code + an exact pose
     const std::size_t usable = part_data_bits - std::min(part_data_bits / 2, largest_record);
     std::size_t bits = 0;

@@ -960,6 +960,7 @@ void ServerCore::tick(double now, bool send) {
     world_.commit();  // avatars came or went: queries need the scene current
     world_changed_ = false;
   }
+  const double t_commit = clock_or_zero(opt_.clock);
   apply_inputs();
   const double t1 = clock_or_zero(opt_.clock);
   apply_commands();
@@ -967,8 +968,10 @@ void ServerCore::tick(double now, bool send) {
   world_.step(dt());
   ++counters_.steps;
   const double t3 = clock_or_zero(opt_.clock);
+  double t_catalogue = t3;
   if (send) {
     broadcast_catalogue_changes();
+    t_catalogue = clock_or_zero(opt_.clock);
     send_meshes();
     send_snapshots(now);
   }
@@ -977,8 +980,9 @@ void ServerCore::tick(double now, bool send) {
   remove_closed();
   const double t5 = clock_or_zero(opt_.clock);
   const double interest = send ? phases_.interest : 0.0;
-  phases_ = {(t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3, (t4 - t3) * 1e3,
-             (t5 - t4) * 1e3, (t5 - t0) * 1e3, interest};
+  phases_ = {(t1 - t0) * 1e3, (t2 - t1) * 1e3,       (t3 - t2) * 1e3,
+             (t4 - t3) * 1e3, (t5 - t4) * 1e3,       (t5 - t0) * 1e3,
+             interest,        (t_commit - t0) * 1e3, (t_catalogue - t3) * 1e3};
 }
 
 // ---- Regions ------------------------------------------------------------------------------------

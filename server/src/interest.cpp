@@ -113,7 +113,7 @@ bool ClientInterest::in_view(const Pose& head, const Vec3& to) const {
 }
 
 bool ClientInterest::culled(std::uint32_t unit_key) const {
-  return unit_key >= units_.size() || !units_[unit_key].relevant;
+  return unit_key >= unit_relevant_.size() || !unit_relevant_[unit_key];
 }
 
 void ClientInterest::grow(std::uint32_t max_entity, std::uint32_t max_key) {
@@ -121,7 +121,10 @@ void ClientInterest::grow(std::uint32_t max_entity, std::uint32_t max_key) {
     entities_.resize(max_entity);
     dirty_flag_.resize(max_entity, 0);
   }
-  if (units_.size() < max_key) units_.resize(max_key);
+  if (units_.size() < max_key) {
+    units_.resize(max_key);
+    unit_relevant_.resize(max_key, 0);
+  }
 }
 
 // Up to rays_per_client rays this tick: the candidates never checked first, then round robin.
@@ -183,19 +186,20 @@ void ClientInterest::check_visibility(const InterestTick& t, const Pose& head, c
     bool seen = false;
     for (int j = 0; j < kRaysPerUnit; ++j) seen = seen || visible_[k * kRaysPerUnit + j] != 0;
     us.known = 1;
-    const std::uint8_t was = us.relevant;
+    std::uint8_t& relevant = unit_relevant_[u.key];
+    const std::uint8_t was = relevant;
     if (seen) {
       us.last_seen = t.now;
-      us.relevant = 1;
+      relevant = 1;
     } else if (t.now - us.last_seen >= cfg_.hide_after) {
-      us.relevant = 0;
+      relevant = 0;
     }
-    if (us.relevant != was) {
+    if (relevant != was) {
       flipped_.push_back(checked_[k]);
       const std::size_t n_ent =
           t.index->unit_begin[checked_[k] + 1] - t.index->unit_begin[checked_[k]];
-      culled_entities_ = us.relevant ? culled_entities_ - std::min(culled_entities_, n_ent)
-                                     : culled_entities_ + n_ent;
+      culled_entities_ = relevant ? culled_entities_ - std::min(culled_entities_, n_ent)
+                                  : culled_entities_ + n_ent;
     }
   }
 }
@@ -215,8 +219,12 @@ std::uint32_t ClientInterest::bucket_of(const InterestTick& t, std::uint32_t ind
 void ClientInterest::mark_dirty(const InterestTick& t, std::uint32_t index) {
   const std::uint32_t ent = t.entities[index].entity;
   if (dirty_flag_[ent]) return;
+  mark_dirty_in(ent, bucket_of(t, index));
+}
+
+void ClientInterest::mark_dirty_in(std::uint32_t ent, std::uint32_t bucket) {
   dirty_flag_[ent] = 1;
-  dirty_[bucket_of(t, index)].push_back(ent);
+  dirty_[bucket].push_back(ent);
   ++dirty_count_;
 }
 
@@ -227,7 +235,7 @@ void ClientInterest::update_entities_of(const InterestTick& t, std::uint32_t uni
     const InterestEntity& e = t.entities[i];
     const InterestUnit& u = t.units[e.unit];
     EntityState& es = entities_[e.entity];
-    const bool relevant = !u.cullable || u.owner == client_ || units_[u.key].relevant;
+    const bool relevant = !u.cullable || u.owner == client_ || unit_relevant_[u.key];
     if (relevant) {
       if (es.removing) {
         es.removing = 0;
@@ -264,16 +272,24 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
   const std::uint32_t mark_phase = 1 + t.tick % ix.far_every;
   flipped_.clear();
   if (ix.unit_generation != unit_generation_) {
-    // Units came, went or changed hands: every unit's entities are looked at again.
+    // Units came, went or changed hands: the entities of the units new to this client (not
+    // present at its last scan, or with another owner) are looked at again; the others' relevance
+    // has not changed. (All of them, at every join, cost every client O(entities).)
+    const std::uint64_t previous = unit_generation_;
     unit_generation_ = ix.unit_generation;
     unknown_left_ = true;
     culled_entities_ = 0;
     for (std::uint32_t k = 0; k < t.units.size(); ++k) {
       const InterestUnit& u = t.units[k];
       UnitState& us = units_[u.key];
-      if (us.owner != u.owner) us = UnitState{.owner = u.owner};  // a new avatar, a reused slot
-      flipped_.push_back(k);
-      if (u.cullable && u.owner != client_ && !us.relevant) {
+      const bool fresh = us.owner != u.owner || us.scanned != previous;
+      if (us.owner != u.owner) {  // a new avatar, a reused slot
+        us = UnitState{.owner = u.owner};
+        unit_relevant_[u.key] = 0;
+      }
+      us.scanned = unit_generation_;
+      if (fresh) flipped_.push_back(k);
+      if (u.cullable && u.owner != client_ && !unit_relevant_[u.key]) {
         culled_entities_ += ix.unit_begin[k + 1] - ix.unit_begin[k];
       }
     }
@@ -300,10 +316,13 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
   } else {
     for (const InterestIndex::Cell& c : ix.cells) {
       if (c.recent_begin == c.recent_end) continue;
+      // One bucket for the whole cell (bucket_of depends only on the cell).
       const std::uint32_t b = bucket_of(t, ix.cell_recent[c.recent_begin]);
       if (b != 0 && b != mark_phase) continue;
-      for (std::uint32_t k = c.recent_begin; k < c.recent_end; ++k)
-        mark_dirty(t, ix.cell_recent[k]);
+      for (std::uint32_t k = c.recent_begin; k < c.recent_end; ++k) {
+        const std::uint32_t ent = t.entities[ix.cell_recent[k]].entity;
+        if (!dirty_flag_[ent]) mark_dirty_in(ent, b);
+      }
     }
   }
   const auto& entity_index = ix.index_of;
@@ -367,7 +386,12 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
   // A crowd (every avatar near every other) is ranked in turns: a bucket of more dirty entities
   // than this is ranked a slice a tick, each slice gaining as many ticks' priority as there are
   // slices, so a client's cost per tick follows its budget, not the crowd.
-  const std::size_t slice = std::max(cfg_.min_ranked_per_tick, cfg_.ranked_per_sendable * sendable);
+  // The slice is sized by the mean record itself (the margin is the head's, above): twice what
+  // the budget carries.
+  const std::size_t carried =
+      static_cast<std::size_t>(static_cast<double>(out.max_bytes) / std::max(3.0, record_bytes_)) +
+      8;
+  const std::size_t slice = std::max(cfg_.min_ranked_per_tick, cfg_.ranked_per_sendable * carried);
   for (int pass = 0; pass < (ix.far_every > 1 ? 2 : 1); ++pass) {
     const std::uint32_t bucket = buckets[pass];
     std::vector<std::uint32_t>& waiting = dirty_[bucket];
@@ -375,6 +399,11 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
     // A far cell is looked at every far_every ticks: it gains that many ticks' priority.
     const float scale =
         (bucket == 0 ? 1.0f : static_cast<float>(ix.far_every)) * static_cast<float>(slices);
+    // Each candidate's state is a cache line of its own (neighbours are far apart in entity
+    // numbers): asked for all at once, the misses overlap instead of coming one by one.
+    for (std::size_t k = 0, n = std::min(waiting.size(), slice); k < n; ++k) {
+      __builtin_prefetch(&entities_[waiting[k]]);
+    }
     const auto rank = [&](std::uint32_t ent) {
       EntityState& es = entities_[ent];
       const std::uint32_t i = ent < entity_index.size() ? entity_index[ent] : kNone;
@@ -386,7 +415,7 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
       }
       const InterestEntity& e = t.entities[i];
       const InterestUnit& u = t.units[e.unit];
-      const bool relevant = !u.cullable || u.owner == client_ || units_[u.key].relevant;
+      const bool relevant = !u.cullable || u.owner == client_ || unit_relevant_[u.key];
       if (!relevant || es.removing) return false;  // stays dirty for when it comes back
       if (settled(ent, t.codes[i].code)) {
         dirty_flag_[ent] = 0;

@@ -171,9 +171,16 @@ class SnapshotSender {
   float time_dilation_ = 1.0f;
   EncodeStats stats_;
   std::vector<std::uint32_t> last_sent_, last_removed_;
-  std::vector<Delta> spare_;  // dropped deltas whose buffers the next encodes reuse
-  std::vector<std::uint8_t> seen_;
+  std::vector<Delta> spare_;         // dropped deltas whose buffers the next encodes reuse
+  std::vector<std::uint32_t> seen_;  // entity -> the encode() that listed it (seen_stamp_)
+  std::uint32_t seen_stamp_ = 0;
   std::vector<Entry> undo_, merged_;
+  struct Change {
+    std::uint32_t entity;
+    QuantisedPose q;
+  };
+  std::vector<Change> changes_;  // encode()'s scratch, kept to avoid allocation per tick
+  BitWriter scratch_;
 };
 
 // Snapshot.removed holds at most this many entities per tick; more wait for the next tick.

@@ -50,7 +50,9 @@ struct CoreCounters : net::SlotCounters {
 // Milliseconds spent in each phase of the last tick() (handle() time is the pump's "events").
 struct TickPhases {
   double inputs = 0, commands = 0, step = 0, snapshots = 0, housekeeping = 0, total = 0;
-  double interest = 0;  // interest management, a part of `snapshots`
+  double interest = 0;   // interest management, a part of `snapshots`
+  double commit = 0;     // the scene commit after avatars came or went, a part of `inputs`
+  double catalogue = 0;  // catalogues to newcomers and changes to everyone, a part of `snapshots`
 };
 using CoreClock = double (*)();  // seconds, monotonic; only for TickPhases (may be null)
 

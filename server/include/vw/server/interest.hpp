@@ -187,8 +187,9 @@ class ClientInterest {
   };
   struct UnitState {
     std::uint64_t owner = 0;
-    std::uint8_t known = 0, relevant = 0;
+    std::uint8_t known = 0;
     double last_seen = -1e9;
+    std::uint64_t scanned = 0;  // the units' generation it was last present in (0: never)
   };
   void grow(std::uint32_t max_entity, std::uint32_t max_key);
   void check_visibility(const InterestTick& t, const Pose& head, const World& world,
@@ -199,6 +200,7 @@ class ClientInterest {
   // phase p (ranked in the ticks of that phase).
   std::uint32_t bucket_of(const InterestTick& t, std::uint32_t index) const;
   void mark_dirty(const InterestTick& t, std::uint32_t index);
+  void mark_dirty_in(std::uint32_t ent, std::uint32_t bucket);  // not dirty yet
 
   InterestConfig cfg_;
   std::uint64_t client_ = 0;
@@ -206,7 +208,10 @@ class ClientInterest {
   // By entity: waiting in a bucket. Apart from the rest, so that marking the tick's changes
   // (every moving entity near the client) reads a byte each, not a cache line.
   std::vector<std::uint8_t> dirty_flag_;
-  std::vector<UnitState> units_;                   // by unit key
+  std::vector<UnitState> units_;  // by unit key
+  // By unit key: not culled. Apart from the rest, so that the ranking (every candidate's unit)
+  // reads a byte each from a small array, not a cache line per unit.
+  std::vector<std::uint8_t> unit_relevant_;
   std::vector<std::vector<std::uint32_t>> dirty_;  // buckets of entities (bucket_of)
   std::size_t dirty_count_ = 0;
   std::vector<std::uint32_t> removing_list_;
