@@ -369,6 +369,20 @@ TEST(ClientStats, AgeHistogramPercentiles) {
   EXPECT_EQ(h.max_ms(), 5000);
 }
 
+// An overloaded run's ages of seconds: each percentile reads its own bucket, not the maximum (the
+// overflow bucket began at 1050 ms and made p50 = p99 = the single worst age).
+TEST(ClientStats, AgeHistogramPercentilesOfSeconds) {
+  client::AgeHistogram h;
+  for (int i = 1; i <= 100; ++i) h.add(1000.0 + 100.0 * i);  // 1.1 .. 11 s
+  h.add(34000);
+  EXPECT_NEAR(h.percentile(50), 6100, 100);
+  EXPECT_NEAR(h.percentile(99), 11000, 100);
+  EXPECT_EQ(h.percentile(100), 34000);
+  h.add(100000);  // past the last bucket
+  EXPECT_EQ(h.percentile(100), 100000);
+  EXPECT_NEAR(h.percentile(50), 6100, 100);
+}
+
 // ---- the executables ----
 
 TEST(ClientCli, ConnectPrintsStatusLines) {

@@ -144,8 +144,10 @@ void AgeHistogram::add(double ms) {
     i = static_cast<std::size_t>(ms / 0.05);
   } else if (ms < 1050.0) {
     i = kFine + static_cast<std::size_t>(ms - 50.0);
+  } else if (ms < 1050.0 + 100.0 * kSeconds) {
+    i = kFine + kCoarse + static_cast<std::size_t>((ms - 1050.0) / 100.0);
   } else {
-    i = kFine + kCoarse;
+    i = kFine + kCoarse + kSeconds;
   }
   ++buckets_[std::min(i, buckets_.size() - 1)];
   ++count_;
@@ -169,6 +171,9 @@ double AgeHistogram::percentile(double p) const {
       // The bucket's upper edge: a conservative figure.
       if (i < kFine) return static_cast<double>(i + 1) * 0.05;
       if (i < kFine + kCoarse) return 50.0 + static_cast<double>(i - kFine + 1);
+      if (i < kFine + kCoarse + kSeconds) {
+        return std::min(max_, 1050.0 + 100.0 * static_cast<double>(i - kFine - kCoarse + 1));
+      }
       return max_;
     }
   }

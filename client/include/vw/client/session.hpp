@@ -129,8 +129,10 @@ struct CommandResult {
   std::string reason{};
 };
 
-// Pose age at receipt, in milliseconds: 0.05 ms buckets to 50 ms, then 1 ms buckets to 1050 ms,
-// then one overflow bucket. Fixed size (8 KiB), mergeable.
+// Pose age at receipt, in milliseconds: 0.05 ms buckets to 50 ms, 1 ms buckets to 1050 ms, 100 ms
+// buckets to 61,050 ms, then one overflow bucket (its percentiles read the maximum). Fixed size
+// (about 10 KiB), mergeable. (With the overflow bucket at 1050 ms, an overloaded run's ages of a
+// few seconds all read as the run's single worst one, in every percentile.)
 class AgeHistogram {
  public:
   void add(double ms);
@@ -140,8 +142,8 @@ class AgeHistogram {
   double max_ms() const { return max_; }
 
  private:
-  static constexpr std::size_t kFine = 1000, kCoarse = 1000;
-  std::array<std::uint32_t, kFine + kCoarse + 1> buckets_{};
+  static constexpr std::size_t kFine = 1000, kCoarse = 1000, kSeconds = 600;
+  std::array<std::uint32_t, kFine + kCoarse + kSeconds + 1> buckets_{};
   std::uint64_t count_ = 0;
   double max_ = 0;
 };
