@@ -78,6 +78,11 @@ if(VW_BUILD_TESTS)
   add_test(NAME web_xr COMMAND ${VW_NODE} ${VW_WEB_DIR}/test/webxr.mjs)
   set_tests_properties(web_xr PROPERTIES LABELS web TIMEOUT 150 SKIP_RETURN_CODE 77
     ENVIRONMENT "VWSERVER=$<TARGET_FILE:vwserver>;VW_WEB_ROOT=${VW_WEB_OUT};VW_TEST_WORLD=${VW_WEB_DIR}/test/render_world.json")
+  # The page walks across a region border (nats-server and two region servers on loopback):
+  # redirected, it streams from the second server, its own avatar continuous.
+  add_test(NAME web_regions COMMAND ${VW_NODE} ${VW_WEB_DIR}/test/regions.mjs)
+  set_tests_properties(web_regions PROPERTIES LABELS "web;region" TIMEOUT 90 SKIP_RETURN_CODE 77
+    ENVIRONMENT "VWSERVER=$<TARGET_FILE:vwserver>;VW_WEB_ROOT=${VW_WEB_OUT}")
   add_test(NAME web_crowd COMMAND ${VW_NODE} ${VW_WEB_DIR}/test/crowd.mjs)
   set_tests_properties(web_crowd PROPERTIES LABELS web TIMEOUT 150 SKIP_RETURN_CODE 77
     ENVIRONMENT "VWSERVER=$<TARGET_FILE:vwserver>;VWBOTS=$<TARGET_FILE:vwbots>;VWTOKEN=$<TARGET_FILE:vwtoken>;VW_WEB_ROOT=${VW_WEB_OUT};VW_CROWD_WORLD=${VW_WEB_DIR}/test/crowd_world.json")

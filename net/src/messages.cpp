@@ -225,12 +225,14 @@ std::vector<std::uint8_t> build_bye(std::string_view reason) {
 }
 
 std::vector<std::uint8_t> build_redirect(std::string_view address, std::string_view token,
-                                         std::string_view reason) {
-  fb::FlatBufferBuilder fbb(128 + address.size() + token.size() + reason.size());
+                                         std::string_view reason, std::string_view web_address) {
+  fb::FlatBufferBuilder fbb(128 + address.size() + token.size() + reason.size() +
+                            web_address.size());
   const auto a = string_or_null(fbb, address);
   const auto t = string_or_null(fbb, token);
   const auto r = string_or_null(fbb, reason);
-  return finish(fbb, proto::Message::Redirect, proto::CreateRedirect(fbb, a, t, r));
+  const auto w = string_or_null(fbb, web_address);
+  return finish(fbb, proto::Message::Redirect, proto::CreateRedirect(fbb, a, t, r, w));
 }
 
 // ---- Checks -----------------------------------------------------------------------------------

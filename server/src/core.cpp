@@ -994,12 +994,12 @@ std::vector<ServerCore::ClientAvatar> ServerCore::avatars() const {
 }
 
 bool ServerCore::redirect(std::uint64_t client_id, std::string_view address, std::string_view token,
-                          std::string_view reason, double grace) {
+                          std::string_view reason, double grace, std::string_view web_address) {
   const auto route = by_client_id_.find(client_id);
   if (route == by_client_id_.end()) return false;
   Session& s = *sessions_.at(route->second);
   if (s.redirect_bye_at >= 0 || !s.slot.active()) return false;
-  send(s, net::build_redirect(address, token, clip(std::string(reason))));
+  send(s, net::build_redirect(address, token, clip(std::string(reason)), web_address));
   s.redirect_bye_at = now_ + grace;
   spdlog::info("client {} '{}': redirected to {} ({})", client_id, log_escape(s.slot.name()),
                log_escape(std::string(address)), log_escape(std::string(reason)));

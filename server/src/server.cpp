@@ -193,6 +193,12 @@ Result<std::unique_ptr<Server>> Server::create(const ServerConfig& config,
     rc.region = config.region;
     rc.nats_url = config.nats_url;
     rc.address = co.server_names.front();
+    if (impl->net->http_port() != 0) {
+      // The same host as the TCP address clients are given, the HTTP listener's port: where a
+      // redirected page opens its WebSocket (docs/OPERATIONS.md, "Regions").
+      rc.web_address = rc.address.substr(0, rc.address.rfind(':')) + ":" +
+                       std::to_string(impl->net->http_port());
+    }
     rc.auth_key = co.auth_key;
     auto node = region::RegionNode::create(rc, *impl->world);
     if (!node) return fail("region " + config.region + ": " + node.error().message);

@@ -188,6 +188,14 @@ const session = new Session(
       for (const e of added) addEntry(e);
     },
     mesh: onMesh,
+    reset: (entries) => {
+      // A Redirect followed: the new server's world, drawn anew (its entity numbers are its own).
+      for (const obj of objects.values()) scene.remove(obj);
+      objects.clear();
+      dynamicObjects.clear();
+      waiting.clear();
+      for (const e of entries) addEntry(e);
+    },
     refused: (r) => {
       // The server says why, typed: a refused grab holds nothing (the hand goes back to rest).
       if (r.kind === P.CommandKind.Grab && r.sequence === grabSequence) {
@@ -467,6 +475,9 @@ window.addEventListener("beforeunload", () => session.close());
     }
     return null;
   },
+  // Redirects followed (a crossing into another region's server), and why the last one failed.
+  redirects: () => session.redirects,
+  redirectFailure: () => session.redirectFailure,
   // WebXR: whether a session runs, where its floor space sits in the world, and each hand's
   // world pose as the page sends it.
   xr: () => xrSession !== null,

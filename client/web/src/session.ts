@@ -32,6 +32,10 @@ export interface SessionEvents {
   mesh?(mesh: Mesh): void;
   correction?(head: Pose): void;
   refused?(result: CommandRefusal): void;
+  // A Redirect was followed: the world shown is the new server's, every entry anew (the page
+  // drops what it drew and draws `entries`).
+  reset?(entries: Entry[]): void;
+  redirect?(): void; // internal: a Link got a Redirect
 }
 
 // A command the server refused: its CommandResult (docs/PROTOCOL.md, "Commands").
@@ -54,7 +58,9 @@ const toPose = (p: P.Pose | null): Pose =>
   p ? { q: [p.q().a(), p.q().b(), p.q().c(), p.q().d()], p: [p.p().x(), p.p().y(), p.p().z()] }
     : { q: [1, 0, 0, 0], p: [0, 0, 0] };
 
-export class Session {
+// One connection (its WebSocket, keys, snapshot state and interpolation buffer). The page's Session
+// shows one; a Redirect opens a second beside it until that one streams (below).
+class Link {
   connected = false;
   closed = false;
   error = "";
@@ -69,6 +75,8 @@ export class Session {
   readonly refusedByCode = new Map<string, number>();
   readonly entries = new Map<number, Entry>(); // by entity
   readonly buffer = new InterpolationBuffer();
+  redirect?: { webAddress: string; token: string; reason: string }; // the newest Redirect
+  hasPong = false;
   private receiver = new SnapshotReceiver(defaultCodec);
   private changed = new ChangedPoses();
   private reader = new FrameReader();
@@ -76,6 +84,7 @@ export class Session {
   private opener?: FrameOpener;
   private kx?: { publicKey: Uint8Array; privateKey: Uint8Array };
   private token?: ReturnType<typeof parseToken>;
+  private ticket?: string;
   private ws?: WebSocket;
   private offsetUs = 0; // server - local, from Pong
   private haveOffset = false;
@@ -85,11 +94,15 @@ export class Session {
   private requested = new Set<bigint>();
   private timers: ReturnType<typeof setInterval>[] = [];
 
-  constructor(private readonly events: SessionEvents, private readonly meshes?: MeshStore) {}
+  constructor(public events: SessionEvents, private readonly meshes?: MeshStore) {}
 
   async connect(url: string, opts: { name: string; token?: string; width: number; height: number; fovY: number }) {
     await ready();
-    if (opts.token) {
+    if (opts.token?.startsWith(ARRIVAL_TICKET_PREFIX)) {
+      // An open region's arrival ticket: keys by X25519 as always, the ticket places the avatar.
+      this.ticket = opts.token;
+      this.kx = sodium.crypto_kx_keypair();
+    } else if (opts.token) {
       try {
         this.token = parseToken(opts.token);
       } catch (e) {
@@ -108,7 +121,7 @@ export class Session {
     this.events.status?.(`connecting to ${url}`);
     ws.onopen = () => {
       const hello = buildHello({
-        name: opts.name, token: this.token?.privatePart, keyExchange: this.kx?.publicKey,
+        name: opts.name, token: this.token?.privatePart ?? this.ticket, keyExchange: this.kx?.publicKey,
         width: opts.width, height: opts.height, fovY: opts.fovY,
       });
       ws.send(frame(hello));
@@ -237,6 +250,7 @@ export class Session {
         this.rttMs = this.srttUs / 1000;
         this.offsetUs = this.haveOffset ? this.offsetUs + (offset - this.offsetUs) / 8 : offset;
         this.haveOffset = true;
+        this.hasPong = true;
         break;
       }
       case P.Message.Correction: {
@@ -261,6 +275,16 @@ export class Session {
         if (this.refusals.length > 64) this.refusals.shift();
         this.refusedByCode.set(codeName, (this.refusedByCode.get(codeName) ?? 0) + 1);
         this.events.refused?.(refusal);
+        break;
+      }
+      case P.Message.Redirect: {
+        // Go to the server the avatar crossed into (docs/PROTOCOL.md, "Redirect"): the page
+        // opens that server's WebSocket (web_address); its TCP address is for other clients.
+        const r = env.message(new P.Redirect()) as P.Redirect;
+        const webAddress = r.webAddress() ?? "", token = r.token() ?? "", reason = r.reason() ?? "";
+        if (!webAddress) this.events.status?.(`redirected (${reason}) to ${r.address()}, which has no web address (no --http-port): staying`);
+        else this.redirect = { webAddress, token, reason };
+        this.events.redirect?.();
         break;
       }
       default:
@@ -326,10 +350,135 @@ export class Session {
     this.send(buildAck(tick));
   }
 
-  // Entities whose pose the page should draw now: snapshot-carried ones, or catalogue poses.
-  isOwn(entry: Entry): boolean {
-    return this.avatar.includes(entry.modelId);
+  // Its interpolation buffer is current at the render time `delayUs` behind the server's clock
+  // (so it can be shown without a gap), as the C++ Connection decides when to switch.
+  // Every complete tick is pushed (one that changed nothing, empty), so the buffer's newest time
+  // is the newest tick's.
+  warm(delayUs: number): boolean {
+    return this.connected && this.hasPong && this.snapshots > 0 &&
+      this.buffer.newestServerTime() >= this.serverTimeUs() - delayUs;
   }
+}
+
+const ARRIVAL_TICKET_PREFIX = "vwh1";
+
+// The page's session with the world: one Link shown; on a Redirect a second Link to the new
+// server streams beside it (the same head and hands sent to both) until its interpolation buffer
+// covers the render time, then it is shown and the old one says Bye. The page reads the shown
+// Link's state through the getters below, so a crossing is one switch between two frames.
+export class Session {
+  private link: Link;
+  private next?: Link;
+  private followed = ""; // the token of the Redirect followed (each is one-time)
+  private opts?: { name: string; token?: string; width: number; height: number; fovY: number };
+  private url = ""; // the shown Link's
+  private nextUrl = "";
+  redirects = 0;
+  redirectFailure = "";
+  private snapshotsBefore = 0; // of the Links shown before this one
+  private bytesBefore = 0;
+  private decodeBefore = 0;
+  constructor(private readonly events: SessionEvents, private readonly meshes?: MeshStore) {
+    this.link = this.newLink();
+  }
+
+  private newLink(): Link {
+    const link = new Link({}, this.meshes);
+    const forward: SessionEvents = {
+      status: (t) => { if (link === this.link) this.events.status?.(t); },
+      catalogue: (a, r) => { if (link === this.link) this.events.catalogue?.(a, r); },
+      mesh: (m) => this.events.mesh?.(m),
+      correction: (h) => { if (link === this.link) this.events.correction?.(h); },
+      refused: (r) => { if (link === this.link) this.events.refused?.(r); },
+      redirect: () => { if (link === this.link) this.follow(); },
+    };
+    link.events = forward;
+    return link;
+  }
+
+  get connected() { return this.link.connected; }
+  get closed() { return this.link.closed && !this.next; }
+  get error() { return this.link.error; }
+  get snapshots() { return this.snapshotsBefore + this.link.snapshots; }
+  get rttMs() { return this.link.rttMs; }
+  get bytesIn() { return this.bytesBefore + this.link.bytesIn + (this.next?.bytesIn ?? 0); }
+  get tickRate() { return this.link.tickRate; }
+  get clientId() { return this.link.clientId; }
+  get avatar() { return this.link.avatar; }
+  get spawn() { return this.link.spawn; }
+  get refusals() { return this.link.refusals; }
+  get refusedByCode() { return this.link.refusedByCode; }
+  get entries() { return this.link.entries; }
+  get buffer() { return this.link.buffer; }
+  get timeDilation() { return this.link.timeDilation; }
+  get decodeMs() { return this.decodeBefore + this.link.decodeMs; }
+
+  async connect(url: string, opts: { name: string; token?: string; width: number; height: number; fovY: number }) {
+    this.url = url;
+    this.opts = opts;
+    await this.link.connect(url, opts);
+  }
+  serverTimeUs(): number { return this.link.serverTimeUs(); }
+  close(reason = "the page closed") {
+    this.next?.close(reason);
+    this.link.close(reason);
+  }
+  sendInput(head: Pose, left: Pose, right: Pose) {
+    this.link.sendInput(head, left, right);
+    this.next?.sendInput(head, left, right); // the same avatar on both while both stream
+    if (this.next) this.trySwitch();
+  }
+  grab(hand: P.Hand, target: bigint): number { return this.link.grab(hand, target); }
+  release(hand: P.Hand, velocity: [number, number, number]): number { return this.link.release(hand, velocity); }
+  isOwn(entry: Entry): boolean { return this.link.avatar.includes(entry.modelId); }
+
+  // The render delay the page draws at (main.ts: 2.5 ticks), for the switch's warm test.
+  renderDelayUs = () => 2.5e6 / this.link.tickRate;
+
+  private follow() {
+    const r = this.link.redirect;
+    if (!r || this.next || r.token === this.followed || !this.opts) return;
+    this.followed = r.token;
+    const url = redirectUrl(this.url, r.webAddress);
+    this.events.status?.(`${r.reason}: joining ${url}`);
+    const next = this.newLink();
+    this.next = next;
+    this.nextUrl = url;
+    void next.connect(url, { ...this.opts, token: r.token });
+    const poll = setInterval(() => {
+      if (this.next !== next) return clearInterval(poll);
+      if (next.closed || next.error) {
+        this.redirectFailure = `following the Redirect to ${url}: ${next.error || "closed"}`;
+        this.events.status?.(`error: ${this.redirectFailure}`);
+        this.next = undefined;
+        return clearInterval(poll);
+      }
+      this.trySwitch();
+    }, 10);
+  }
+
+  private trySwitch() {
+    const next = this.next;
+    if (!next || !next.warm(this.renderDelayUs())) return;
+    const old = this.link;
+    this.snapshotsBefore += old.snapshots;
+    this.bytesBefore += old.bytesIn;
+    this.decodeBefore += old.decodeMs;
+    this.link = next;
+    this.next = undefined;
+    ++this.redirects;
+    this.redirectFailure = "";
+    this.url = this.nextUrl;
+    old.close(`redirected to ${this.url}`);
+    this.events.reset?.([...next.entries.values()]);
+    this.events.status?.(`joined as client ${next.clientId}, ${next.tickRate} Hz (redirected)`);
+  }
+}
+
+// The new server's WebSocket: ws:// or wss:// as the page's own, at HOST:PORT/ws.
+export function redirectUrl(current: string, webAddress: string): string {
+  const scheme = current.startsWith("wss:") ? "wss" : "ws";
+  return `${scheme}://${webAddress}/ws`;
 }
 
 function sodiumKeys(kx: { publicKey: Uint8Array; privateKey: Uint8Array }, serverPk: Uint8Array) {

@@ -325,7 +325,7 @@ void RegionNode::Impl::answer(ServerCore& core, const AvatarRequest& r, double n
     link->send_avatar(again->second.ticket);
     return;
   }
-  AvatarTicket t{r.id, self, r.from, r.client_id, config.address, {}, {}};
+  AvatarTicket t{r.id, self, r.from, r.client_id, config.address, {}, {}, config.web_address};
   std::string arrival;
   if (!poses_ok || map.owner_of(r.head.p) != self) {
     t.refused = poses_ok ? "the head is not in region " + config.region
@@ -368,7 +368,8 @@ void RegionNode::Impl::redirect(ServerCore& core, const AvatarTicket& t) {
     return;
   }
   if (core.redirect(t.client_id, t.address, t.token,
-                    "crossed into region " + map.regions[t.from].name, config.redirect_grace)) {
+                    "crossed into region " + map.regions[t.from].name, config.redirect_grace,
+                    t.web_address)) {
     ++avatars_redirected;
   }
 }

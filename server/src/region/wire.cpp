@@ -86,8 +86,9 @@ std::vector<std::uint8_t> encode(const AvatarTicket& m) {
   const auto address = fbb.CreateString(m.address);
   const auto token = fbb.CreateString(m.token);
   const auto refused = m.refused.empty() ? 0 : fbb.CreateString(m.refused);
+  const auto web = m.web_address.empty() ? 0 : fbb.CreateString(m.web_address);
   const auto t =
-      fb::CreateAvatarTicket(fbb, m.id, m.from, m.to, m.client_id, address, token, refused);
+      fb::CreateAvatarTicket(fbb, m.id, m.from, m.to, m.client_id, address, token, refused, web);
   return finish(fbb, fb::Message::AvatarTicket, t.Union());
 }
 
@@ -150,9 +151,14 @@ Result<BusPayload> decode(std::span<const std::uint8_t> bytes) {
                          from_wire(r->right_hand())};
   }
   if (const fb::AvatarTicket* t = e->message_as_AvatarTicket()) {
-    return AvatarTicket{t->id(),           t->from(),          t->to(),
-                        t->client_id(),    text(t->address()), text(t->token()),
-                        text(t->refused())};
+    return AvatarTicket{t->id(),
+                        t->from(),
+                        t->to(),
+                        t->client_id(),
+                        text(t->address()),
+                        text(t->token()),
+                        text(t->refused()),
+                        text(t->web_address())};
   }
   if (const fb::OwnersQuery* q = e->message_as_OwnersQuery()) {
     return OwnersQuery{q->id(), q->from(), q->to(), text(q->reply())};

@@ -288,9 +288,11 @@ std::vector<std::uint8_t> build_command_result(const CommandResultInfo& m);
 std::vector<std::uint8_t> build_ping(const PingInfo& m);
 std::vector<std::uint8_t> build_pong(const PongInfo& m);
 std::vector<std::uint8_t> build_bye(std::string_view reason);
-// Connect to `address` with `token` (docs/PROTOCOL.md, "Redirect").
+// Connect to `address` (or the WebSocket at `web_address`/ws) with `token` (docs/PROTOCOL.md,
+// "Redirect").
 std::vector<std::uint8_t> build_redirect(std::string_view address, std::string_view token,
-                                         std::string_view reason);
+                                         std::string_view reason,
+                                         std::string_view web_address = {});
 
 // The envelope size of a Snapshot with `data_bytes` bytes of data and `removed` entities
 // removed, an upper bound (the snapshot sender sizes its parts with it).

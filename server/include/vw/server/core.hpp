@@ -115,9 +115,10 @@ class ServerCore {
   };
   std::vector<ClientAvatar> avatars() const;
   // Sends the client Redirect (docs/PROTOCOL.md, "Redirect") and says Bye `grace` seconds later;
-  // false when there is no such client or it was redirected already.
+  // false when there is no such client or it was redirected already. `web_address`: the new
+  // server's HTTP listener, for web clients (empty: it has none).
   bool redirect(std::uint64_t client_id, std::string_view address, std::string_view token,
-                std::string_view reason, double grace);
+                std::string_view reason, double grace, std::string_view web_address = {});
   // A client handed over by another region: the first Hello whose auth_token is `ticket`
   // (before `expires_at`, this core's clock) starts at `poses` instead of a spawn point, and its
   // first inputs may have moved as far from them as the speed limits allow since this call (it

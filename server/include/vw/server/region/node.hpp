@@ -26,12 +26,13 @@ class ServerCore;
 namespace vw::server::region {
 
 struct RegionNodeConfig {
-  std::string map_file;    // --regions
-  std::string region;      // --region
-  std::string nats_url;    // --nats
-  std::string address;     // HOST:PORT of this server's TCP listener, for the directory
-  double heartbeat = 1.0;  // s between directory heartbeats
-  double lapse = 3.0;      // s without a heartbeat before a standby may take a region
+  std::string map_file;     // --regions
+  std::string region;       // --region
+  std::string nats_url;     // --nats
+  std::string address;      // HOST:PORT of this server's TCP listener, for the directory
+  std::string web_address;  // HOST:PORT of its HTTP listener (the page's /ws); empty: none
+  double heartbeat = 1.0;   // s between directory heartbeats
+  double lapse = 3.0;       // s without a heartbeat before a standby may take a region
   // Avatar crossings: the key this server's tokens are sealed with (--auth-key; none: open, it
   // hands out arrival tickets), how long a ticket is good for, how long a redirected client
   // is still served, and how far past the border a head must be before it is handed over.

@@ -34,6 +34,7 @@ struct AvatarTicket {
   std::uint32_t from = 0, to = 0;
   std::uint64_t client_id = 0;
   std::string address, token, refused;
+  std::string web_address;  // the issuer's HTTP listener (its /ws) for web clients; empty: none
 };
 using AvatarMessage = std::variant<AvatarRequest, AvatarTicket>;
 

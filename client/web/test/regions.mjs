@@ -1,0 +1,149 @@
+// The page walks across a region border (docs/OPERATIONS.md, "Regions"): a real nats-server and
+// two region servers (west, east: a 14 m floor split at x = 0) on loopback, the page served by
+// west's HTTP port. It walks east; west sends a Redirect naming east's web address and an arrival
+// ticket, the page opens east's /ws beside west's, switches once east's stream covers its render
+// time, and streams from east. Each frame the page's own head as its snapshots carry it (the
+// buffer at the render time) is recorded: no step over 0.3 m, and the longest time it stood still
+// while walking (a gap in received poses) is printed and held under a loaded machine's tolerance.
+// Exit 77 (CTest: skipped) only when chromium or nats-server is absent.
+import { existsSync, mkdtempSync, rmSync, writeFileSync } from "node:fs";
+import { createConnection } from "node:net";
+import { tmpdir } from "node:os";
+import { join } from "node:path";
+import { Checks, chromiumOrSkip, env, freePort, launch, openPage, run, sleep, startServer, stats, statusLine, stopAll, until } from "./harness.mjs";
+
+const chromium = chromiumOrSkip("web_regions");
+const [vwserver, webRoot] = env("VWSERVER", "VW_WEB_ROOT");
+const nats = process.env.NATS_SERVER ?? ["/usr/bin/nats-server", "/usr/sbin/nats-server"].find(existsSync);
+if (!nats) {
+  console.error("\n*** web_regions SKIPPED: no nats-server (scripts/install-deps.sh installs it) ***\n");
+  process.exit(77);
+}
+const t = new Checks();
+const check = t.check.bind(t);
+const deadline = setTimeout(() => { console.error("regions.mjs: over 60 s, giving up"); stopAll(); process.exit(1); }, 60000);
+
+const dir = mkdtempSync(join(tmpdir(), "vw-web-regions-"));
+process.on("exit", () => rmSync(dir, { recursive: true, force: true }));
+writeFileSync(join(dir, "walk.json"), JSON.stringify({
+  version: 1, name: "walk",
+  meshes: { slab: { primitive: "box", half_extents: [7, 0.25, 2] }, wall: { primitive: "box", half_extents: [0.1, 1.5, 2] },
+            crate: { primitive: "box", half_extents: [0.25, 0.25, 0.25] } },
+  models: [
+    { name: "floor", mesh: "slab", kind: "stationary", pose: { p: [0, -0.25, 0] } },
+    { name: "wall_w", mesh: "wall", kind: "stationary", pose: { p: [-6.5, 1.5, 0] } },
+    { name: "wall_e", mesh: "wall", kind: "stationary", pose: { p: [6.5, 1.5, 0] } },
+    { name: "crate_w", mesh: "crate", kind: "dynamic", pose: { p: [-3, 0.25, 1.5] } },
+    { name: "crate_e", mesh: "crate", kind: "dynamic", pose: { p: [3, 0.25, 1.5] } }],
+  spawns: [{ name: "west", pose: { p: [-1, 1.6, 0] } }],
+}));
+const map = join(dir, "walk-regions.json");
+writeFileSync(map, JSON.stringify({
+  world: "walk.json", margin: 1.0,
+  regions: [{ name: "west", min: [-20, -20], max: [0, 20] }, { name: "east", min: [0, -20], max: [20, 20] }],
+}));
+
+// nats-server with JetStream on a free loopback port; ready once it takes a connection.
+const natsPort = await freePort();
+run(nats, ["-js", "-a", "127.0.0.1", "-p", `${natsPort}`, "-sd", join(dir, "js")], { stdio: "ignore" });
+const natsUp = await until(() => new Promise((resolve) => {
+  const c = createConnection(natsPort, "127.0.0.1", () => { c.destroy(); resolve(true); });
+  c.on("error", () => resolve(false));
+}), 10000);
+check(natsUp, `nats-server listens on 127.0.0.1:${natsPort}`);
+const servers = [];
+const region = async (name) => {
+  const http = await freePort();
+  servers.push(await startServer(vwserver, ["--regions", map, "--region", name, "--nats", `nats://127.0.0.1:${natsPort}`,
+    "--tcp-port", "0", "--udp-port", "0", "--no-db"], http));
+  return http;
+};
+const westHttp = await region("west"), eastHttp = await region("east");
+const clientsOf = async (port) => {
+  const text = await (await fetch(`http://127.0.0.1:${port}/metrics`)).text();
+  return Number(/^vw_clients (\d+)/m.exec(text)?.[1] ?? NaN);
+};
+// Both in the directory before the walk (a crossing asks the neighbour over the bus).
+const listed = await until(async () => {
+  const d = await (await fetch(`http://127.0.0.1:${westHttp}/directory`)).json().catch(() => null);
+  return d && d.regions?.length === 2 ? d : null;
+}, 10000);
+check(listed !== null, `both regions in the directory (${JSON.stringify(listed)})`);
+
+const W = 480, H = 270;
+const browser = await launch(chromium, W, H);
+try {
+  // Facing +x (yaw -pi/2: forward is (-sin yaw, 0, -cos yaw)), at the spawn 1 m west of the border.
+  const page = await openPage(browser, t, `http://127.0.0.1:${westHttp}/?yaw=${-Math.PI / 2}&pitch=0`, W, H);
+  const joined = await until(async () => { const v = await stats(page); return v.connected && v.snapshots > 10 ? v : null; }, 10000);
+  check(joined !== null, `the page joined west (${JSON.stringify(joined ?? (await stats(page)))})`);
+  // Each frame: the page's own head as received (null until its snapshots carry it), wall time.
+  await page.evaluate(() => {
+    window.vwTrack = [];
+    const step = () => {
+      const own = window.vwWorld.own(0);
+      window.vwTrack.push({ t: performance.now(), p: own ? own.p.slice() : null, r: window.vwWorld.redirects() });
+      if (window.vwTrack.length < 20000) requestAnimationFrame(step);
+    };
+    requestAnimationFrame(step);
+  });
+  await sleep(300);
+  await page.keyboard.down("KeyW");
+  const redirected = await until(() => page.evaluate(() => window.vwWorld.redirects() > 0 || null), 15000);
+  // On in east for a second: its avatar moves, so east sends a snapshot every tick.
+  const a = await stats(page);
+  await sleep(1000);
+  const b = await stats(page);
+  await page.keyboard.up("KeyW");
+  await sleep(300);
+  check(redirected, `the page followed the Redirect (status "${await statusLine(page)}"; ` +
+                    `${await page.evaluate(() => window.vwWorld.redirectFailure())})`);
+  check(b.connected && b.snapshots > a.snapshots + 20,
+        `it streams after the crossing (${b.snapshots - a.snapshots} snapshots in the second after it)`);
+  const [westClients, eastClients] = await until(async () => {
+    const c = [await clientsOf(westHttp), await clientsOf(eastHttp)];
+    return c[0] === 0 && c[1] === 1 ? c : null;
+  }, 5000) ?? [await clientsOf(westHttp), await clientsOf(eastHttp)];
+  check(westClients === 0 && eastClients === 1, `from east now: west has ${westClients} clients, east ${eastClients}`);
+
+  const track = await page.evaluate(() => window.vwTrack);
+  // From the first frame with its head to the last before the switch plus 1 s.
+  const seen = track.filter((f) => f.p);
+  const switchAt = track.find((f) => f.r > 0)?.t ?? Infinity;
+  let maxStep = 0, stepAt = 0, longest = 0, stillSince = seen[0]?.t ?? 0, stillAt = 0, maxFrame = 0;
+  for (let i = 1; i < seen.length; ++i) {
+    const [p, q] = [seen[i - 1], seen[i]];
+    const d = Math.hypot(q.p[0] - p.p[0], q.p[1] - p.p[1], q.p[2] - p.p[2]);
+    if (d > maxStep) [maxStep, stepAt] = [d, q.p[0]];
+    maxFrame = Math.max(maxFrame, q.t - p.t);
+    // Standing still while walking (between the first step and the last): no new pose shown.
+    if (d > 1e-6) {
+      if (q.p[0] > -0.9 && q.t - stillSince > longest && q.t < switchAt + 1000) [longest, stillAt] = [q.t - stillSince, q.p[0]];
+      stillSince = q.t;
+    }
+  }
+  // Across the switch (the last frame from west to the first from east): its step and time.
+  const k = seen.findIndex((f) => f.r > 0);
+  const across = k > 0 ? { step: Math.hypot(...[0, 1, 2].map((i) => seen[k].p[i] - seen[k - 1].p[i])), ms: seen[k].t - seen[k - 1].t } : null;
+  console.log(`the switch: ${across ? `a step of ${across.step.toFixed(3)} m over ${across.ms.toFixed(0)} ms at x ${seen[k].p[0].toFixed(2)}` : "not seen"}`);
+  const xs = seen.map((f) => f.p[0]);
+  console.log(`the walk: ${seen.length} frames, x ${Math.min(...xs).toFixed(2)} -> ${Math.max(...xs).toFixed(2)}; ` +
+              `largest step ${maxStep.toFixed(3)} m (at x ${stepAt.toFixed(2)}), longest without a new pose ` +
+              `${longest.toFixed(0)} ms (ending at x ${stillAt.toFixed(2)}), longest frame ${maxFrame.toFixed(0)} ms`);
+  check(Math.max(...xs) > 0.25, `the head went past the border (x ${Math.max(...xs).toFixed(2)})`);
+  check(maxStep < 0.3, `no jump of its own avatar (largest step ${maxStep.toFixed(3)} m < 0.3 m)`);
+  // 100 ms is the aim; a loaded 2-core CI machine's frames and ticks stretch (the longest frame
+  // is printed beside it), so the test holds the gap to 250 ms.
+  check(longest < 250, `no gap in its received poses (longest ${longest.toFixed(0)} ms; aim 100, tolerance 250)`);
+} finally {
+  await browser.close();
+  // The region servers before nats-server, so that they release their directory keys.
+  await Promise.all(servers.map((p) => new Promise((resolve) => {
+    if (p.exitCode !== null || p.signalCode !== null) return resolve();
+    p.on("exit", resolve);
+    p.kill("SIGTERM");
+  })));
+  clearTimeout(deadline);
+  stopAll();
+}
+t.finish("web_regions");
