@@ -69,6 +69,8 @@ TEST(RegionDirectory, RegionsAndWholeWorldsAreListedByNameWithTheirAddresses) {
       const auto e = entry(d, "regions", two.names[r]);
       ASSERT_FALSE(e.is_null()) << d.dump();
       EXPECT_EQ(e["address"], "127.0.0.1:" + std::to_string(two.tcp[r])) << d.dump();
+      // Where a redirected web page opens its WebSocket: the same host, the HTTP port.
+      EXPECT_EQ(e["web_address"], "127.0.0.1:" + std::to_string(two.http[r])) << d.dump();
       EXPECT_TRUE(e["serving"].get<bool>()) << d.dump();
     }
     EXPECT_EQ(entry(d, "worlds", "lobby")["address"], lobby_address) << d.dump();

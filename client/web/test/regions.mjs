@@ -69,6 +69,9 @@ const listed = await until(async () => {
   return d && d.regions?.length === 2 ? d : null;
 }, 10000);
 check(listed !== null, `both regions in the directory (${JSON.stringify(listed)})`);
+const webOf = (name) => listed?.regions.find((r) => r.name === name)?.web_address;
+check(webOf("west") === `127.0.0.1:${westHttp}` && webOf("east") === `127.0.0.1:${eastHttp}`,
+      `the directory gives each region's web address (west ${webOf("west")}, east ${webOf("east")})`);
 
 const W = 480, H = 270;
 const browser = await launch(chromium, W, H);

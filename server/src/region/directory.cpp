@@ -9,12 +9,13 @@
 namespace vw::server::region {
 
 std::string encode_record(const DirectoryRecord& r) {
-  return nlohmann::json{{"region", r.region},
-                        {"owner", r.owner},
-                        {"address", r.address},
-                        {"load", r.load},
-                        {"beat", r.beat}}
-      .dump();
+  nlohmann::json j{{"region", r.region},
+                   {"owner", r.owner},
+                   {"address", r.address},
+                   {"load", r.load},
+                   {"beat", r.beat}};
+  if (!r.web_address.empty()) j["web_address"] = r.web_address;
+  return j.dump();
 }
 
 Result<DirectoryRecord> decode_record(const std::string& key, const std::string& value) {
@@ -26,6 +27,7 @@ Result<DirectoryRecord> decode_record(const std::string& key, const std::string&
     r.address = j.at("address").get<std::string>();
     r.load = j.at("load").get<double>();
     r.beat = j.at("beat").get<std::uint64_t>();
+    r.web_address = j.value("web_address", std::string());
     return r;
   } catch (const nlohmann::json::exception& e) {
     return fail("directory: key " + key + ": not a region record: " + e.what());
@@ -76,7 +78,8 @@ Result<std::vector<DirectoryEntry>> Directory::list(std::int64_t now_ns) {
 }
 
 Result<bool> Directory::take(const DirectoryEntry& seen, const std::string& address, double load) {
-  DirectoryRecord next{seen.record.region, instance_, address, load, seen.record.beat + 1};
+  DirectoryRecord next{seen.record.region,   instance_,   address, load,
+                       seen.record.beat + 1, web_address_};
   auto rev = bus_.kv_update(key_of(next.region), encode_record(next), seen.revision);
   if (!rev) return std::unexpected(rev.error());
   if (!*rev) return false;  // another instance wrote first
@@ -88,7 +91,7 @@ Result<bool> Directory::take(const DirectoryEntry& seen, const std::string& addr
 
 Result<void> Directory::acquire(const std::string& region, const std::string& address, double load,
                                 std::int64_t now_ns) {
-  DirectoryRecord first{region, instance_, address, load, 1};
+  DirectoryRecord first{region, instance_, address, load, 1, web_address_};
   auto rev = bus_.kv_create(key_of(region), encode_record(first));
   if (!rev) return std::unexpected(rev.error());
   if (*rev) {
@@ -143,7 +146,7 @@ Result<void> Directory::heartbeat(double load) {
 
 Result<void> Directory::release() {
   if (!held_) return {};
-  DirectoryRecord free{*held_, "", "", 0, mine_.beat + 1};
+  DirectoryRecord free{*held_, "", "", 0, mine_.beat + 1, ""};
   const std::string region = *held_;
   held_.reset();
   auto rev = bus_.kv_update(key_of(region), encode_record(free), revision_);
@@ -160,6 +163,7 @@ Result<std::string> directory_json(Bus& bus, double lapse_seconds, std::int64_t 
     for (const DirectoryEntry& e : *entries) {
       out[field].push_back({{"name", e.record.region},
                             {"address", e.record.address},
+                            {"web_address", e.record.web_address},
                             {"load", e.record.load},
                             {"owner", e.record.owner},
                             {"age", e.age},

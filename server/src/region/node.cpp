@@ -178,6 +178,7 @@ Result<std::unique_ptr<RegionNode>> RegionNode::create(const RegionNodeConfig& c
   impl->bus = std::move(*bus);
   const std::string instance = instance_id(config.region, config.address);
   impl->directory = std::make_unique<Directory>(*impl->bus, instance, config.lapse);
+  impl->directory->set_web_address(config.web_address);
   if (auto r = impl->directory->open(); !r) return std::unexpected(r.error());
   const auto checkpointed =
       static_cast<double>(std::count(owners.begin(), owners.end(), impl->self));

@@ -32,6 +32,7 @@ struct DirectoryRecord {
   std::string address;  // HOST:PORT clients connect to
   double load = 0;      // e.g. clients + owned bodies / 100, for operators and placement
   std::uint64_t beat = 0;
+  std::string web_address;  // HOST:PORT of its HTTP listener (the page's /ws); empty: none
 };
 
 struct DirectoryEntry {
@@ -69,6 +70,9 @@ class Directory {
   Result<std::optional<DirectoryEntry>> lookup(const std::string& region, std::int64_t now_ns);
   Result<std::vector<DirectoryEntry>> list(std::int64_t now_ns);
 
+  // Written into this instance's records from the next acquire or take on.
+  void set_web_address(std::string address) { web_address_ = std::move(address); }
+
   const std::string& instance() const { return instance_; }
   const std::optional<std::string>& held() const { return held_; }  // the region served, if any
 
@@ -82,14 +86,16 @@ class Directory {
   std::string instance_;
   double lapse_;
   std::string prefix_;
+  std::string web_address_;
   std::optional<std::string> held_;
   DirectoryRecord mine_;
   std::uint64_t revision_ = 0;
 };
 
 // GET /directory (docs/OPERATIONS.md "Regions", "Finding a region"): every region and whole
-// world in the bucket, as JSON: {"regions": [{"name", "address", "load", "owner", "age",
-// "serving"}...], "worlds": [...]}; "serving" is false for a lapsed or released one.
+// world in the bucket, as JSON: {"regions": [{"name", "address", "web_address", "load", "owner",
+// "age", "serving"}...], "worlds": [...]}; "serving" is false for a lapsed or released one,
+// "web_address" "" for a server without an HTTP listener.
 Result<std::string> directory_json(Bus& bus, double lapse_seconds, std::int64_t now_ns);
 
 // A whole-world vwserver (no --regions) listed in the directory under a name (--instance), so
