@@ -35,7 +35,11 @@ export interface SessionEvents {
   // A Redirect was followed: the world shown is the new server's, every entry anew (the page
   // drops what it drew and draws `entries`).
   reset?(entries: Entry[]): void;
-  redirect?(): void; // internal: a Link got a Redirect
+}
+
+// What a Link tells its Session: the page's events, and that a Redirect came.
+interface LinkEvents extends SessionEvents {
+  redirect?(): void;
 }
 
 // A command the server refused: its CommandResult (docs/PROTOCOL.md, "Commands").
@@ -94,7 +98,7 @@ class Link {
   private requested = new Set<bigint>();
   private timers: ReturnType<typeof setInterval>[] = [];
 
-  constructor(public events: SessionEvents, private readonly meshes?: MeshStore) {}
+  constructor(public events: LinkEvents, private readonly meshes?: MeshStore) {}
 
   async connect(url: string, opts: { name: string; token?: string; width: number; height: number; fovY: number }) {
     await ready();
@@ -360,7 +364,7 @@ class Link {
   }
 }
 
-const ARRIVAL_TICKET_PREFIX = "vwh1";
+const ARRIVAL_TICKET_PREFIX = "vwh1."; // net::kArrivalTicketPrefix (docs/PROTOCOL.md, section 4a)
 
 // The page's session with the world: one Link shown; on a Redirect a second Link to the new
 // server streams beside it (the same head and hands sent to both) until its interpolation buffer
@@ -384,7 +388,7 @@ export class Session {
 
   private newLink(): Link {
     const link = new Link({}, this.meshes);
-    const forward: SessionEvents = {
+    const forward: LinkEvents = {
       status: (t) => { if (link === this.link) this.events.status?.(t); },
       catalogue: (a, r) => { if (link === this.link) this.events.catalogue?.(a, r); },
       mesh: (m) => this.events.mesh?.(m),
