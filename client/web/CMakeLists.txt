@@ -83,6 +83,11 @@ if(VW_BUILD_TESTS)
   add_test(NAME web_regions COMMAND ${VW_NODE} ${VW_WEB_DIR}/test/regions.mjs)
   set_tests_properties(web_regions PROPERTIES LABELS "web;region" TIMEOUT 90 SKIP_RETURN_CODE 77
     ENVIRONMENT "VWSERVER=$<TARGET_FILE:vwserver>;VW_WEB_ROOT=${VW_WEB_OUT}")
+  # The same on closed servers: the page's connect token, and the one the Redirect carries.
+  add_test(NAME web_regions_closed COMMAND ${VW_NODE} ${VW_WEB_DIR}/test/regions.mjs closed)
+  set_tests_properties(web_regions_closed PROPERTIES LABELS "web;region" TIMEOUT 90
+    SKIP_RETURN_CODE 77
+    ENVIRONMENT "VWSERVER=$<TARGET_FILE:vwserver>;VWTOKEN=$<TARGET_FILE:vwtoken>;VW_WEB_ROOT=${VW_WEB_OUT}")
   add_test(NAME web_crowd COMMAND ${VW_NODE} ${VW_WEB_DIR}/test/crowd.mjs)
   set_tests_properties(web_crowd PROPERTIES LABELS web TIMEOUT 150 SKIP_RETURN_CODE 77
     ENVIRONMENT "VWSERVER=$<TARGET_FILE:vwserver>;VWBOTS=$<TARGET_FILE:vwbots>;VWTOKEN=$<TARGET_FILE:vwtoken>;VW_WEB_ROOT=${VW_WEB_OUT};VW_CROWD_WORLD=${VW_WEB_DIR}/test/crowd_world.json")

@@ -3,22 +3,28 @@
 // west's HTTP port. It walks east; west sends a Redirect naming east's web address and an arrival
 // ticket, the page opens east's /ws beside west's, switches once east's stream covers its render
 // time, and streams from east. Each frame the page's own head as its snapshots carry it (the
-// buffer at the render time) is recorded: no step over 0.3 m, and the longest time it stood still
-// while walking (a gap in received poses) is printed and held under a loaded machine's tolerance.
-// Exit 77 (CTest: skipped) only when chromium or nats-server is absent.
+// buffer at the render time) is recorded: no step over 0.15 m beyond the walk's own motion in
+// that frame, and the longest time it stood still while walking, less its longest frame (a gap
+// in received poses), is printed and held under a loaded machine's tolerance.
+// `node regions.mjs closed`: the same with closed servers (--auth-key, one key file for both):
+// the page joins west with a connect token from vwtoken, and west's Redirect carries one east
+// minted. Exit 77 (CTest: skipped) only when chromium or nats-server is absent.
+import { execFileSync } from "node:child_process";
 import { existsSync, mkdtempSync, rmSync, writeFileSync } from "node:fs";
 import { createConnection } from "node:net";
 import { tmpdir } from "node:os";
 import { join } from "node:path";
 import { Checks, chromiumOrSkip, env, freePort, launch, openPage, run, sleep, startServer, stats, statusLine, stopAll, until } from "./harness.mjs";
 
-const chromium = chromiumOrSkip("web_regions");
+const chromium = chromiumOrSkip(process.argv[2] === "closed" ? "web_regions_closed" : "web_regions");
 const [vwserver, webRoot] = env("VWSERVER", "VW_WEB_ROOT");
 const nats = process.env.NATS_SERVER ?? ["/usr/bin/nats-server", "/usr/sbin/nats-server"].find(existsSync);
 if (!nats) {
   console.error("\n*** web_regions SKIPPED: no nats-server (scripts/install-deps.sh installs it) ***\n");
   process.exit(77);
 }
+const closed = process.argv[2] === "closed";
+const [vwtoken] = closed ? env("VWTOKEN") : [];
 const t = new Checks();
 const check = t.check.bind(t);
 const deadline = setTimeout(() => { console.error("regions.mjs: over 60 s, giving up"); stopAll(); process.exit(1); }, 60000);
@@ -51,14 +57,17 @@ const natsUp = await until(() => new Promise((resolve) => {
   c.on("error", () => resolve(false));
 }), 10000);
 check(natsUp, `nats-server listens on 127.0.0.1:${natsPort}`);
+const key = join(dir, "world.key");
+if (closed) execFileSync(vwtoken, ["--new-key", key]);
 const servers = [];
-const region = async (name) => {
+const westTcp = await freePort();
+const region = async (name, tcp = 0) => {
   const http = await freePort();
   servers.push(await startServer(vwserver, ["--regions", map, "--region", name, "--nats", `nats://127.0.0.1:${natsPort}`,
-    "--tcp-port", "0", "--udp-port", "0", "--no-db"], http));
+    "--tcp-port", `${tcp}`, "--udp-port", "0", "--no-db", ...(closed ? ["--auth-key", key] : [])], http));
   return http;
 };
-const westHttp = await region("west"), eastHttp = await region("east");
+const westHttp = await region("west", westTcp), eastHttp = await region("east");
 const clientsOf = async (port) => {
   const text = await (await fetch(`http://127.0.0.1:${port}/metrics`)).text();
   return Number(/^vw_clients (\d+)/m.exec(text)?.[1] ?? NaN);
@@ -77,7 +86,10 @@ const W = 480, H = 270;
 const browser = await launch(chromium, W, H);
 try {
   // Facing +x (yaw -pi/2: forward is (-sin yaw, 0, -cos yaw)), at the spawn 1 m west of the border.
-  const page = await openPage(browser, t, `http://127.0.0.1:${westHttp}/?yaw=${-Math.PI / 2}&pitch=0`, W, H);
+  const token = closed
+    ? "&token=" + execFileSync(vwtoken, ["--key", key, "--user", "walker", "--server", `127.0.0.1:${westTcp}`]).toString().trim()
+    : "";
+  const page = await openPage(browser, t, `http://127.0.0.1:${westHttp}/?yaw=${-Math.PI / 2}&pitch=0${token}`, W, H);
   const joined = await until(async () => { const v = await stats(page); return v.connected && v.snapshots > 10 ? v : null; }, 10000);
   check(joined !== null, `the page joined west (${JSON.stringify(joined ?? (await stats(page)))})`);
   // Each frame: the page's own head as received (null until its snapshots carry it), wall time.
@@ -113,16 +125,27 @@ try {
   // From the first frame with its head to the last before the switch plus 1 s.
   const seen = track.filter((f) => f.p);
   const switchAt = track.find((f) => f.r > 0)?.t ?? Infinity;
-  let maxStep = 0, stepAt = 0, longest = 0, stillSince = seen[0]?.t ?? 0, stillAt = 0, maxFrame = 0;
+  // A step beyond the walk's own motion in that frame (1.5 m/s times the frame's time: a long
+  // frame shows a long step) is a jump; a stretch of frames without a new pose, less its longest
+  // frame (nothing new can be drawn inside one frame), is a gap in the received poses.
+  let maxStep = 0, stepAt = 0, maxJump = 0, longest = 0, stillAt = 0, maxFrame = 0, maxGap = 0, gapAt = 0;
+  let stillSince = seen[0]?.t ?? 0, stillFrame = 0;
   for (let i = 1; i < seen.length; ++i) {
     const [p, q] = [seen[i - 1], seen[i]];
     const d = Math.hypot(q.p[0] - p.p[0], q.p[1] - p.p[1], q.p[2] - p.p[2]);
+    const dt = q.t - p.t;
     if (d > maxStep) [maxStep, stepAt] = [d, q.p[0]];
-    maxFrame = Math.max(maxFrame, q.t - p.t);
-    // Standing still while walking (between the first step and the last): no new pose shown.
+    maxJump = Math.max(maxJump, d - 1.5 * dt / 1000);
+    maxFrame = Math.max(maxFrame, dt);
+    stillFrame = Math.max(stillFrame, dt);
+    // Standing still while walking (from the first step to 1 s after the switch): no new pose.
     if (d > 1e-6) {
-      if (q.p[0] > -0.9 && q.t - stillSince > longest && q.t < switchAt + 1000) [longest, stillAt] = [q.t - stillSince, q.p[0]];
+      if (q.p[0] > -0.9 && q.t < switchAt + 1000) {
+        if (q.t - stillSince > longest) [longest, stillAt] = [q.t - stillSince, q.p[0]];
+        if (q.t - stillSince - stillFrame > maxGap) [maxGap, gapAt] = [q.t - stillSince - stillFrame, q.p[0]];
+      }
       stillSince = q.t;
+      stillFrame = 0;
     }
   }
   // Across the switch (the last frame from west to the first from east): its step and time.
@@ -131,13 +154,14 @@ try {
   console.log(`the switch: ${across ? `a step of ${across.step.toFixed(3)} m over ${across.ms.toFixed(0)} ms at x ${seen[k].p[0].toFixed(2)}` : "not seen"}`);
   const xs = seen.map((f) => f.p[0]);
   console.log(`the walk: ${seen.length} frames, x ${Math.min(...xs).toFixed(2)} -> ${Math.max(...xs).toFixed(2)}; ` +
-              `largest step ${maxStep.toFixed(3)} m (at x ${stepAt.toFixed(2)}), longest without a new pose ` +
-              `${longest.toFixed(0)} ms (ending at x ${stillAt.toFixed(2)}), longest frame ${maxFrame.toFixed(0)} ms`);
+              `largest step ${maxStep.toFixed(3)} m (at x ${stepAt.toFixed(2)}), beyond the walk ${maxJump.toFixed(3)} m; ` +
+              `longest without a new pose ${longest.toFixed(0)} ms (ending at x ${stillAt.toFixed(2)}), less its longest frame ` +
+              `${maxGap.toFixed(0)} ms (at x ${gapAt.toFixed(2)}); longest frame ${maxFrame.toFixed(0)} ms`);
   check(Math.max(...xs) > 0.25, `the head went past the border (x ${Math.max(...xs).toFixed(2)})`);
-  check(maxStep < 0.3, `no jump of its own avatar (largest step ${maxStep.toFixed(3)} m < 0.3 m)`);
-  // 100 ms is the aim; a loaded 2-core CI machine's frames and ticks stretch (the longest frame
-  // is printed beside it), so the test holds the gap to 250 ms.
-  check(longest < 250, `no gap in its received poses (longest ${longest.toFixed(0)} ms; aim 100, tolerance 250)`);
+  check(maxJump < 0.15, `no jump of its own avatar (largest step ${maxStep.toFixed(3)} m, ${maxJump.toFixed(3)} m beyond the walk; < 0.15 m)`);
+  // 100 ms is the aim; on a loaded 2-core machine the servers' ticks stretch too, so the test
+  // holds the gap to 150 ms.
+  check(maxGap < 150, `no gap in its received poses (${maxGap.toFixed(0)} ms beyond a frame; aim 100, tolerance 150)`);
 } finally {
   await browser.close();
   // The region servers before nats-server, so that they release their directory keys.
@@ -149,4 +173,4 @@ try {
   clearTimeout(deadline);
   stopAll();
 }
-t.finish("web_regions");
+t.finish(closed ? "web_regions_closed" : "web_regions");
