@@ -178,6 +178,7 @@ Result<std::unique_ptr<RegionNode>> RegionNode::create(const RegionNodeConfig& c
   impl->bus = std::move(*bus);
   const std::string instance = instance_id(config.region, config.address);
   impl->directory = std::make_unique<Directory>(*impl->bus, instance, config.lapse);
+  impl->directory->set_web_address(config.web_address);
   if (auto r = impl->directory->open(); !r) return std::unexpected(r.error());
   const auto checkpointed =
       static_cast<double>(std::count(owners.begin(), owners.end(), impl->self));
@@ -326,7 +327,7 @@ void RegionNode::Impl::answer(ServerCore& core, const AvatarRequest& r, double n
     link->send_avatar(again->second.ticket);
     return;
   }
-  AvatarTicket t{r.id, self, r.from, r.client_id, config.address, {}, {}};
+  AvatarTicket t{r.id, self, r.from, r.client_id, config.address, {}, {}, config.web_address};
   std::string arrival;
   if (!poses_ok || map.owner_of(r.head.p) != self) {
     t.refused = poses_ok ? "the head is not in region " + config.region
@@ -369,7 +370,8 @@ void RegionNode::Impl::redirect(ServerCore& core, const AvatarTicket& t) {
     return;
   }
   if (core.redirect(t.client_id, t.address, t.token,
-                    "crossed into region " + map.regions[t.from].name, config.redirect_grace)) {
+                    "crossed into region " + map.regions[t.from].name, config.redirect_grace,
+                    t.web_address)) {
     ++avatars_redirected;
   }
 }
