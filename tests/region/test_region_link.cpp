@@ -22,6 +22,13 @@ RegionMap two_regions() {
   return map;
 }
 
+// A connection to the test's nats-server.
+vw::Result<std::unique_ptr<Bus>> bus_to(const vwtest::NatsServer& nats) {
+  BusOptions o;
+  o.url = nats.url();
+  return Bus::connect(o);
+}
+
 struct Node {
   std::unique_ptr<Bus> bus;
   std::unique_ptr<HandoffEngine> engine;
@@ -41,9 +48,7 @@ TEST(RegionLink, ABodyCrossesOverTheBusWithOneOwnerAndAContinuousPose) {
   const std::vector<std::uint32_t> owners = {0};
   Node nodes[2];
   for (std::uint32_t r = 0; r < 2; ++r) {
-    BusOptions o;
-    o.url = nats.url();
-    auto bus = Bus::connect(o);
+    auto bus = bus_to(nats);
     ASSERT_TRUE(bus) << bus.error().message;
     nodes[r].bus = std::move(*bus);
     nodes[r].engine = std::make_unique<HandoffEngine>(map, r, owners);
@@ -127,9 +132,7 @@ TEST(RegionLink, SleepingBorderBodiesAreNotResentEveryTick) {
   vwtest::NatsServer nats;
   VW_REQUIRE_NATS(nats);
   const RegionMap map = two_regions();
-  BusOptions o;
-  o.url = nats.url();
-  auto bus = Bus::connect(o);
+  auto bus = bus_to(nats);
   ASSERT_TRUE(bus) << bus.error().message;
   HandoffLink link(**bus, map, 0);
   BodyState s;
@@ -159,9 +162,7 @@ TEST(RegionLink, ABodyLeavingTheMarginAwakeIsSentUntilItSleeps) {
   vwtest::NatsServer nats;
   VW_REQUIRE_NATS(nats);
   const RegionMap map = two_regions();  // margin 1 m at x = -10
-  BusOptions o;
-  o.url = nats.url();
-  auto bus = Bus::connect(o);
+  auto bus = bus_to(nats);
   ASSERT_TRUE(bus) << bus.error().message;
   HandoffLink link(**bus, map, 0);
   BodyState s;
