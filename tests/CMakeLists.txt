@@ -36,3 +36,9 @@ target_compile_definitions(vw_region_tests PRIVATE VW_TEST_DATA="${CMAKE_CURRENT
   VWBOTS_PATH="$<TARGET_FILE:vwbots>")
 add_dependencies(vw_region_tests vwserver vwbots)
 gtest_discover_tests(vw_region_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120 LABELS region)
+# docs/OPERATIONS.md "Starting three regions by hand", its blocks run as written (exit 77: no
+# nats-server); it needs vwserver and vwclient, built with vw_region_tests.
+add_dependencies(vw_region_tests vwclient)
+add_test(NAME regions_walkthrough
+  COMMAND ${PROJECT_SOURCE_DIR}/scripts/regions-walkthrough.sh ${PROJECT_BINARY_DIR})
+set_tests_properties(regions_walkthrough PROPERTIES LABELS region TIMEOUT 90 SKIP_RETURN_CODE 77)

@@ -3,6 +3,7 @@
 // Connection may be destroyed while operations are still pending.
 #include "vw/client/connection.hpp"
 
+#include <algorithm>
 #include <array>
 #include <charconv>
 #include <deque>
@@ -29,6 +30,19 @@ Result<ServerAddress> ServerAddress::parse(const std::string& text, const std::s
     a.port = static_cast<std::uint16_t>(v);
   }
   return a;
+}
+
+Result<std::vector<ServerAddress>> ServerAddress::parse_list(const std::string& text,
+                                                             const std::string& flag) {
+  std::vector<ServerAddress> out;
+  for (std::size_t at = 0; at <= text.size();) {
+    const auto comma = std::min(text.find(',', at), text.size());
+    auto a = parse(text.substr(at, comma - at), flag);
+    if (!a) return fail(a.error().message + " (a list is HOST:PORT,HOST:PORT,...)");
+    out.push_back(*a);
+    at = comma + 1;
+  }
+  return out;
 }
 
 struct IoContext::Impl {

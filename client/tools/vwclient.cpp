@@ -1,7 +1,9 @@
 // vwclient: a thin client's command line. `matrices` prints the viewing chain a client builds
 // for its own display and eyes: T_eye, T_can, T_vp, T_left, T_right and the full chains.
 // `connect` joins a server and prints a status line about once a second (or poses as JSON
-// lines); `render` joins, waits, and writes the world as its eye sees it to a PNG.
+// lines), optionally walking (--walk, across a region border: it follows the Redirect) and
+// reconnecting through a region directory when its server dies (--directory); `render` joins,
+// waits, and writes the world as its eye sees it to a PNG.
 #include <chrono>
 #include <cstdio>
 #include <iostream>
@@ -12,6 +14,7 @@
 
 #include "cli_util.hpp"
 #include "vw/client/connection.hpp"
+#include "vw/client/motion.hpp"
 #include "vw/client/render.hpp"
 #include "vw/geometry/viewing.hpp"
 
@@ -111,8 +114,9 @@ int run_matrices(const MatricesArgs& a) {
 
 struct NetArgs {
   std::string server = "127.0.0.1:7777", name = "vwclient", out, eye, target, trace, token;
+  std::string walk, directory;
   bool tcp_only = false, dump = false, stereo = false;
-  double duration = 0, at = 1.0;
+  double duration = 0, at = 1.0, speed = 1.4;
   int width = 640, height = 360;
 };
 
@@ -128,6 +132,23 @@ std::string pose_json(const vw::Pose& p) {
   return buf;
 }
 
+// The head walks from where it starts along (dx, dz) in a straight line at `speed`, then stands
+// there (the hands as at spawn). Across a region border the Connection follows the Redirect and
+// keeps this source going, so the walk goes on on the next region's server.
+struct LineWalk final : vw::client::PoseSource {
+  LineWalk(const vw::Pose& start, float dx, float dz, float speed)
+      : from(start), delta(dx, 0.0f, dz), seconds(glm::length(delta) / speed) {}
+  vw::client::AvatarPose sample(double t) override {
+    vw::Pose head = from;
+    const double f = seconds > 0 ? std::min(t / double(seconds), 1.0) : 1.0;
+    head.p += delta * static_cast<float>(f);
+    return vw::client::spawn_avatar(head);
+  }
+  vw::Pose from;
+  vw::Vec3 delta;
+  float seconds;
+};
+
 int run_connect(const NetArgs& a) {
   const std::string cmd = "connect";
   auto addr = vw::client::ServerAddress::parse(a.server);
@@ -136,10 +157,26 @@ int run_connect(const NetArgs& a) {
     return net_fail(cmd, "--duration must be in [0, 86400] seconds (0: until the server closes)");
   }
   std::shared_ptr<vw::client::PoseSource> source;
+  if (!a.trace.empty() && !a.walk.empty()) return net_fail(cmd, "give --trace or --walk, not both");
   if (!a.trace.empty()) {
     auto t = vw::client::TraceMotion::load(a.trace);
     if (!t) return net_fail(cmd, "--trace: " + t.error().message);
     source = *t;
+  }
+  std::optional<std::vector<float>> walk;
+  if (!a.walk.empty()) {
+    auto w = vw::cli::parse_list("--walk", a.walk, 2);
+    if (!w) return net_fail(cmd, w.error().message + " (--walk DX,DZ: metres from the spawn)");
+    if (!(a.speed > 0 && a.speed <= 5)) {
+      return net_fail(cmd, "--speed must be in (0, 5] m/s (the server allows a head 10 m/s)");
+    }
+    walk = *w;
+  }
+  std::vector<vw::client::ServerAddress> directory;
+  if (!a.directory.empty()) {
+    auto d = vw::client::ServerAddress::parse_list(a.directory, "--directory");
+    if (!d) return net_fail(cmd, d.error().message);
+    directory = *d;
   }
   vw::client::ClientOptions o;
   o.name = a.name;
@@ -147,20 +184,57 @@ int run_connect(const NetArgs& a) {
   o.tcp_only = a.tcp_only;
   auto c = vw::client::Connection::connect(*addr, o);
   if (!c) return net_fail(cmd, c.error().message);
-  auto& s = (*c)->session();
-  if (source) s.set_pose_source(source);
-  (void)s.take_events();  // the initial catalogue's model_added: summarised below
+  auto& conn = **c;
+  if (!directory.empty()) conn.set_directory(directory);
+  // A walk starts where this server put the avatar; after a reconnection through the directory
+  // (a new avatar at the new server's spawn) it starts again from there.
+  auto start_walk = [&](vw::client::ClientSession& s) {
+    if (walk) {
+      s.set_pose_source(std::make_shared<LineWalk>(s.spawn(), (*walk)[0], (*walk)[1],
+                                                   static_cast<float>(a.speed)));
+    } else if (source) {
+      s.set_pose_source(source);
+    }
+  };
+  start_walk(conn.session());
+  (void)conn.session().take_events();  // the initial catalogue's model_added: summarised below
   std::fprintf(stderr, "vwclient: joined %s as client %llu (%s), %zu models\n", addr->str().c_str(),
-               static_cast<unsigned long long>(s.client_id()),
-               s.tcp_only() ? "TCP only" : "UDP snapshots", s.models().size());
+               static_cast<unsigned long long>(conn.session().client_id()),
+               conn.session().tcp_only() ? "TCP only" : "UDP snapshots",
+               conn.session().models().size());
   using Clock = std::chrono::steady_clock;
   const auto t0 = Clock::now();
   const auto end = a.duration > 0 ? t0 + std::chrono::microseconds(std::int64_t(a.duration * 1e6))
                                   : Clock::time_point::max();
   auto last = t0;
-  auto prev = s.stats();
-  while (Clock::now() < end && !s.closed()) {
-    (*c)->poll(std::chrono::milliseconds(a.dump ? 50 : 100));
+  auto prev = conn.session().stats();
+  std::uint64_t redirects = 0, reconnects = 0;
+  std::string region, redirect_failure;
+  // The session shown changes on a Redirect or a reconnection: read it anew every poll.
+  while (Clock::now() < end && !(conn.closed() && !conn.finding_region())) {
+    conn.poll(std::chrono::milliseconds(a.dump ? 50 : 100));
+    auto& s = conn.session();
+    if (conn.redirects_followed() != redirects || conn.directory_reconnects() != reconnects) {
+      const bool redirected = conn.redirects_followed() != redirects;
+      redirects = conn.redirects_followed();
+      reconnects = conn.directory_reconnects();
+      if (!redirected) start_walk(s);
+      (void)s.take_events();  // the new server's initial catalogue: summarised here
+      std::fprintf(stderr, "vwclient: %s %s as client %llu, %zu models\n",
+                   redirected ? "redirected to" : "reconnected through the directory to",
+                   conn.server().str().c_str(), static_cast<unsigned long long>(s.client_id()),
+                   s.models().size());
+      prev = s.stats();
+    }
+    if (conn.region_name() != region && !conn.region_name().empty()) {
+      region = conn.region_name();
+      std::fprintf(stderr, "vwclient: in region %s (server %s)\n", region.c_str(),
+                   conn.server().str().c_str());
+    }
+    if (!conn.redirect_failure().empty() && conn.redirect_failure() != redirect_failure) {
+      redirect_failure = conn.redirect_failure();
+      std::fprintf(stderr, "vwclient: %s\n", redirect_failure.c_str());
+    }
     const auto now = Clock::now();
     const std::int64_t now_us = vw::client::Connection::now_us();
     for (const auto& e : s.take_events()) {
@@ -185,19 +259,24 @@ int run_connect(const NetArgs& a) {
       const double up = double(st.bytes_up - prev.bytes_up) * 8 / 1000 / dt;
       std::fprintf(a.dump ? stderr : stdout,
                    "status: rtt %.2f ms, %.1f snapshots/s, %.1f kbit/s down, %.1f kbit/s up, "
-                   "interp delay %.1f ms, %zu/%zu models in view, tick %u\n",
+                   "interp delay %.1f ms, %zu/%zu models in view, tick %u, head at (%.2f, "
+                   "%.2f, %.2f)\n",
                    s.rtt().rtt_us() / 1000, snaps, down, up,
                    double(s.interpolation_delay_us()) / 1000, s.models_in_view(now_us),
-                   s.models().size(), s.latest_tick().value_or(0));
+                   s.models().size(), s.latest_tick().value_or(0), double(s.avatar_pose().head.p.x),
+                   double(s.avatar_pose().head.p.y), double(s.avatar_pose().head.p.z));
       std::fflush(stdout);
       prev = st;
       last = now;
     }
   }
-  if (s.closed()) {
-    return net_fail(cmd, "disconnected: " + s.close_reason());
+  if (conn.closed()) {
+    const std::string why = conn.directory_failure().empty()
+                                ? ""
+                                : " (the directory: " + conn.directory_failure() + ")";
+    return net_fail(cmd, "disconnected: " + conn.session().close_reason() + why);
   }
-  (*c)->close("vwclient done");
+  conn.close("vwclient done");
   return 0;
 }
 
@@ -280,6 +359,13 @@ int main(int argc, char** argv) {
   conn->add_option("--duration", n->duration, "Seconds to stay (default 0: until closed)");
   conn->add_flag("--dump", n->dump, "Print every model's pose as JSON lines (status to stderr)");
   conn->add_option("--trace", n->trace, "Head and hands from a JSON-lines trace file");
+  conn->add_option("--walk", n->walk,
+                   "Walk DX,DZ metres from the spawn in a straight line, then stand (a region "
+                   "border crossed on the way: the client follows the Redirect)");
+  conn->add_option("--speed", n->speed, "Walking speed for --walk in m/s (default 1.4)");
+  conn->add_option("--directory", n->directory,
+                   "Region servers' HTTP HOST:PORT,...: when the server dies, ask GET /directory "
+                   "where its region is served now and reconnect there (for 30 s)");
   conn->callback([n, &status] { status = run_connect(*n); });
 
   auto r = std::make_shared<NetArgs>();

@@ -33,6 +33,9 @@ struct ServerAddress {
   std::uint16_t port = 7777;
   // "HOST:PORT" or "HOST" (port 7777); the error names `flag`.
   static Result<ServerAddress> parse(const std::string& text, const std::string& flag = "--server");
+  // "HOST:PORT,HOST:PORT,..." (at least one; each as parse()), e.g. a --directory flag.
+  static Result<std::vector<ServerAddress>> parse_list(const std::string& text,
+                                                       const std::string& flag);
   std::string str() const { return host + ":" + std::to_string(port); }
 };
 
@@ -108,6 +111,8 @@ class Connection {
   // (empty: none).
   std::uint64_t directory_reconnects() const { return directory_reconnects_; }
   const std::string& directory_failure() const { return directory_failure_; }
+  // A lost connection is being looked up in the directory (not yet streaming again, not given up).
+  bool finding_region() const { return lookup_deadline_us_ != 0 && directory_failure_.empty(); }
   // The region (or whole world) the directory lists for this connection's server; empty until
   // learnt.
   const std::string& region_name() const { return region_; }
