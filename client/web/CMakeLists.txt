@@ -88,6 +88,11 @@ if(VW_BUILD_TESTS)
   set_tests_properties(web_regions_closed PROPERTIES LABELS "web;region" TIMEOUT 90
     SKIP_RETURN_CODE 77
     ENVIRONMENT "VWSERVER=$<TARGET_FILE:vwserver>;VWTOKEN=$<TARGET_FILE:vwtoken>;VW_WEB_ROOT=${VW_WEB_OUT}")
+  # The page's server is killed with a standby waiting: the page finds its region again through
+  # GET /directory and streams from the standby.
+  add_test(NAME web_failover COMMAND ${VW_NODE} ${VW_WEB_DIR}/test/failover.mjs)
+  set_tests_properties(web_failover PROPERTIES LABELS "web;region" TIMEOUT 90 SKIP_RETURN_CODE 77
+    ENVIRONMENT "VWSERVER=$<TARGET_FILE:vwserver>;VW_WEB_ROOT=${VW_WEB_OUT}")
   add_test(NAME web_crowd COMMAND ${VW_NODE} ${VW_WEB_DIR}/test/crowd.mjs)
   set_tests_properties(web_crowd PROPERTIES LABELS web TIMEOUT 150 SKIP_RETURN_CODE 77
     ENVIRONMENT "VWSERVER=$<TARGET_FILE:vwserver>;VWBOTS=$<TARGET_FILE:vwbots>;VWTOKEN=$<TARGET_FILE:vwtoken>;VW_WEB_ROOT=${VW_WEB_OUT};VW_CROWD_WORLD=${VW_WEB_DIR}/test/crowd_world.json")

@@ -224,7 +224,9 @@ std::string respond(const ParseResult& parsed, const Handlers& handlers) {
   if (directory) {
     const std::string json = handlers.directory();
     return json.empty() ? response(503, kText, "the directory is not read yet\n")
-                        : response(200, "application/json", json, "Cache-Control: no-cache\r\n");
+                        : response(200, "application/json", json,
+                                   // Any region's page may ask (it lost its own server).
+                                   "Cache-Control: no-cache\r\nAccess-Control-Allow-Origin: *\r\n");
   }
   if (!handlers.metrics) return response(503, kText, "unavailable\n");
   return response(200, kMetricsContentType, handlers.metrics());

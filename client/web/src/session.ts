@@ -37,9 +37,12 @@ export interface SessionEvents {
   reset?(entries: Entry[]): void;
 }
 
-// What a Link tells its Session: the page's events, and that a Redirect came.
+// What a Link tells its Session: the page's events, that a Redirect came, that it joined (Welcome)
+// and that its WebSocket closed.
 interface LinkEvents extends SessionEvents {
   redirect?(): void;
+  joined?(): void;
+  lost?(): void;
 }
 
 // A command the server refused: its CommandResult (docs/PROTOCOL.md, "Commands").
@@ -145,6 +148,7 @@ class Link {
       this.closed = true;
       for (const t of this.timers) clearInterval(t);
       this.events.status?.(`closed (${c.code}${c.reason ? " " + c.reason : ""})${this.error ? ": " + this.error : ""}`);
+      this.events.lost?.();
     };
   }
 
@@ -225,6 +229,7 @@ class Link {
         this.offsetUs = Number(w.serverTimeUs()) - nowUs();
         this.connected = true;
         this.events.status?.(`joined as client ${this.clientId}, ${this.tickRate} Hz`);
+        this.events.joined?.();
         this.timers.push(setInterval(() => this.send(buildPing(nowUs())), 500));
         break;
       }
@@ -366,10 +371,20 @@ class Link {
 
 const ARRIVAL_TICKET_PREFIX = "vwh1."; // net::kArrivalTicketPrefix (docs/PROTOCOL.md, section 4a)
 
+// One entry of GET /directory (docs/OPERATIONS.md, "Finding a region").
+interface Listing {
+  name: string;
+  serving: boolean;
+  web_address: string;
+}
+
 // The page's session with the world: one Link shown; on a Redirect a second Link to the new
 // server streams beside it (the same head and hands sent to both) until its interpolation buffer
 // covers the render time, then it is shown and the old one says Bye. The page reads the shown
 // Link's state through the getters below, so a crossing is one switch between two frames.
+// When the shown Link's server goes away without a Redirect (killed: a standby takes its region
+// over), the page asks GET /directory of the region servers it knows where its region is served
+// now and joins there as a new client, as the C++ Connection::set_directory does.
 export class Session {
   private link: Link;
   private next?: Link;
@@ -382,6 +397,16 @@ export class Session {
   private snapshotsBefore = 0; // of the Links shown before this one
   private bytesBefore = 0;
   private decodeBefore = 0;
+  // Web addresses (HOST:PORT) of region servers that answer GET /directory: the page's own, those
+  // Redirects named and those the directory listed. The region the directory names for the shown
+  // Link's server ("" until learnt).
+  private readonly known: string[] = [];
+  region = "";
+  directoryReconnects = 0; // joins through the directory after a lost server
+  directoryFailure = ""; // why the last lookup gave up ("" when none did)
+  private finding = false; // looking the region up after a lost server
+  private closing = false;
+  private learning?: ReturnType<typeof setTimeout>;
   constructor(private readonly events: SessionEvents, private readonly meshes?: MeshStore) {
     this.link = this.newLink();
   }
@@ -395,13 +420,15 @@ export class Session {
       correction: (h) => { if (link === this.link) this.events.correction?.(h); },
       refused: (r) => { if (link === this.link) this.events.refused?.(r); },
       redirect: () => { if (link === this.link) this.follow(); },
+      joined: () => { if (link === this.link) this.learnRegion(); },
+      lost: () => { if (link === this.link && !this.next && !link.error) void this.findRegion(); },
     };
     link.events = forward;
     return link;
   }
 
   get connected() { return this.link.connected; }
-  get closed() { return this.link.closed && !this.next; }
+  get closed() { return this.link.closed && !this.next && !this.finding; }
   get error() { return this.link.error; }
   get snapshots() { return this.snapshotsBefore + this.link.snapshots; }
   get rttMs() { return this.link.rttMs; }
@@ -420,10 +447,12 @@ export class Session {
   async connect(url: string, opts: { name: string; token?: string; width: number; height: number; fovY: number }) {
     this.url = url;
     this.opts = opts;
+    this.know(webAddressOf(url));
     await this.link.connect(url, opts);
   }
   serverTimeUs(): number { return this.link.serverTimeUs(); }
   close(reason = "the page closed") {
+    this.closing = true;
     this.next?.close(reason);
     this.link.close(reason);
   }
@@ -444,6 +473,7 @@ export class Session {
     if (!r || this.next || r.token === this.followed || !this.opts) return;
     this.followed = r.token;
     const url = redirectUrl(this.url, r.webAddress);
+    this.know(r.webAddress);
     this.events.status?.(`${r.reason}: joining ${url}`);
     const next = this.newLink();
     this.next = next;
@@ -476,6 +506,107 @@ export class Session {
     old.close(`redirected to ${this.url}`);
     this.events.reset?.([...next.entries.values()]);
     this.events.status?.(`joined as client ${next.clientId}, ${next.tickRate} Hz (redirected)`);
+    this.region = ""; // the new server's, learnt again
+    this.learnRegion();
+  }
+
+  private know(webAddress: string) {
+    if (webAddress && !this.known.includes(webAddress)) this.known.push(webAddress);
+  }
+
+  // GET /directory of the known servers in turn (the shown one first) until one answers.
+  private async askDirectory(): Promise<Listing[] | null> {
+    const own = webAddressOf(this.url);
+    const scheme = this.url.startsWith("wss:") ? "https" : "http";
+    for (const address of [own, ...this.known.filter((a) => a !== own)]) {
+      try {
+        const r = await fetch(`${scheme}://${address}/directory`, { cache: "no-store", signal: AbortSignal.timeout(1000) });
+        if (!r.ok) continue;
+        const d = (await r.json()) as { regions?: Listing[]; worlds?: Listing[] };
+        const listed = [...(d.regions ?? []), ...(d.worlds ?? [])];
+        for (const e of listed) this.know(e.web_address);
+        return listed;
+      } catch {
+        // down or not a region server: the next one
+      }
+    }
+    return null;
+  }
+
+  // Once streaming: which region the directory lists for the shown server (again every second
+  // until it is listed; nothing to learn from a server that is no region's).
+  private learnRegion() {
+    clearTimeout(this.learning);
+    const link = this.link;
+    void this.askDirectory().then((listed) => {
+      if (link !== this.link || !link.connected || this.region) return;
+      this.region = listed?.find((e) => e.web_address === webAddressOf(this.url))?.name ?? "";
+      if (!this.region && listed) this.learning = setTimeout(() => this.learnRegion(), 1000);
+    });
+  }
+
+  // The shown server is gone without a Redirect: every 250 ms, for at most 30 s, ask the directory
+  // where the region is served now and join there as a new client (a new avatar at that server's
+  // spawn). While a killed server's entry still names it (until its heartbeat lapses and a standby
+  // claims the region), joining it fails at once and the lookup goes on.
+  private async findRegion() {
+    if (this.finding || this.closing || !this.opts) return;
+    this.finding = true;
+    const lost = webAddressOf(this.url);
+    const deadline = performance.now() + 30000;
+    const what = () => (this.region ? `region ${this.region}` : "its region");
+    this.events.status?.(`lost ${lost}: asking the directory where ${what()} is served now`);
+    let tries = 0;
+    while (!this.closing) {
+      await new Promise((r) => setTimeout(r, 250));
+      ++tries;
+      const listed = await this.askDirectory();
+      if (!this.region) this.region = listed?.find((e) => e.web_address === lost)?.name ?? "";
+      const to = listed?.find((e) => e.name === this.region && e.serving && e.web_address)?.web_address;
+      if (to && !this.closing) {
+        const url = redirectUrl(this.url, to);
+        this.events.status?.(`${what()} is served at ${to}: joining ${url} (try ${tries})`);
+        const link = this.newLink();
+        this.snapshotsBefore += this.link.snapshots;
+        this.bytesBefore += this.link.bytesIn;
+        this.decodeBefore += this.link.decodeMs;
+        this.link = link; // shown at once: the page draws the new server's world as it comes
+        this.url = url;
+        this.events.reset?.([]);
+        await link.connect(url, this.opts); // the page's own token, if any (a Redirect's is one-time)
+        const joined = await new Promise<boolean>((resolve) => {
+          const poll = setInterval(() => {
+            if (link.connected || link.closed || this.closing) {
+              clearInterval(poll);
+              resolve(link.connected);
+            }
+          }, 20);
+        });
+        if (joined && link === this.link) {
+          ++this.directoryReconnects;
+          this.directoryFailure = "";
+          this.finding = false;
+          this.learnRegion();
+          return;
+        }
+      }
+      if (performance.now() >= deadline) {
+        this.directoryFailure = `the connection to ${lost} was lost and the directory named no server for ${what()} within 30 s`;
+        this.events.status?.(`error: ${this.directoryFailure}`);
+        break;
+      }
+      this.events.status?.(`lost ${lost}: asking the directory where ${what()} is served now (try ${tries})`);
+    }
+    this.finding = false;
+  }
+}
+
+// HOST:PORT of a WebSocket URL (ws://HOST:PORT/ws).
+function webAddressOf(url: string): string {
+  try {
+    return new URL(url).host;
+  } catch {
+    return "";
   }
 }
 

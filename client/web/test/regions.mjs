@@ -10,19 +10,15 @@
 // the page joins west with a connect token from vwtoken, and west's Redirect carries one east
 // minted. Exit 77 (CTest: skipped) only when chromium or nats-server is absent.
 import { execFileSync } from "node:child_process";
-import { existsSync, mkdtempSync, rmSync, writeFileSync } from "node:fs";
-import { createConnection } from "node:net";
+import { mkdtempSync, rmSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { join } from "node:path";
-import { Checks, chromiumOrSkip, env, freePort, launch, openPage, run, sleep, startServer, stats, statusLine, stopAll, until } from "./harness.mjs";
+import { Checks, chromiumOrSkip, env, freePort, launch, openPage, sleep, startServer, stats, statusLine, stopAll, until } from "./harness.mjs";
+import { natsOrSkip, startNats, twoRegions } from "./regions_harness.mjs";
 
 const chromium = chromiumOrSkip(process.argv[2] === "closed" ? "web_regions_closed" : "web_regions");
 const [vwserver, webRoot] = env("VWSERVER", "VW_WEB_ROOT");
-const nats = process.env.NATS_SERVER ?? ["/usr/bin/nats-server", "/usr/sbin/nats-server"].find(existsSync);
-if (!nats) {
-  console.error("\n*** web_regions SKIPPED: no nats-server (scripts/install-deps.sh installs it) ***\n");
-  process.exit(77);
-}
+const nats = natsOrSkip(process.argv[2] === "closed" ? "web_regions_closed" : "web_regions");
 const closed = process.argv[2] === "closed";
 const [vwtoken] = closed ? env("VWTOKEN") : [];
 const t = new Checks();
@@ -31,7 +27,7 @@ const deadline = setTimeout(() => { console.error("regions.mjs: over 60 s, givin
 
 const dir = mkdtempSync(join(tmpdir(), "vw-web-regions-"));
 process.on("exit", () => rmSync(dir, { recursive: true, force: true }));
-writeFileSync(join(dir, "walk.json"), JSON.stringify({
+const map = twoRegions(dir, {
   version: 1, name: "walk",
   meshes: { slab: { primitive: "box", half_extents: [7, 0.25, 2] }, wall: { primitive: "box", half_extents: [0.1, 1.5, 2] },
             crate: { primitive: "box", half_extents: [0.25, 0.25, 0.25] } },
@@ -42,21 +38,9 @@ writeFileSync(join(dir, "walk.json"), JSON.stringify({
     { name: "crate_w", mesh: "crate", kind: "dynamic", pose: { p: [-3, 0.25, 1.5] } },
     { name: "crate_e", mesh: "crate", kind: "dynamic", pose: { p: [3, 0.25, 1.5] } }],
   spawns: [{ name: "west", pose: { p: [-1, 1.6, 0] } }],
-}));
-const map = join(dir, "walk-regions.json");
-writeFileSync(map, JSON.stringify({
-  world: "walk.json", margin: 1.0,
-  regions: [{ name: "west", min: [-20, -20], max: [0, 20] }, { name: "east", min: [0, -20], max: [20, 20] }],
-}));
+});
 
-// nats-server with JetStream on a free loopback port; ready once it takes a connection.
-const natsPort = await freePort();
-run(nats, ["-js", "-a", "127.0.0.1", "-p", `${natsPort}`, "-sd", join(dir, "js")], { stdio: "ignore" });
-const natsUp = await until(() => new Promise((resolve) => {
-  const c = createConnection(natsPort, "127.0.0.1", () => { c.destroy(); resolve(true); });
-  c.on("error", () => resolve(false));
-}), 10000);
-check(natsUp, `nats-server listens on 127.0.0.1:${natsPort}`);
+const natsPort = await startNats(nats, dir, check);
 const key = join(dir, "world.key");
 if (closed) execFileSync(vwtoken, ["--new-key", key]);
 const servers = [];
