@@ -47,12 +47,7 @@ cleanup() {
 trap cleanup EXIT
 
 # Nine free loopback ports (bound and released at once; a clash fails the run, it does not hang).
-read -r -a ports <<< "$(python3 -c '
-import socket
-ss = [socket.socket() for _ in range(9)]
-for s in ss: s.bind(("127.0.0.1", 0))
-print(" ".join(str(s.getsockname()[1]) for s in ss))
-for s in ss: s.close()')"
+read -r -a ports <<< "$(python3 "$root/scripts/free-ports.py" 9)"
 
 # The section's ```sh blocks, numbered from 1, with this run's ports, directory and build.
 blocks=$run/blocks

@@ -157,7 +157,8 @@ TEST(RegionLink, SleepingBorderBodiesAreNotResentEveryTick) {
 
 // A body that leaves the neighbour's margin awake (rolling away from the border inside its own
 // region) is sent on until it falls asleep, then once more asleep, then no more: the
-// neighbour's copy ends where it came to rest, not where it left the margin.
+// neighbour's copy ends where it came to rest, not where it left the margin. One far from the
+// border goes at 4 Hz while awake.
 TEST(RegionLink, ABodyLeavingTheMarginAwakeIsSentUntilItSleeps) {
   vwtest::NatsServer nats;
   VW_REQUIRE_NATS(nats);
@@ -181,13 +182,25 @@ TEST(RegionLink, ABodyLeavingTheMarginAwakeIsSentUntilItSleeps) {
   owned[0].second.sleeping = true;
   for (int i = 0; i < 120; ++i, ++tick, now += 1.0 / 60) link.publish_ghosts(tick, owned, now);
   EXPECT_EQ(link.counters().ghosts_sent, 61u);  // its resting state once, then nothing
-  // A body that was never near the neighbour is never sent there.
+  // A body far from the border is sent at 4 Hz (kFarGhostInterval) while awake: 4 in a second;
+  // asleep, its resting state once, then nothing.
   BodyState far;
   far.pose.p = Vec3(-20.0f, 0.5f, 0.0f);
   far.linear = Vec3(1.0f, 0.0f, 0.0f);
-  const std::vector<IndexedBody> other{{1, far}};
-  for (int i = 0; i < 10; ++i, ++tick, now += 1.0 / 60) link.publish_ghosts(tick, other, now);
-  EXPECT_EQ(link.counters().ghosts_sent, 61u);
+  std::vector<IndexedBody> other{{1, far}};
+  for (int i = 0; i < 60; ++i, ++tick, now += 1.0 / 60) link.publish_ghosts(tick, other, now);
+  EXPECT_EQ(link.counters().ghosts_sent, 65u);
+  other[0].second.linear = Vec3(0.0f);
+  other[0].second.sleeping = true;
+  for (int i = 0; i < 120; ++i, ++tick, now += 1.0 / 60) link.publish_ghosts(tick, other, now);
+  EXPECT_EQ(link.counters().ghosts_sent, 66u);
+  // One asleep from the start (the world file's pile) is never sent: the neighbour has it there.
+  BodyState resting;
+  resting.pose.p = Vec3(-25.0f, 0.5f, 0.0f);
+  resting.sleeping = true;
+  const std::vector<IndexedBody> pile{{2, resting}};
+  for (int i = 0; i < 60; ++i, ++tick, now += 1.0 / 60) link.publish_ghosts(tick, pile, now);
+  EXPECT_EQ(link.counters().ghosts_sent, 66u);
 }
 
 TEST(RegionWire, EveryMessageRoundTripsAndTruncationsAreRefused) {

@@ -248,6 +248,7 @@ TEST(RegionThree, ThreeRegionsOverTheLargeWorldOwnEveryBodyOnceUnderBotsAndCross
                                         report.string());
   });
   const auto t0 = std::chrono::steady_clock::now();
+  const double bus_bytes_before = three.total("vw_region_bus_bytes_out_total");
   int checked = 0;
   // Each walker's regions in the order it was served by them (from the server it is shown).
   std::vector<std::vector<std::string>> visited(walkers.size());
@@ -346,13 +347,16 @@ TEST(RegionThree, ThreeRegionsOverTheLargeWorldOwnEveryBodyOnceUnderBotsAndCross
   }
   EXPECT_EQ(three.total("vw_region_crossings_refused_total"), 0.0);
   EXPECT_EQ(three.total("vw_region_bus_connected"), 3.0);
+  const double run_seconds =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   std::printf(
       "three regions, %zu bodies, %d bots + 3 walkers for %d s: %d ownership checks, walker "
       "redirects %llu, body handoffs %.0f, avatars redirected %.0f, handoff messages refused "
-      "%.0f, failed-crossing log lines %d\n",
+      "%.0f, failed-crossing log lines %d; bus bytes out, the three regions, %.0f B/s\n",
       movable, kBots, kSeconds, checked, static_cast<unsigned long long>(redirects),
       three.total("vw_region_handoffs_in_total"), three.total("vw_region_avatars_redirected_total"),
-      refused, failed_lines);
+      refused, failed_lines,
+      (three.total("vw_region_bus_bytes_out_total") - bus_bytes_before) / run_seconds);
   std::filesystem::remove_all(report.parent_path());
 }
 

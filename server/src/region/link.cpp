@@ -12,7 +12,7 @@
 namespace vw::server::region {
 
 HandoffLink::HandoffLink(Bus& bus, const RegionMap& map, std::uint32_t self)
-    : bus_(bus), map_(map), self_(self) {}
+    : bus_(bus), map_(map), self_(self), neighbours_(map.neighbours(self)) {}
 
 Result<void> HandoffLink::start() {
   const std::string& name = map_.regions[self_].name;
@@ -154,6 +154,24 @@ void HandoffLink::publish_ghosts(std::uint64_t tick, std::span<const IndexedBody
         continue;  // asleep where the neighbour last heard it was
       } else {
         asleep_sent_[key] = now;
+      }
+      batches[n].bodies.push_back(body);
+    }
+    // The neighbours it is far from: awake, at kFarGhostInterval; asleep, its resting state once.
+    for (std::size_t n : neighbours_) {
+      if (std::find(to.begin(), to.end(), n) != to.end()) {
+        far_sent_.erase({n, m});  // sent every tick there
+        continue;
+      }
+      const auto key = std::pair{n, m};
+      const auto at = far_sent_.find(key);
+      if (asleep) {
+        if (at == far_sent_.end()) continue;  // the neighbour has it where it sleeps
+        far_sent_.erase(at);
+      } else if (at != far_sent_.end() && now - at->second < kFarGhostInterval) {
+        continue;
+      } else {
+        far_sent_[key] = now;
       }
       batches[n].bodies.push_back(body);
     }

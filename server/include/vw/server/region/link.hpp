@@ -37,7 +37,9 @@ class HandoffLink {
   // Publishes each owned body within the margin of a neighbour to that neighbour, one batch
   // per neighbour: every tick while it is awake, once as it falls asleep, then only every
   // kSleepingGhostRefresh seconds (`now`) until it wakes. A body that leaves the margin awake
-  // is sent on to that neighbour until it falls asleep (and that last state once).
+  // is sent on to that neighbour until it falls asleep (and that last state once). Every other
+  // awake owned body goes to every neighbour too, every kFarGhostInterval seconds, and its
+  // resting state once as it falls asleep, so that the neighbours' clients see it move.
   void publish_ghosts(std::uint64_t tick, std::span<const IndexedBody> owned, double now);
 
   const LinkCounters& counters() const { return counters_; }
@@ -55,10 +57,17 @@ class HandoffLink {
   // (model, neighbour): owned bodies that were in that neighbour's margin and have not slept
   // since; they are sent there until they do.
   std::set<std::pair<std::uint32_t, std::size_t>> following_;
+  std::vector<std::size_t> neighbours_;  // regions within the margin of ours
+  // By (neighbour, model): when a body far from that neighbour was last sent there awake
+  // (absent: asleep, and its resting state sent, or never awake).
+  std::map<std::pair<std::size_t, std::uint32_t>, double> far_sent_;
 };
 
 // s between re-sends of a sleeping border body's (unchanged) state to a neighbour.
 inline constexpr double kSleepingGhostRefresh = 1.0;
+// s between states of an awake body far from a neighbour's border (4 Hz) sent to it: the
+// neighbour's step carries its copy on from each one.
+inline constexpr double kFarGhostInterval = 0.25;
 
 // Reply subjects of tools and tests asking regions who owns what (OwnersQuery.reply).
 inline constexpr const char* kOwnersReplyPrefix = "vw.owners.";
