@@ -4,7 +4,7 @@
 # instead of 4222, 7701-7704, 9101-9104) and a directory of its own instead of /tmp/vw-regions,
 # and checks what the text says happens: each region logs its share of the world, the walker is
 # redirected from west into centre, the standby claims west within 5 s of the kill and the client
-# standing in west reconnects to it through the directory.
+# and the bots standing in west reconnect to it through the directory.
 #
 #   scripts/regions-walkthrough.sh [BUILD_DIR]     (default build/ci; exit 77: no nats-server)
 #
@@ -22,7 +22,7 @@ if [ ! -x "$nats" ]; then
   echo "regions-walkthrough: skipped: nats-server is not installed (scripts/install-deps.sh)"
   exit 77
 fi
-for tool in server/vwserver client/vwclient; do
+for tool in server/vwserver client/vwclient client/vwbots; do
   [ -x "$build/$tool" ] || { echo "regions-walkthrough: $build/$tool is not built" >&2; exit 2; }
 done
 
@@ -116,19 +116,29 @@ echo "walker redirected west -> centre; west's vw_region_avatars_redirected_tota
 step 3
 wait_for 10 "the standby watching" grep -q "standby: watching" "$run/standby.log"
 wait_for 15 "the client standing in west joining" grep -q "joined" "$run/stayer.log"
+wait_for 15 "the bots in west joining" bash -c \
+  "curl -s localhost:$(http 1)/metrics | grep -Eq '^vw_clients [3-9]'"
 wait_for 5 "west's first checkpoint" test -f "$run/large-3.west.state.db"
 
 # 4: the standby claims west within 5 s and the standing client reconnects to it.
-killed=$(now_ms)
+killed=$(now_ms)  # block 4 kills at once, then waits 4 s for the directory
 step 4
 wait_for 5 "the standby claiming west" grep -q "region west lapsed.*claimed it" "$run/standby.log"
-claimed=$(($(now_ms) - killed))
+# When, by the standby's own log line ([YYYY-MM-DD HH:MM:SS.mmm], local time).
+stamp=$(grep -m1 "region west lapsed.*claimed it" "$run/standby.log" | sed -E 's/^\[([^]]+)\].*/\1/')
+claimed=$(($(date -d "$stamp" +%s%3N) - killed))
+[ "$claimed" -le 5000 ] || fail "the standby claimed west $claimed ms after the kill (over 5 s)"
 wait_for 10 "the standby serving west" bash -c \
   "curl -s localhost:$(http 2)/directory | grep -q '\"address\":\"127.0.0.1:$(tcp 4)\"'"
 wait_for 15 "the client in west reconnecting" \
   grep -q "reconnected through the directory to 127.0.0.1:$(tcp 4)" "$run/stayer.log"
 grep -h "persistence\|claimed it\|movable models" "$run/standby.log"
-echo "standby claimed west $claimed ms after the kill (polled every 0.1 s); the client reconnected"
+echo "standby claimed west $claimed ms after the kill (its log's time); the client reconnected"
+bots_pid=$(cat "$run/bots.pid")
+wait_for 20 "vwbots ending (its --duration)" bash -c "! kill -0 $bots_pid 2> /dev/null"
+wait "$bots_pid" || fail "vwbots failed (exit $?): $(grep -E 'threshold|dropped|failed' "$run/bots.log")"
+grep -E "directory reconnects +2$" "$run/bots.log" ||
+  fail "the bots did not both come back through the directory"
 
 # 5: stop them all (the trap also stops whatever a failing step left).
 step 5

@@ -1,8 +1,10 @@
 // vwbots: N full clients in one process for load tests. Each bot walks a circle near its spawn,
 // looks around, reaches with its hands, and now and then grabs a nearby body and throws it.
 // Bots join at a ramp on one or two I/O threads (one context each); the run is bounded by
-// --duration. Prints a summary table, writes a JSON report, and exits 1 when a threshold flag is
-// broken (each named), 2 on bad arguments.
+// --duration. With --directory (region servers' HTTP addresses), a bot whose server dies finds
+// its region again through GET /directory and joins the server now serving it (a new avatar).
+// Prints a summary table, writes a JSON report, and exits 1 when a threshold flag is broken (each
+// named), 2 on bad arguments.
 #include <sys/resource.h>
 
 #include <algorithm>
@@ -53,7 +55,8 @@ struct Args {
   std::optional<double> max_p99_ms, max_kbps, min_snapshot_rate;
   int max_drops = 0;  // a run in which any bot failed to join or was dropped did not pass
   std::optional<int> min_grabs;
-  std::string auth_key;  // each bot mints its own connect token with it (a closed server)
+  std::string auth_key;   // each bot mints its own connect token with it (a closed server)
+  std::string directory;  // region servers' HTTP HOST:PORT,...: come back after a server dies
 };
 
 // ---- the grab-and-throw script ----
@@ -208,6 +211,7 @@ struct Bot {
   std::int64_t joined_us = 0, ended_us = 0, connect_started_us = 0;
   // Refused with "retry shortly" (the server's handshake pool was full): tried again later.
   int join_retries = 0;
+  std::uint64_t reconnects = 0;                      // through the directory, after its server died
   std::vector<std::unique_ptr<Connection>> refused;  // kept until the end: handlers may be queued
   std::string error;
   vw::client::SessionStats stats;
@@ -556,6 +560,7 @@ void raise_fd_limit(std::size_t wanted) {
 
 struct Summary {
   int joined = 0, dropped = 0, failed = 0, join_retries = 0;
+  std::uint64_t reconnects = 0;
   std::uint64_t errors = 0, corrections = 0, commands = 0, rejected = 0;
   double snap_mean = 0, snap_min = 0, snap_max = 0;
   double down_mean = 0, down_max = 0, up_mean = 0, up_max = 0;
@@ -604,6 +609,9 @@ int main(int argc, char** argv) {
   app.add_option("--max-kbps", a.max_kbps, "Fail when a bot's downstream exceeds this (kbit/s)");
   app.add_option("--max-drops", a.max_drops,
                  "Fail when more bots than this dropped or failed to join (default 0)");
+  app.add_option("--directory", a.directory,
+                 "Region servers' HTTP HOST:PORT,...: a bot whose server dies asks GET /directory "
+                 "where its region is served now and joins there (for 30 s)");
   app.add_option("--auth-key", a.auth_key,
                  "Key file of a closed server (vwserver --auth-key): each bot mints its own "
                  "connect token for --server with it")
@@ -638,6 +646,12 @@ int main(int argc, char** argv) {
     auth_key = *k;
   }
   if (a.min_grabs && *a.min_grabs < 0) return bad("--min-grabs must be >= 0");
+  std::vector<vw::client::ServerAddress> directory;
+  if (!a.directory.empty()) {
+    auto d = vw::client::ServerAddress::parse_list(a.directory, "--directory");
+    if (!d) return bad(d.error().message);
+    directory = *d;
+  }
 
   raise_fd_limit(static_cast<std::size_t>(a.bots) * 2 + 64);
 
@@ -678,9 +692,12 @@ int main(int argc, char** argv) {
             if (token) o.auth_token = vw::net::encode_token(*token);
           }
           b.conn = std::make_unique<Connection>(io, *addr, o, cache);
+          if (!directory.empty()) b.conn->set_directory(directory);
+          // A reconnection through the directory is a new session with no pose source: the bot
+          // starts again from the new server's spawn (a Redirect keeps the source going).
           b.conn->set_on_tick([&b, still = a.still](Connection& c, std::int64_t t) {
             if (still) {
-              if (!b.motion_still) {
+              if (!b.motion_still || c.session().pose_source() != b.motion_still) {
                 b.motion_still = std::make_shared<vw::client::FixedMotion>(
                     vw::client::spawn_avatar(c.session().spawn()));
                 c.session().set_pose_source(b.motion_still);
@@ -688,7 +705,7 @@ int main(int argc, char** argv) {
               note_events(b, c.session());
               return;
             }
-            if (!b.motion) {
+            if (!b.motion || c.session().pose_source() != b.motion) {
               b.motion = std::make_shared<BotMotion>(
                   c.session().spawn(), static_cast<std::uint64_t>(b.index) * 7919 + 1);
               c.session().set_pose_source(b.motion);
@@ -712,7 +729,9 @@ int main(int argc, char** argv) {
           ++b.join_retries;
           continue;
         }
-        if (s.closed()) {
+        // With a directory a lost server is not the end while the bot looks its region up.
+        if (directory.empty() ? s.closed() : b.conn->closed() && !b.conn->finding_region()) {
+          b.reconnects = b.conn->directory_reconnects();
           b.ended_us = now;
           b.error = s.close_reason();
           (b.joined ? b.dropped : b.failed) = true;
@@ -739,6 +758,7 @@ int main(int argc, char** argv) {
     }
     if (!b.conn || b.ended_us) continue;
     auto& s = b.conn->session();
+    b.reconnects = b.conn->directory_reconnects();
     if (!b.joined && s.streaming()) {
       b.joined = true;
       b.joined_us = stop;
@@ -784,6 +804,7 @@ int main(int argc, char** argv) {
     sm.dropped += b.dropped;
     sm.failed += b.failed;
     sm.join_retries += b.join_retries;
+    sm.reconnects += b.reconnects;
     sm.errors += b.stats.errors;
     sm.corrections += b.stats.corrections;
     sm.commands += b.stats.commands_sent;
@@ -860,6 +881,7 @@ int main(int argc, char** argv) {
   report["dropped"] = sm.dropped;
   report["failed"] = sm.failed;
   report["join_retries"] = sm.join_retries;
+  report["directory_reconnects"] = sm.reconnects;
   report["errors"] = sm.errors;
   report["corrections"] = sm.corrections;
   report["commands_sent"] = sm.commands;
@@ -886,6 +908,10 @@ int main(int argc, char** argv) {
   std::printf("  %-22s %d\n", "dropped", sm.dropped);
   std::printf("  %-22s %d\n", "failed to join", sm.failed);
   std::printf("  %-22s %d\n", "join retries", sm.join_retries);
+  if (!directory.empty()) {
+    std::printf("  %-22s %llu\n", "directory reconnects",
+                static_cast<unsigned long long>(sm.reconnects));
+  }
   std::printf("  %-22s mean %.1f  min %.1f  max %.1f\n", "snapshots/s", sm.snap_mean, sm.snap_min,
               sm.snap_max);
   std::printf("  %-22s p50 %.2f  p95 %.2f  p99 %.2f  max %.2f  (%llu samples)\n", "pose age ms",

@@ -398,9 +398,14 @@ void Connection::learn_region() {
   ask_directory([this, alive = alive_, at = server_.str()](const std::string& body) {
     if (!*alive) return;
     asking_ = false;
-    if (body.empty() || at != server_.str()) return;
-    region_ = read_listing(body, at, "").name_of_address;
+    if (!body.empty() && at == server_.str()) region_ = read_listing(body, at, "").name_of_address;
+    if (impl_->sockets_closed) lost();  // the server went while we asked (lost() waited)
   });
+}
+
+bool Connection::finding_region() const {
+  return !directory_.empty() && !closing_ && directory_failure_.empty() &&
+         (lookup_deadline_us_ != 0 || impl_->sockets_closed);
 }
 
 void Connection::lost() {

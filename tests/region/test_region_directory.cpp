@@ -15,6 +15,7 @@
 
 #include "cli_runner.hpp"
 #include "region/region_processes.hpp"
+#include "vw/client/connection.hpp"
 
 namespace {
 
@@ -76,6 +77,9 @@ TEST(RegionDirectory, RegionsAndWholeWorldsAreListedByNameWithTheirAddresses) {
     EXPECT_EQ(entry(d, "worlds", "lobby")["address"], lobby_address) << d.dump();
     EXPECT_TRUE(entry(d, "worlds", "lobby")["serving"].get<bool>());
     EXPECT_TRUE(entry(d, "regions", "lobby").is_null()) << "a world is not a region";
+    // A page whose own server died asks another region's: a cross-origin fetch.
+    EXPECT_NE(vwtest::http_get(http, "/directory").find("\r\nAccess-Control-Allow-Origin: *\r\n"),
+              std::string::npos);
   }
   // A second "lobby" while the first is served is refused, naming it.
   vwtest::ServerProcess second;
@@ -99,6 +103,21 @@ TEST(RegionDirectory, RegionsAndWholeWorldsAreListedByNameWithTheirAddresses) {
              !entry(d, "worlds", "lobby")["serving"].get<bool>()));
   EXPECT_FALSE(entry(d, "worlds", "lobby")["serving"].get<bool>()) << d.dump();
   std::filesystem::remove_all(dir);
+}
+
+// vwclient's and vwbots' --directory HOST:PORT,...: each address as --server's, errors naming the
+// flag.
+TEST(RegionDirectory, DirectoryFlagListsParseAndErrorsNameTheFlag) {
+  auto d = vw::client::ServerAddress::parse_list("127.0.0.1:9101,localhost:9102", "--directory");
+  ASSERT_TRUE(d) << d.error().message;
+  ASSERT_EQ(d->size(), 2u);
+  EXPECT_EQ((*d)[0].str(), "127.0.0.1:9101");
+  EXPECT_EQ((*d)[1].str(), "localhost:9102");
+  for (const char* bad : {"", "127.0.0.1:9101,", "127.0.0.1:0", ":9101"}) {
+    auto e = vw::client::ServerAddress::parse_list(bad, "--directory");
+    ASSERT_FALSE(e) << bad;
+    EXPECT_NE(e.error().message.find("--directory"), std::string::npos) << e.error().message;
+  }
 }
 
 TEST(RegionDirectory, NatsWithoutRegionsOrAnInstanceIsRefused) {

@@ -111,8 +111,9 @@ class Connection {
   // (empty: none).
   std::uint64_t directory_reconnects() const { return directory_reconnects_; }
   const std::string& directory_failure() const { return directory_failure_; }
-  // A lost connection is being looked up in the directory (not yet streaming again, not given up).
-  bool finding_region() const { return lookup_deadline_us_ != 0 && directory_failure_.empty(); }
+  // With a directory: the shown session's sockets closed without our close() and the lookup has
+  // not given up (a new session may be connecting); closed() and this: still to come back.
+  bool finding_region() const;
   // The region (or whole world) the directory lists for this connection's server; empty until
   // learnt.
   const std::string& region_name() const { return region_; }
