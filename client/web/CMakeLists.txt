@@ -93,6 +93,10 @@ if(VW_BUILD_TESTS)
   add_test(NAME web_failover COMMAND ${VW_NODE} ${VW_WEB_DIR}/test/failover.mjs)
   set_tests_properties(web_failover PROPERTIES LABELS "web;region" TIMEOUT 90 SKIP_RETURN_CODE 77
     ENVIRONMENT "VWSERVER=$<TARGET_FILE:vwserver>;VW_WEB_ROOT=${VW_WEB_OUT}")
+  # The page throws a ball across the border as OPERATIONS tells a person to: handed to east.
+  add_test(NAME web_regions_throw COMMAND ${VW_NODE} ${VW_WEB_DIR}/test/throw.mjs)
+  set_tests_properties(web_regions_throw PROPERTIES LABELS "web;region" TIMEOUT 90
+    SKIP_RETURN_CODE 77 ENVIRONMENT "VWSERVER=$<TARGET_FILE:vwserver>;VW_WEB_ROOT=${VW_WEB_OUT}")
   add_test(NAME web_crowd COMMAND ${VW_NODE} ${VW_WEB_DIR}/test/crowd.mjs)
   set_tests_properties(web_crowd PROPERTIES LABELS web TIMEOUT 150 SKIP_RETURN_CODE 77
     ENVIRONMENT "VWSERVER=$<TARGET_FILE:vwserver>;VWBOTS=$<TARGET_FILE:vwbots>;VWTOKEN=$<TARGET_FILE:vwtoken>;VW_WEB_ROOT=${VW_WEB_OUT};VW_CROWD_WORLD=${VW_WEB_DIR}/test/crowd_world.json")

@@ -11,7 +11,7 @@ import { mkdtempSync, rmSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { join } from "node:path";
 import { Checks, chromiumOrSkip, env, freePort, launch, openPage, run, sleep, startServer, stats, statusLine, stopAll, until } from "./harness.mjs";
-import { natsOrSkip, startNats, twoRegions } from "./regions_harness.mjs";
+import { natsOrSkip, startNats, stopServers, twoRegions } from "./regions_harness.mjs";
 
 const chromium = chromiumOrSkip("web_failover");
 const [vwserver] = env("VWSERVER", "VW_WEB_ROOT"); // vwserver serves the bundle from beside itself
@@ -82,12 +82,7 @@ try {
   check((await clientsOf(eastHttp)) === 0, "east has no client (the page went back to west's region)");
 } finally {
   await browser.close();
-  // The region servers before nats-server, so that they release their directory keys.
-  await Promise.all([east, standby].map((p) => new Promise((resolve) => {
-    if (p.exitCode !== null || p.signalCode !== null) return resolve();
-    p.on("exit", resolve);
-    p.kill("SIGTERM");
-  })));
+  await stopServers([east, standby]); // before nats-server: they release their directory keys
   clearTimeout(deadline);
   stopAll();
 }

@@ -14,7 +14,7 @@ import { mkdtempSync, rmSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { join } from "node:path";
 import { Checks, chromiumOrSkip, env, freePort, launch, openPage, sleep, startServer, stats, statusLine, stopAll, until } from "./harness.mjs";
-import { natsOrSkip, startNats, twoRegions } from "./regions_harness.mjs";
+import { natsOrSkip, startNats, stopServers, twoRegions } from "./regions_harness.mjs";
 
 const chromium = chromiumOrSkip(process.argv[2] === "closed" ? "web_regions_closed" : "web_regions");
 const [vwserver, webRoot] = env("VWSERVER", "VW_WEB_ROOT");
@@ -152,12 +152,7 @@ try {
   check(maxGap < 150, `no gap in its received poses across the crossing (${maxGap.toFixed(0)} ms beyond a frame; aim 100, tolerance 150)`);
 } finally {
   await browser.close();
-  // The region servers before nats-server, so that they release their directory keys.
-  await Promise.all(servers.map((p) => new Promise((resolve) => {
-    if (p.exitCode !== null || p.signalCode !== null) return resolve();
-    p.on("exit", resolve);
-    p.kill("SIGTERM");
-  })));
+  await stopServers(servers); // before nats-server: they release their directory keys
   clearTimeout(deadline);
   stopAll();
 }

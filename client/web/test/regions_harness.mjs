@@ -39,3 +39,13 @@ export function twoRegions(dir, world) {
   }));
   return map;
 }
+
+// SIGTERM to each region server still running, resolved once all have exited: before nats-server
+// stops (stopAll), so that they release their directory keys.
+export function stopServers(servers) {
+  return Promise.all(servers.map((p) => new Promise((resolve) => {
+    if (p.exitCode !== null || p.signalCode !== null) return resolve();
+    p.on("exit", resolve);
+    p.kill("SIGTERM");
+  })));
+}
