@@ -533,15 +533,15 @@ export class Session {
     return null;
   }
 
-  // Once streaming: which region the directory lists for the shown server (again every second
-  // until it is listed; nothing to learn from a server that is no region's).
-  private learnRegion() {
+  // Once streaming: which region the directory lists for the shown server (again every second,
+  // for at most 10 s, until it is listed; nothing to learn from a server that is no region's).
+  private learnRegion(tries = 10) {
     clearTimeout(this.learning);
     const link = this.link;
     void this.askDirectory().then((listed) => {
       if (link !== this.link || !link.connected || this.region) return;
       this.region = listed?.find((e) => e.web_address === webAddressOf(this.url))?.name ?? "";
-      if (!this.region && listed) this.learning = setTimeout(() => this.learnRegion(), 1000);
+      if (!this.region && listed && tries > 1) this.learning = setTimeout(() => this.learnRegion(tries - 1), 1000);
     });
   }
 
