@@ -119,6 +119,35 @@ bool closest_on(RTCScene scene, ClosestQuery& q, float radius) {
   return q.found;
 }
 
+// closest_on for a small convex hull (a box's 12 triangles), every triangle tried in turn: the
+// answer of the BVH query (same distances, same tie-break to the lower triangle) for anything
+// within the radius, without Embree's traversal and callback for a dozen triangles.
+constexpr std::size_t kFewTriangles = 32;
+
+bool closest_on_hull(const MeshData& m, ClosestQuery& q, float radius) {
+  const float r2 = radius * radius;
+  const auto& tris = m.mesh.triangles;
+  const auto& verts = m.mesh.vertices;
+  for (std::uint32_t prim = 0; prim < tris.size(); ++prim) {
+    const Vec3 a = verts[tris[prim][0]], b = verts[tris[prim][1]], c = verts[tris[prim][2]];
+    const TriangleClosest cp = closest_point_on_triangle(q.p, a, b, c);
+    const Vec3 d = q.p - cp.point;
+    const float d2 = glm::dot(d, d);
+    if (d2 > r2 || (q.found && d2 >= q.dist2)) continue;  // ties: the lower triangle, met first
+    const Vec3 n = glm::cross(b - a, c - a);
+    const float len = glm::length(n);
+    if (len < 1e-12f) continue;
+    q.found = true;
+    q.dist2 = d2;
+    q.point = cp.point;
+    q.normal = n / len;
+    q.on_face = cp.feature == TriangleFeature::Face;
+    q.geom = 0;
+    q.prim = prim;
+  }
+  return q.found;
+}
+
 // Closest points c1 on segment p1 q1 and c2 on p2 q2 (Ericson, Real-Time Collision Detection,
 // 5.1.9).
 void closest_between_segments(const Vec3& p1, const Vec3& q1, const Vec3& p2, const Vec3& q2,
@@ -374,7 +403,11 @@ void Step::sphere_against_mesh(const MeshData& ma, const Pose& pa, const MeshDat
   q.world = &w;
   q.mesh = pb ? &mb : nullptr;
   q.p = pb ? pb->to_local(c) : c;
-  closest_on(pb ? mb.blas : w.static_scene, q, ma.radius + limit);
+  if (pb && mb.shape == ShapeKind::Convex && mb.mesh.triangles.size() <= kFewTriangles) {
+    closest_on_hull(mb, q, ma.radius + limit);
+  } else {
+    closest_on(pb ? mb.blas : w.static_scene, q, ma.radius + limit);
+  }
   if (!q.found) return;
   const std::size_t before = raw.size();
   point_against(q, c, ma.radius + limit, 0, pb);
