@@ -56,6 +56,30 @@ TEST(PhysicsPiles, FiveThousandBodiesStayAboveTheFloor) {
   run_pile(5000, 150);
 }
 
+// A snapshot of a pile while it settles, restored into a world that never stepped, goes on
+// bit-identically: the contact cache it carries holds the settled convex pairs' manifolds,
+// which the step reuses instead of finding again (without them the fresh world found new points
+// and parted from the original in its first step).
+TEST(PhysicsPiles, SettlingPileSnapshotRestoresIntoAFreshWorld) {
+  constexpr float kDt = 1.0f / 60.0f;
+  World w;
+  ASSERT_TRUE(scenes::build_pile(w, 300, 7).has_value());
+  for (int i = 0; i < 90; ++i) w.step(kDt);
+  const WorldSnapshot mid = w.snapshot();
+  std::vector<std::uint64_t> hashes;
+  for (int i = 0; i < 30; ++i) {
+    w.step(kDt);
+    hashes.push_back(w.state_hash());
+  }
+  World fresh;
+  ASSERT_TRUE(scenes::build_pile(fresh, 300, 7).has_value());
+  ASSERT_TRUE(fresh.restore(mid).has_value());
+  for (std::size_t i = 0; i < hashes.size(); ++i) {
+    fresh.step(kDt);
+    ASSERT_EQ(fresh.state_hash(), hashes[i]) << "step " << i << " after the restore";
+  }
+}
+
 int asleep(const World& w) {
   int n = 0;
   for (ModelId id : w.models()) n += w.info(id)->kind == ModelKind::Dynamic && w.info(id)->sleeping;

@@ -391,6 +391,12 @@ void Step::store_and_events() {
   }
   std::sort(cache.impulses.begin(), cache.impulses.end(),
             [](const CachedImpulse& x, const CachedImpulse& y) { return x.key < y.key; });
+  cache.manifolds.clear();
+  for (const Manifold& m : manifolds) {
+    if (m.cached != kNone) cache.manifolds.push_back(built[m.cached]);
+  }
+  std::sort(cache.manifolds.begin(), cache.manifolds.end(),
+            [](const CachedManifold& x, const CachedManifold& y) { return x.pair < y.pair; });
   std::sort(touching.begin(), touching.end());
   touching.erase(std::unique(touching.begin(), touching.end()), touching.end());
   // Pairs of sleeping bodies keep touching while they sleep.

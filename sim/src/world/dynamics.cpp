@@ -22,6 +22,10 @@ void World::Impl::dynamics_forget(std::uint32_t slot) {
   std::erase_if(contacts->touching, [slot](std::uint64_t k) {
     return static_cast<std::uint32_t>(k >> 32) == slot || static_cast<std::uint32_t>(k) == slot;
   });
+  std::erase_if(contacts->manifolds, [slot](const CachedManifold& m) {
+    return static_cast<std::uint32_t>(m.pair >> 32) == slot ||
+           static_cast<std::uint32_t>(m.pair) == slot;
+  });
   std::erase(sweep_order, slot);
 }
 

@@ -121,10 +121,15 @@ bool closest_on(RTCScene scene, ClosestQuery& q, float radius) {
 
 // closest_on for a small convex hull (a box's 12 triangles), every triangle tried in turn: the
 // answer of the BVH query (same distances, same tie-break to the lower triangle) for anything
-// within the radius, without Embree's traversal and callback for a dozen triangles.
+// within the radius, without Embree's traversal and callback for a dozen triangles. A point
+// farther than the radius (and a millimetre, for the planes' rounding) in front of a face plane
+// is farther than that from the whole hull: no triangle is tried.
 constexpr std::size_t kFewTriangles = 32;
 
 bool closest_on_hull(const MeshData& m, ClosestQuery& q, float radius) {
+  for (const Vec4& plane : m.planes) {
+    if (glm::dot(Vec3(plane), q.p) + plane.w > radius + 0.001f) return false;
+  }
   const float r2 = radius * radius;
   const auto& tris = m.mesh.triangles;
   const auto& verts = m.mesh.vertices;
@@ -510,9 +515,11 @@ void Step::convex_convex(const MeshData& ma, const Pose& pa, const MeshData& mb,
     const auto ib = static_cast<std::uint32_t>(eb - mb.edges.data());
     raw.push_back({pa.apply(on_a), pa.apply(on_b), s, kEdgeFeature | (ia << 12) | (ib & 0xfffu),
                    pa.apply_direction(edge.u)});
+    normal_in_b = false;
     return;
   }
   const bool ref_is_b = sep_b >= sep_a - 0.1f * kLinearSlop;
+  normal_in_b = ref_is_b;
   const MeshData& ref = ref_is_b ? mb : ma;
   const MeshData& inc = ref_is_b ? ma : mb;
   const Pose& rp = ref_is_b ? pb : pa;
@@ -694,6 +701,71 @@ void Step::emit(std::uint32_t slot_a, std::uint32_t slot_b, bool b_static) {
   raw.clear();
 }
 
+// Two convex hulls: last step's manifold re-posed while B has barely moved relative to A since
+// its points were found (each point's drift across the normal under kReuseDrift, the turn under
+// kReuseTurn, the speculative reach no larger than it served); else convex_convex. The
+// separations are re-taken from the poses, so a pile's settled pairs skip the search and keep
+// their points where they touch.
+
+void Step::convex_pair(std::uint32_t a, std::uint32_t b, const MeshData& ma, const Pose& pa,
+                       const MeshData& mb, const Pose& pb, float limit) {
+  const auto& cache = w.contacts->manifolds;
+  const std::uint64_t key = pair_key(a, b);
+  const auto it =
+      std::lower_bound(cache.begin(), cache.end(), key,
+                       [](const CachedManifold& m, std::uint64_t k) { return m.pair < k; });
+  const Pose b_in_a = pa.inverse() * pb;
+  CachedManifold entry;
+  bool reused = false;
+  if (it != cache.end() && it->pair == key && limit <= it->limit &&
+      std::fabs(dot(b_in_a.q, it->b_in_a.q)) >= kReuseTurn) {
+    reused = true;
+    for (std::uint32_t k = 0; k < it->count && reused; ++k) {
+      const CachedManifold::Point& c = it->points[k];
+      RawPoint r;
+      r.pa = pa.apply(c.on_a);
+      r.pb = pb.apply(c.on_b);
+      r.n = (c.n_in_b ? pb : pa).apply_direction(c.n);
+      const Vec3 d = r.pb - r.pa;
+      r.s = glm::dot(d, r.n);
+      r.feature = c.feature;
+      const Vec3 across = d - r.s * r.n;
+      reused = glm::dot(across, across) <= kReuseDrift * kReuseDrift;
+      if (r.s <= limit) raw.push_back(r);
+    }
+    if (reused) {
+      entry = *it;
+    } else {
+      raw.clear();
+    }
+  }
+  if (!reused) {
+    convex_convex(ma, pa, mb, pb, limit);
+    reduce();
+    if (raw.size() > 4) raw.resize(4);  // reduce() keeps at most four
+    entry.pair = key;
+    entry.b_in_a = b_in_a;
+    // Points within a slop of the deepest are all the manifold keeps: when those were inside
+    // the reach, a longer reach finds no others.
+    float s_min = 1e30f;
+    for (const RawPoint& r : raw) s_min = std::min(s_min, r.s);
+    entry.limit = s_min + kLinearSlop + kReuseDrift <= limit ? 1e30f : limit;
+    entry.count = static_cast<std::uint32_t>(raw.size());
+    for (std::uint32_t k = 0; k < entry.count; ++k) {
+      const RawPoint& r = raw[k];
+      entry.points[k] = {pa.to_local(r.pa), pb.to_local(r.pb),
+                         rotate(conjugate((normal_in_b ? pb : pa).q), r.n), r.feature,
+                         normal_in_b ? 1u : 0u};
+    }
+  }
+  const std::size_t before = manifolds.size();
+  emit(a, b, false);
+  if (manifolds.size() > before) {
+    manifolds.back().cached = static_cast<std::uint32_t>(built.size());
+    built.push_back(entry);
+  }
+}
+
 void Step::pair_contacts(std::uint32_t a, std::uint32_t b) {
   const MeshData& ma = w.meshes[w.slots[a].mesh.slot()];
   const MeshData& mb = w.meshes[w.slots[b].mesh.slot()];
@@ -719,7 +791,8 @@ void Step::pair_contacts(std::uint32_t a, std::uint32_t b) {
   } else if (sb == ShapeKind::Sphere) {
     sphere_against_mesh(mb, pb, ma, &pa, limit, true);
   } else if (sa == ShapeKind::Convex && sb == ShapeKind::Convex) {
-    convex_convex(ma, pa, mb, pb, limit);
+    convex_pair(a, b, ma, pa, mb, pb, limit);
+    return;
   } else {
     points_against_mesh(ma, pa, mb, &pb, limit, 0, false);
     points_against_mesh(mb, pb, ma, &pa, limit, kSideB, true);
@@ -939,7 +1012,7 @@ bool Step::wake_touched() {
         w.slots[other].kind == ModelKind::Dynamic && w.slots[other].held_by == kNone;
     if (pusher && !runs_into(other)) continue;
     raw.clear();
-    const std::size_t m0 = manifolds.size(), p0 = points.size();
+    const std::size_t m0 = manifolds.size(), p0 = points.size(), c0 = built.size();
     add_body(a);
     add_body(b);
     pair_contacts(a, b);
@@ -947,6 +1020,7 @@ bool Step::wake_touched() {
     for (std::size_t i = m0; i < manifolds.size(); ++i) touch |= manifolds[i].count > 0;
     manifolds.resize(m0);
     points.resize(p0);
+    built.resize(c0);
     if (touch) (pusher ? to_wake : flood).push_back(sleeper);
   }
   if (to_wake.empty() && flood.empty()) return false;
@@ -1030,11 +1104,14 @@ void Step::merge_lanes(std::size_t tasks) {
   for (std::size_t t = 0; t < tasks; ++t) {
     const ContactLane& lane = w.scratch->lanes[t];
     const auto offset = static_cast<std::uint32_t>(points.size());
+    const auto cached = static_cast<std::uint32_t>(built.size());
     for (Manifold m : lane.manifolds) {
       m.first += offset;
+      if (m.cached != kNone) m.cached += cached;
       manifolds.push_back(m);
     }
     points.insert(points.end(), lane.points.begin(), lane.points.end());
+    built.insert(built.end(), lane.built.begin(), lane.built.end());
   }
 }
 

@@ -152,6 +152,7 @@ struct Manifold {
   Vec3 rolling_impulse{0.0f};
   Mat3 rolling_mass{0.0f};
   float pushed = 0;  // normal impulse summed over the substeps (a frozen side: does it wake?)
+  std::uint32_t cached = kNone;  // its entry in the step's `built` manifold cache, if any
 };
 
 // Points found by the shape tests before they become solver contacts.
@@ -186,6 +187,7 @@ struct SortedBox {
 struct ContactLane {
   std::vector<dyn::Manifold> manifolds;
   std::vector<dyn::ContactPoint> points;
+  std::vector<CachedManifold> built;
   std::vector<dyn::RawPoint> raw, near;
   std::vector<dyn::ClosestQuery::Candidate> gathered;
   std::vector<dyn::ClosestQuery> hits;                         // a sphere's, per geometry
@@ -203,6 +205,7 @@ struct DynamicsScratch {  // world_impl.hpp holds it
   std::vector<std::pair<std::uint32_t, std::uint32_t>> pairs;     // those with a mover
   std::vector<dyn::Manifold> manifolds;
   std::vector<dyn::ContactPoint> points;
+  std::vector<CachedManifold> built;  // this step's convex manifolds, for the contact cache
   std::vector<dyn::RawPoint> raw, near;
   std::vector<dyn::ClosestQuery::Candidate> gathered;
   std::vector<std::uint32_t> frozen_manifolds;  // manifolds with a frozen side
@@ -229,6 +232,7 @@ struct Step {
         pairs(world.scratch->pairs),
         manifolds(world.scratch->manifolds),
         points(world.scratch->points),
+        built(world.scratch->built),
         raw(world.scratch->raw),
         near_points(world.scratch->near),
         gathered(world.scratch->gathered),
@@ -238,6 +242,7 @@ struct Step {
     bodies.clear();
     manifolds.clear();
     points.clear();
+    built.clear();
     raw.clear();
     frozen_manifolds.clear();
   }
@@ -250,6 +255,7 @@ struct Step {
         pairs(main.pairs),
         manifolds(lane.manifolds),
         points(lane.points),
+        built(lane.built),
         raw(lane.raw),
         near_points(lane.near),
         gathered(lane.gathered),
@@ -258,6 +264,7 @@ struct Step {
         found(lane.found) {
     manifolds.clear();
     points.clear();
+    built.clear();
     raw.clear();
   }
   World::Impl& w;
@@ -267,12 +274,20 @@ struct Step {
   std::vector<std::pair<std::uint32_t, std::uint32_t>>& pairs;
   std::vector<Manifold>& manifolds;
   std::vector<ContactPoint>& points;
+  std::vector<CachedManifold>& built;
   std::vector<RawPoint>& raw;
   std::vector<RawPoint>& near_points;
   std::vector<ClosestQuery::Candidate>& gathered;
   std::vector<std::uint32_t>& frozen_manifolds;
   std::vector<ClosestQuery>& hits;
   std::vector<std::pair<std::uint32_t, RawPoint>>& found;
+  bool normal_in_b = false;  // convex_convex: its normal is a face normal of B (else of A)
+
+  // A convex pair's manifold is reused (convex_pair) while each point has drifted less than
+  // this across the normal and B has turned less than about a degree relative to A (the cosine
+  // of half the angle) since its points were found: Jolt's body pair cache tolerances.
+  static constexpr float kReuseDrift = 0.001f;
+  static constexpr float kReuseTurn = 0.99996f;
 
   double clock() const { return w.def.clock ? w.def.clock() : 0.0; }
 
@@ -348,6 +363,8 @@ struct Step {
                      float limit);
   void reduce();
   void emit(std::uint32_t slot_a, std::uint32_t slot_b, bool b_static);
+  void convex_pair(std::uint32_t a, std::uint32_t b, const MeshData& ma, const Pose& pa,
+                   const MeshData& mb, const Pose& pb, float limit);
   void pair_contacts(std::uint32_t a, std::uint32_t b);
   void static_contacts(std::uint32_t a);
   static bool face_toward(RTCScene scene, const Vec3& p, const Vec3& centre, RawPoint& r,

@@ -611,7 +611,7 @@ struct Reader {
   }
 };
 
-constexpr std::uint32_t kSnapshotMagic = 0x56575332;  // "VWS2": push_excess added
+constexpr std::uint32_t kSnapshotMagic = 0x56575333;  // "VWS3": the manifold cache added
 
 }  // namespace
 
