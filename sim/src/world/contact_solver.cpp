@@ -210,6 +210,9 @@ void Step::warm_start() {
     if (m.apart) continue;
     for (std::uint32_t k = m.first; k < m.first + m.count; ++k) {
       const ContactPoint& c = points[k];
+      if (c.normal_impulse == 0 && c.tangent_impulse[0] == 0 && c.tangent_impulse[1] == 0) {
+        continue;  // nothing to apply
+      }
       apply(m, c, c.normal_impulse, c.tangent_impulse[0], c.tangent_impulse[1]);
     }
     if (m.rolling > 0) {  // the rolling resistance's angular impulse of the last substep
@@ -316,6 +319,11 @@ void Step::solve(float h, bool use_bias) {
       }
     }
     for (ContactPoint* c = first; c != last; ++c) {
+      // A point that does not push has no friction: with nothing held from before either, its
+      // rows would change nothing (a speculative contact in a settling pile).
+      if (c->normal_impulse == 0 && c->tangent_impulse[0] == 0 && c->tangent_impulse[1] == 0) {
+        continue;
+      }
       const float limit = m.friction * c->normal_impulse;
       float l1 = c->tangent_impulse[0] - c->tangent_mass[0] * rel(t1, c->j[1]);
       float l2 = c->tangent_impulse[1] - c->tangent_mass[1] * rel(t2, c->j[2]);
