@@ -18,8 +18,8 @@ namespace {
 // ---- THE STORED VALUES ------------------------------------------------------------------------
 // A change to the step, the scenes or the float flags changes these. When that is intended,
 // replace them with the values the failing test prints (and say so in the commit message).
-constexpr std::uint64_t kDefaultWorldHash = 0x6b41f87266a1e62bull;
-constexpr std::uint64_t kLargeWorldHash = 0x19516cb1766b4679ull;
+constexpr std::uint64_t kDefaultWorldHash = 0xf6297afb71af8951ull;
+constexpr std::uint64_t kLargeWorldHash = 0x8d97f681751aa3a4ull;
 // -----------------------------------------------------------------------------------------------
 
 constexpr int kSteps = 300;  // 5 s at 60 Hz

@@ -139,9 +139,15 @@ void Step::sweep_chords(const Surface& surface, const std::vector<Vec3>& pts, co
   const bool ends_inside_only =
       solid && reach >= 0 &&
       std::max(chord_bound(p0, p1, reach), chord_bound(ps, p1, reach)) < surface.mesh->min_width;
+  // inside()'s first test, here: most points end outside the surface's bounding sphere.
+  const Vec3 centre = surface.mesh ? surface.mesh->com : Vec3(0.0f);
+  const float bound2 = surface.mesh ? surface.mesh->radius * surface.mesh->radius : 0.0f;
   for (const Vec3& pt : pts) {
     const Vec3 e = f1.apply(pt);
-    if (ends_inside_only && !surface.inside(e)) continue;
+    if (ends_inside_only) {
+      const Vec3 d = e - centre;
+      if (glm::dot(d, d) > bound2 || !surface.inside(e)) continue;
+    }
     const Vec3 from = fs.apply(pt);
     int inside = -1;  // -1: not looked at; 0: e is not inside; 1: inside behind face `exit`
     RawPoint exit;
@@ -207,6 +213,7 @@ void Step::rewind(SolverBody& b, float t) const {
   b.x = b.x_sub + (b.x - b.x_sub) * t;
   b.q = nlerp(b.q_sub, b.q, t);
   b.dq = b.q * conjugate(b.q0);
+  b.turn = to_matrix(b.dq);
   update_turn(b);
   // The impact's impulse turns the body about its inertia there, not at the step's start (a
   // fast-turning plank would gain energy at a wall).

@@ -135,6 +135,7 @@ void Step::integrate_positions(float h) {
     b.x += (free ? b.v - 0.5f * h * g : b.v) * h;
     integrate_rotation(b.q, b.w + b.turn_offset, h);
     b.dq = b.q * conjugate(b.q0);
+    if (!b.round) b.turn = to_matrix(b.dq);
     update_turn(b);
   }
 }

@@ -93,6 +93,7 @@ struct alignas(64) SolverBody {
   bool round = false;          // a sphere: its contact points do not turn with it
   Vec3 x;                      // centre of mass now
   Quat dq = Quat::identity();  // q * q0^-1: the rotation so far this step
+  Mat3 turn{1.0f};             // dq as a matrix, for the contact points' lever arms
   Vec3 x0;                     // centre of mass at the step's start
   std::uint32_t slot;
   Quat q, q0;
@@ -110,7 +111,7 @@ struct alignas(64) SolverBody {
   bool frozen = false;       // asleep, touched by an awake body: immovable this step
 
   // A contact point's lever arm now, from the one at the step's start.
-  Vec3 lever(const Vec3& anchor) const { return round ? anchor : rotate(dq, anchor); }
+  Vec3 lever(const Vec3& anchor) const { return round ? anchor : turn * anchor; }
 };
 
 // One row of the contact Jacobian: the angular parts r x d for each body and their images
