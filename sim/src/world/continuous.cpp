@@ -1,5 +1,7 @@
 // Continuous collision: hull points swept through stationary and dynamic geometry each substep
 // (rotation included), time of impact and an impulse that never adds energy.
+#include <optional>
+
 #include "step.hpp"
 
 namespace vw::dyn {
@@ -131,7 +133,8 @@ struct Frame {
 void Step::sweep_chords(const Surface& surface, const std::vector<Vec3>& pts, const Pose& p0,
                         const Pose& ps, const Pose& p1, Sweep& best, std::uint32_t& geom,
                         float reach) {
-  const Frame f0(p0), fs(ps), f1(p1);
+  const Frame f1(p1);
+  std::optional<Frame> f0, fs;  // made for the first point swept (most pairs sweep none)
   const bool one_chord = p0.p == ps.p && p0.q == ps.q;
   const bool solid =
       surface.mesh && (surface.mesh->shape == ShapeKind::Sphere ||
@@ -148,12 +151,13 @@ void Step::sweep_chords(const Surface& surface, const std::vector<Vec3>& pts, co
       const Vec3 d = e - centre;
       if (glm::dot(d, d) > bound2 || !surface.inside(e)) continue;
     }
-    const Vec3 from = fs.apply(pt);
+    if (!fs) fs.emplace(ps), f0.emplace(p0);
+    const Vec3 from = fs->apply(pt);
     int inside = -1;  // -1: not looked at; 0: e is not inside; 1: inside behind face `exit`
     RawPoint exit;
     std::uint32_t exit_geom = 0;
     for (int chord = one_chord ? 1 : 0; chord < 2; ++chord) {
-      const Vec3 start = chord == 0 ? f0.apply(pt) : from;
+      const Vec3 start = chord == 0 ? f0->apply(pt) : from;
       const Vec3 d = e - start;
       const float len = glm::length(d);
       if (len < kLinearSlop) continue;
