@@ -18,8 +18,8 @@ namespace {
 // ---- THE STORED VALUES ------------------------------------------------------------------------
 // A change to the step, the scenes or the float flags changes these. When that is intended,
 // replace them with the values the failing test prints (and say so in the commit message).
-constexpr std::uint64_t kDefaultWorldHash = 0xf6297afb71af8951ull;
-constexpr std::uint64_t kLargeWorldHash = 0x8d97f681751aa3a4ull;
+constexpr std::uint64_t kDefaultWorldHash = 0x52b95561428263e8ull;
+constexpr std::uint64_t kLargeWorldHash = 0x8b2e96df632dc9e0ull;
 // -----------------------------------------------------------------------------------------------
 
 constexpr int kSteps = 300;  // 5 s at 60 Hz

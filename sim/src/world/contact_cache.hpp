@@ -44,10 +44,27 @@ struct CachedManifold {
   Point points[4];
 };
 
+// A convex body's contacts with the stationary geometry, kept like CachedManifold: each point
+// on the body in its frame, its point on the geometry and its normal in the world.
+struct CachedStatic {
+  struct Point {
+    Vec3 on_body, on_static, n;  // the body's frame; world; world, from the body into the geometry
+    std::uint32_t feature = 0;
+    std::uint32_t slot = 0;  // the stationary model
+  };
+  static constexpr std::uint32_t kMaxPoints = 12;
+  std::uint32_t body = 0;  // slot
+  std::uint32_t count = 0;
+  Pose pose;        // the body's pose when the points were found
+  float limit = 0;  // the speculative reach they were found within
+  Point points[kMaxPoints];
+};
+
 struct ContactCache {
   std::vector<CachedImpulse> impulses;    // sorted by key
   std::vector<std::uint64_t> touching;    // sorted pair keys
   std::vector<CachedManifold> manifolds;  // sorted by pair
+  std::vector<CachedStatic> statics;      // sorted by body; cleared when stationary models change
 
   void save(std::vector<std::uint8_t>& out) const {
     auto put = [&out](const void* p, std::size_t n) {
@@ -57,12 +74,15 @@ struct ContactCache {
     const auto ni = static_cast<std::uint64_t>(impulses.size());
     const auto nt = static_cast<std::uint64_t>(touching.size());
     const auto nm = static_cast<std::uint64_t>(manifolds.size());
+    const auto ns = static_cast<std::uint64_t>(statics.size());
     put(&ni, sizeof ni);
     if (ni) put(impulses.data(), impulses.size() * sizeof(CachedImpulse));
     put(&nt, sizeof nt);
     if (nt) put(touching.data(), touching.size() * sizeof(std::uint64_t));
     put(&nm, sizeof nm);
     if (nm) put(manifolds.data(), manifolds.size() * sizeof(CachedManifold));
+    put(&ns, sizeof ns);
+    if (ns) put(statics.data(), statics.size() * sizeof(CachedStatic));
   }
 
   bool load(const std::vector<std::uint8_t>& in, std::size_t at) {
@@ -72,7 +92,7 @@ struct ContactCache {
       at += n;
       return true;
     };
-    std::uint64_t ni = 0, nt = 0, nm = 0;
+    std::uint64_t ni = 0, nt = 0, nm = 0, ns = 0;
     if (!get(&ni, sizeof ni) || ni > in.size() / sizeof(CachedImpulse)) return false;
     impulses.resize(ni);
     if (ni && !get(impulses.data(), ni * sizeof(CachedImpulse))) return false;
@@ -84,6 +104,12 @@ struct ContactCache {
     if (nm && !get(manifolds.data(), nm * sizeof(CachedManifold))) return false;
     for (const CachedManifold& m : manifolds) {
       if (m.count > 4) return false;
+    }
+    if (!get(&ns, sizeof ns) || ns > in.size() / sizeof(CachedStatic)) return false;
+    statics.resize(ns);
+    if (ns && !get(statics.data(), ns * sizeof(CachedStatic))) return false;
+    for (const CachedStatic& s : statics) {
+      if (s.count > CachedStatic::kMaxPoints) return false;
     }
     return at == in.size();
   }

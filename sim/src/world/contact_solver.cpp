@@ -405,6 +405,8 @@ void Step::store_and_events() {
   }
   std::sort(cache.manifolds.begin(), cache.manifolds.end(),
             [](const CachedManifold& x, const CachedManifold& y) { return x.pair < y.pair; });
+  // One a body, in slot order already (static_contacts_all takes the bodies in order).
+  cache.statics.assign(built_statics.begin(), built_statics.end());
   std::sort(touching.begin(), touching.end());
   touching.erase(std::unique(touching.begin(), touching.end()), touching.end());
   // Pairs of sleeping bodies keep touching while they sleep.

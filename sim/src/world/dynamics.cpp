@@ -22,6 +22,13 @@ void World::Impl::dynamics_forget(std::uint32_t slot) {
   std::erase_if(contacts->touching, [slot](std::uint64_t k) {
     return static_cast<std::uint32_t>(k >> 32) == slot || static_cast<std::uint32_t>(k) == slot;
   });
+  std::erase_if(contacts->statics, [slot](const CachedStatic& s) {
+    if (s.body == slot) return true;
+    for (std::uint32_t k = 0; k < s.count; ++k) {
+      if (s.points[k].slot == slot) return true;
+    }
+    return false;
+  });
   std::erase_if(contacts->manifolds, [slot](const CachedManifold& m) {
     return static_cast<std::uint32_t>(m.pair >> 32) == slot ||
            static_cast<std::uint32_t>(m.pair) == slot;

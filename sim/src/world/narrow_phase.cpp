@@ -905,6 +905,7 @@ void Step::static_contacts(std::uint32_t a) {
     }
     return;
   }
+  if (ma.shape == ShapeKind::Convex && reuse_statics(a, pa, limit)) return;
   // The stationary triangles near the body, once (none: nothing to touch); then each point
   // against those.
   gathered.clear();
@@ -955,11 +956,63 @@ void Step::static_contacts(std::uint32_t a) {
   }
   std::stable_sort(found.begin(), found.end(),
                    [](const auto& x, const auto& y) { return x.first < y.first; });
+  // A convex body's reduced points are kept for reuse_statics.
+  CachedStatic entry;
+  entry.body = a;
+  entry.pose = pa;
+  entry.limit = limit;
+  bool fits = ma.shape == ShapeKind::Convex;
   for (std::size_t i = 0; i < found.size();) {
     const std::uint32_t s = found[i].first;
     for (; i < found.size() && found[i].first == s; ++i) raw.push_back(found[i].second);
+    reduce();
+    fits = fits && entry.count + raw.size() <= CachedStatic::kMaxPoints;
+    for (std::size_t k = 0; fits && k < raw.size(); ++k) {
+      entry.points[entry.count++] = {pa.to_local(raw[k].pa), raw[k].pb, raw[k].n, raw[k].feature,
+                                     s};
+    }
     emit(a, s, true);
   }
+  if (fits && entry.count > 0) built_statics.push_back(entry);
+}
+
+// Last step's stationary contacts of convex body a, re-posed, while each point has drifted less
+// than kReuseDrift across its normal, the body has turned less than kReuseTurn and the reach
+// is no longer than the one they were found within (the stationary side does not move; a
+// longer reach might find other geometry). False: find them again.
+
+bool Step::reuse_statics(std::uint32_t a, const Pose& pa, float limit) {
+  const auto& cache = w.contacts->statics;
+  const auto it =
+      std::lower_bound(cache.begin(), cache.end(), a,
+                       [](const CachedStatic& c, std::uint32_t body) { return c.body < body; });
+  if (it == cache.end() || it->body != a || limit > it->limit ||
+      std::fabs(dot(pa.q, it->pose.q)) < kReuseTurn) {
+    return false;
+  }
+  RawPoint now[CachedStatic::kMaxPoints];
+  for (std::uint32_t k = 0; k < it->count; ++k) {
+    const CachedStatic::Point& c = it->points[k];
+    RawPoint& r = now[k];
+    r.pa = pa.apply(c.on_body);
+    r.pb = c.on_static;
+    r.n = c.n;
+    r.feature = c.feature;
+    const Vec3 d = r.pb - r.pa;
+    r.s = glm::dot(d, r.n);
+    const Vec3 across = d - r.s * r.n;
+    if (glm::dot(across, across) > kReuseDrift * kReuseDrift) return false;
+  }
+  for (std::uint32_t k = 0; k < it->count;) {
+    const std::uint32_t s = it->points[k].slot;
+    raw.clear();
+    for (; k < it->count && it->points[k].slot == s; ++k) {
+      if (now[k].s <= limit) raw.push_back(now[k]);
+    }
+    emit(a, s, true);
+  }
+  built_statics.push_back(*it);
+  return true;
 }
 
 void Step::add_body(std::uint32_t slot) {
@@ -1112,6 +1165,7 @@ void Step::merge_lanes(std::size_t tasks) {
     }
     points.insert(points.end(), lane.points.begin(), lane.points.end());
     built.insert(built.end(), lane.built.begin(), lane.built.end());
+    built_statics.insert(built_statics.end(), lane.built_statics.begin(), lane.built_statics.end());
   }
 }
 

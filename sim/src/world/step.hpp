@@ -189,6 +189,7 @@ struct ContactLane {
   std::vector<dyn::Manifold> manifolds;
   std::vector<dyn::ContactPoint> points;
   std::vector<CachedManifold> built;
+  std::vector<CachedStatic> built_statics;
   std::vector<dyn::RawPoint> raw, near;
   std::vector<dyn::ClosestQuery::Candidate> gathered;
   std::vector<dyn::ClosestQuery> hits;                         // a sphere's, per geometry
@@ -206,7 +207,8 @@ struct DynamicsScratch {  // world_impl.hpp holds it
   std::vector<std::pair<std::uint32_t, std::uint32_t>> pairs;     // those with a mover
   std::vector<dyn::Manifold> manifolds;
   std::vector<dyn::ContactPoint> points;
-  std::vector<CachedManifold> built;  // this step's convex manifolds, for the contact cache
+  std::vector<CachedManifold> built;        // this step's convex manifolds, for the contact cache
+  std::vector<CachedStatic> built_statics;  // and convex bodies' stationary contacts
   std::vector<dyn::RawPoint> raw, near;
   std::vector<dyn::ClosestQuery::Candidate> gathered;
   std::vector<std::uint32_t> frozen_manifolds;  // manifolds with a frozen side
@@ -234,6 +236,7 @@ struct Step {
         manifolds(world.scratch->manifolds),
         points(world.scratch->points),
         built(world.scratch->built),
+        built_statics(world.scratch->built_statics),
         raw(world.scratch->raw),
         near_points(world.scratch->near),
         gathered(world.scratch->gathered),
@@ -244,6 +247,7 @@ struct Step {
     manifolds.clear();
     points.clear();
     built.clear();
+    built_statics.clear();
     raw.clear();
     frozen_manifolds.clear();
   }
@@ -257,6 +261,7 @@ struct Step {
         manifolds(lane.manifolds),
         points(lane.points),
         built(lane.built),
+        built_statics(lane.built_statics),
         raw(lane.raw),
         near_points(lane.near),
         gathered(lane.gathered),
@@ -266,6 +271,7 @@ struct Step {
     manifolds.clear();
     points.clear();
     built.clear();
+    built_statics.clear();
     raw.clear();
   }
   World::Impl& w;
@@ -276,6 +282,7 @@ struct Step {
   std::vector<Manifold>& manifolds;
   std::vector<ContactPoint>& points;
   std::vector<CachedManifold>& built;
+  std::vector<CachedStatic>& built_statics;
   std::vector<RawPoint>& raw;
   std::vector<RawPoint>& near_points;
   std::vector<ClosestQuery::Candidate>& gathered;
@@ -368,6 +375,7 @@ struct Step {
                    const MeshData& mb, const Pose& pb, float limit);
   void pair_contacts(std::uint32_t a, std::uint32_t b);
   void static_contacts(std::uint32_t a);
+  bool reuse_statics(std::uint32_t a, const Pose& pa, float limit);
   static bool face_toward(RTCScene scene, const Vec3& p, const Vec3& centre, RawPoint& r,
                           std::uint32_t& geom);
   Vec3 static_closest(std::uint32_t geom, std::uint32_t prim, const Vec3& p) const;

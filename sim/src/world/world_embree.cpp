@@ -16,6 +16,7 @@
 #include <string>
 #include <vector>
 
+#include "contact_cache.hpp"
 #include "vw/geometry/mesh_check.hpp"
 #include "world_impl.hpp"
 
@@ -405,6 +406,7 @@ void World::Impl::embree_add_model(std::uint32_t slot) {
     rtcReleaseGeometry(g);
     set_slot(static_geom_to_slot, s.rtc_geom, slot);
     static_dirty = true;
+    contacts->statics.clear();  // bodies near it may touch it now
   } else {
     RTCGeometry g = rtcNewGeometry(device, RTC_GEOMETRY_TYPE_INSTANCE);
     rtcSetGeometryInstancedScene(g, m.blas);
