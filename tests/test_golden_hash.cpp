@@ -18,8 +18,8 @@ namespace {
 // ---- THE STORED VALUES ------------------------------------------------------------------------
 // A change to the step, the scenes or the float flags changes these. When that is intended,
 // replace them with the values the failing test prints (and say so in the commit message).
-constexpr std::uint64_t kDefaultWorldHash = 0x52b95561428263e8ull;
-constexpr std::uint64_t kLargeWorldHash = 0x8b2e96df632dc9e0ull;
+constexpr std::uint64_t kDefaultWorldHash = 0xb7dff361b8a10064ull;
+constexpr std::uint64_t kLargeWorldHash = 0xfc326494d8d7c52cull;
 // -----------------------------------------------------------------------------------------------
 
 constexpr int kSteps = 300;  // 5 s at 60 Hz

@@ -976,10 +976,11 @@ void Step::static_contacts(std::uint32_t a) {
   if (fits && entry.count > 0) built_statics.push_back(entry);
 }
 
-// Last step's stationary contacts of convex body a, re-posed, while each point has drifted less
-// than kReuseDrift across its normal, the body has turned less than kReuseTurn and the reach
-// is no longer than the one they were found within (the stationary side does not move; a
-// longer reach might find other geometry). False: find them again.
+// Last step's stationary contacts of convex body a, re-posed, while the body has moved less than
+// kReuseDrift and turned less than kReuseTurn since they were found, each point has drifted less
+// than kReuseDrift across its normal, one is still within the reach, and the reach is no longer
+// than the one they were found within (the stationary side does not move, but a body that
+// wandered off, or reaches farther, might meet other geometry). False: find them again.
 
 bool Step::reuse_statics(std::uint32_t a, const Pose& pa, float limit) {
   const auto& cache = w.contacts->statics;
@@ -987,9 +988,11 @@ bool Step::reuse_statics(std::uint32_t a, const Pose& pa, float limit) {
       std::lower_bound(cache.begin(), cache.end(), a,
                        [](const CachedStatic& c, std::uint32_t body) { return c.body < body; });
   if (it == cache.end() || it->body != a || limit > it->limit ||
+      glm::distance(pa.p, it->pose.p) > kReuseDrift ||
       std::fabs(dot(pa.q, it->pose.q)) < kReuseTurn) {
     return false;
   }
+  bool within = false;
   RawPoint now[CachedStatic::kMaxPoints];
   for (std::uint32_t k = 0; k < it->count; ++k) {
     const CachedStatic::Point& c = it->points[k];
@@ -1002,7 +1005,9 @@ bool Step::reuse_statics(std::uint32_t a, const Pose& pa, float limit) {
     r.s = glm::dot(d, r.n);
     const Vec3 across = d - r.s * r.n;
     if (glm::dot(across, across) > kReuseDrift * kReuseDrift) return false;
+    within |= r.s <= limit;
   }
+  if (!within) return false;
   for (std::uint32_t k = 0; k < it->count;) {
     const std::uint32_t s = it->points[k].slot;
     raw.clear();
