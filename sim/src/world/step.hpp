@@ -93,6 +93,7 @@ struct alignas(64) SolverBody {
   bool round = false;          // a sphere: its contact points do not turn with it
   Vec3 x;                      // centre of mass now
   Quat dq = Quat::identity();  // q * q0^-1: the rotation so far this step
+  Mat3 turn{1.0f};             // dq as a matrix, for the contact points' lever arms
   Vec3 x0;                     // centre of mass at the step's start
   std::uint32_t slot;
   Quat q, q0;
@@ -110,7 +111,7 @@ struct alignas(64) SolverBody {
   bool frozen = false;       // asleep, touched by an awake body: immovable this step
 
   // A contact point's lever arm now, from the one at the step's start.
-  Vec3 lever(const Vec3& anchor) const { return round ? anchor : rotate(dq, anchor); }
+  Vec3 lever(const Vec3& anchor) const { return round ? anchor : turn * anchor; }
 };
 
 // One row of the contact Jacobian: the angular parts r x d for each body and their images
@@ -152,6 +153,7 @@ struct Manifold {
   Vec3 rolling_impulse{0.0f};
   Mat3 rolling_mass{0.0f};
   float pushed = 0;  // normal impulse summed over the substeps (a frozen side: does it wake?)
+  std::uint32_t cached = kNone;  // its entry in the step's `built` manifold cache, if any
 };
 
 // Points found by the shape tests before they become solver contacts.
@@ -186,6 +188,8 @@ struct SortedBox {
 struct ContactLane {
   std::vector<dyn::Manifold> manifolds;
   std::vector<dyn::ContactPoint> points;
+  std::vector<CachedManifold> built;
+  std::vector<CachedStatic> built_statics;
   std::vector<dyn::RawPoint> raw, near;
   std::vector<dyn::ClosestQuery::Candidate> gathered;
   std::vector<dyn::ClosestQuery> hits;                         // a sphere's, per geometry
@@ -203,6 +207,8 @@ struct DynamicsScratch {  // world_impl.hpp holds it
   std::vector<std::pair<std::uint32_t, std::uint32_t>> pairs;     // those with a mover
   std::vector<dyn::Manifold> manifolds;
   std::vector<dyn::ContactPoint> points;
+  std::vector<CachedManifold> built;        // this step's convex manifolds, for the contact cache
+  std::vector<CachedStatic> built_statics;  // and convex bodies' stationary contacts
   std::vector<dyn::RawPoint> raw, near;
   std::vector<dyn::ClosestQuery::Candidate> gathered;
   std::vector<std::uint32_t> frozen_manifolds;  // manifolds with a frozen side
@@ -229,6 +235,8 @@ struct Step {
         pairs(world.scratch->pairs),
         manifolds(world.scratch->manifolds),
         points(world.scratch->points),
+        built(world.scratch->built),
+        built_statics(world.scratch->built_statics),
         raw(world.scratch->raw),
         near_points(world.scratch->near),
         gathered(world.scratch->gathered),
@@ -238,6 +246,8 @@ struct Step {
     bodies.clear();
     manifolds.clear();
     points.clear();
+    built.clear();
+    built_statics.clear();
     raw.clear();
     frozen_manifolds.clear();
   }
@@ -250,6 +260,8 @@ struct Step {
         pairs(main.pairs),
         manifolds(lane.manifolds),
         points(lane.points),
+        built(lane.built),
+        built_statics(lane.built_statics),
         raw(lane.raw),
         near_points(lane.near),
         gathered(lane.gathered),
@@ -258,6 +270,8 @@ struct Step {
         found(lane.found) {
     manifolds.clear();
     points.clear();
+    built.clear();
+    built_statics.clear();
     raw.clear();
   }
   World::Impl& w;
@@ -267,12 +281,21 @@ struct Step {
   std::vector<std::pair<std::uint32_t, std::uint32_t>>& pairs;
   std::vector<Manifold>& manifolds;
   std::vector<ContactPoint>& points;
+  std::vector<CachedManifold>& built;
+  std::vector<CachedStatic>& built_statics;
   std::vector<RawPoint>& raw;
   std::vector<RawPoint>& near_points;
   std::vector<ClosestQuery::Candidate>& gathered;
   std::vector<std::uint32_t>& frozen_manifolds;
   std::vector<ClosestQuery>& hits;
   std::vector<std::pair<std::uint32_t, RawPoint>>& found;
+  bool normal_in_b = false;  // convex_convex: its normal is a face normal of B (else of A)
+
+  // A convex pair's manifold is reused (convex_pair) while each point has drifted less than
+  // this across the normal and B has turned less than about a degree relative to A (the cosine
+  // of half the angle) since its points were found: Jolt's body pair cache tolerances.
+  static constexpr float kReuseDrift = 0.001f;
+  static constexpr float kReuseTurn = 0.99996f;
 
   double clock() const { return w.def.clock ? w.def.clock() : 0.0; }
 
@@ -348,8 +371,11 @@ struct Step {
                      float limit);
   void reduce();
   void emit(std::uint32_t slot_a, std::uint32_t slot_b, bool b_static);
+  void convex_pair(std::uint32_t a, std::uint32_t b, const MeshData& ma, const Pose& pa,
+                   const MeshData& mb, const Pose& pb, float limit);
   void pair_contacts(std::uint32_t a, std::uint32_t b);
   void static_contacts(std::uint32_t a);
+  bool reuse_statics(std::uint32_t a, const Pose& pa, float limit);
   static bool face_toward(RTCScene scene, const Vec3& p, const Vec3& centre, RawPoint& r,
                           std::uint32_t& geom);
   Vec3 static_closest(std::uint32_t geom, std::uint32_t prim, const Vec3& p) const;
