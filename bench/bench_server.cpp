@@ -1,13 +1,17 @@
 // Server CPU per tick against clients and bodies: the whole tick of ServerCore (inputs applied,
 // World::step, snapshots encoded for every client) with no sockets, clients fed as NetEvents.
 //   ./build/release/bench/vw_bench --benchmark_filter='ServerTick'
+//   VW_BENCH_PHASE_CLOCK=cpu ./build/release/bench/vw_bench ...   (phases in CPU time, below)
 // `threads` is the worker pool's size (vwserver --threads), the tick's own thread included.
 // Clients run in TCP-only mode here (snapshots as frames; no AEAD per datagram), each sending
 // one Input per tick that also acknowledges the previous tick, so deltas have baselines.
 #include <chrono>
 #include <cmath>
+#include <cstdlib>
+#include <ctime>
 #include <map>
 #include <memory>
+#include <string_view>
 #include <vector>
 
 #include <benchmark/benchmark.h>
@@ -26,6 +30,18 @@ using namespace vw::server;
 
 double seconds_now() {
   return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
+}
+// VW_BENCH_PHASE_CLOCK=cpu: the phases (inputs_ms, interest_ms, ...) in the tick thread's CPU
+// time instead of wall time, so that a loaded machine does not inflate them (threads:1 only: the
+// workers' time is not the tick thread's).
+bool cpu_phases() {
+  const char* c = std::getenv("VW_BENCH_PHASE_CLOCK");
+  return c != nullptr && std::string_view(c) == "cpu";
+}
+double thread_cpu_seconds() {
+  timespec ts{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return static_cast<double>(ts.tv_sec) + static_cast<double>(ts.tv_nsec) * 1e-9;
 }
 
 class CountingTransport : public Transport {
@@ -91,7 +107,7 @@ struct BenchServer {
     opt.config.max_clients = clients + spare + 1;
     opt.config.timeout = 3600;
     opt.config.interest = interest;
-    opt.clock = &seconds_now;
+    opt.clock = cpu_phases() ? &thread_cpu_seconds : &seconds_now;
     auto created = ServerCore::create(world, scene, opt, transport);
     if (!created) {
       state.SkipWithError(created.error().message.c_str());

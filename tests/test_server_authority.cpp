@@ -2,6 +2,7 @@
 // walkable volume) and commands (grab in reach and sight, one holder, capped throws and pushes).
 #include <cmath>
 #include <limits>
+#include <string>
 
 #include <gtest/gtest.h>
 
@@ -120,6 +121,27 @@ TEST(ServerAuthority, RefusesPassingThroughAStationaryModel) {
   through_ball.right.p = {0.25f, 1.25f, -0.8f};  // the right hand sweeps through the ball
   const InputVerdict vb = check_input(r.world, r.me, r.spawn, through_ball, 0.3f);
   EXPECT_TRUE(vb.ok()) << vb.reason;
+}
+
+// A crowd (issue 11: every avatar at one spawn stands inside the others): the move is judged by
+// the stationary models alone, so a wall behind 20 other heads still stops it (a ray cast among
+// every model gave up after 16 movable hits and let it through), and the crowd itself does not.
+TEST(ServerAuthority, ACrowdOnTheWayDoesNotHideAWall) {
+  Room r;
+  auto meshes = add_avatar_meshes(r.world);
+  ASSERT_TRUE(meshes);
+  for (int i = 0; i < 20; ++i) {
+    const float x = 0.1f + 0.035f * static_cast<float>(i);  // heads all along the way to the wall
+    ASSERT_TRUE(add_avatar(r.world, *meshes, "crowd" + std::to_string(i),
+                           spawn_poses(Pose::translation({x, 1.7f, 0})), 0x0000ffffu));
+  }
+  r.world.commit();
+  const InputVerdict v = check_input(r.world, r.me, r.spawn, r.moved({1.5f, 0, 0}), 0.3f);
+  EXPECT_FALSE(v.part_ok[0]) << "the head passed through the wall behind the crowd";
+  EXPECT_NE(v.reason.find("head: passes through"), std::string::npos) << v.reason;
+  EXPECT_EQ(v.accepted.head.p, r.spawn.head.p);
+  const InputVerdict in_crowd = check_input(r.world, r.me, r.spawn, r.moved({0.6f, 0, 0}), 0.3f);
+  EXPECT_TRUE(in_crowd.ok()) << in_crowd.reason;
 }
 
 TEST(ServerAuthority, HandsStayWithinReachOfTheHead) {

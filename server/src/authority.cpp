@@ -1,9 +1,11 @@
 #include "vw/server/authority.hpp"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstdio>
 #include <limits>
+#include <span>
 #include <utility>
 #include <vector>
 
@@ -173,8 +175,14 @@ std::optional<RayHit> stationary_between(const World& world, const Vec3& a, cons
   const Vec3 d = b - a;
   const float len = glm::length(d);
   if (!(len > 1e-6f)) return std::nullopt;
-  // Movable models on the way are skipped (bounded: a ray through a crowd gives up and lets
-  // the speed limit stand in).
+  // One occlusion ray against the stationary models alone answers almost every input: heads in a
+  // crowd stand inside each other, and a ray cast among all models hit up to 16 of them per part
+  // (48,000 rays a tick at 1,000 clients on eight spawns, 22 ms of the tick's CPU).
+  std::array<std::uint8_t, 1> clear{0};
+  world.visibility(a, std::span<const Vec3>(&b, 1), clear, QueryFilter{{}, true});
+  if (clear[0] != 0) return std::nullopt;
+  // Blocked: find the model to name in the refusal. Movable models on the way are skipped
+  // (bounded: past 16 of them the refusal names none).
   std::vector<ModelId> skip(ignore.begin(), ignore.end());
   Vec3 origin = a;
   float remaining = len;
@@ -186,7 +194,7 @@ std::optional<RayHit> stationary_between(const World& world, const Vec3& a, cons
     if (info && info->kind == ModelKind::Stationary) return hit;
     skip.push_back(hit->model);
   }
-  return std::nullopt;
+  return RayHit{};
 }
 
 InputVerdict check_input(const World& world, const AvatarIds& avatar, const AvatarPoses& last,
@@ -238,7 +246,8 @@ InputVerdict check_input(const World& world, const AvatarIds& avatar, const Avat
     }
     if (auto hit = stationary_between(world, prev.p, next.p, ignore)) {
       const auto info = world.info(hit->model);
-      refuse(p, "passes through '" + std::string(info ? info->name : "?") + "'");
+      refuse(p, info ? "passes through '" + std::string(info->name) + "'"
+                     : std::string("passes through a stationary model"));
       continue;
     }
     v.accepted[p] = Pose{normalize_fast(next.q), next.p};

@@ -113,7 +113,8 @@ InputVerdict check_input(const World& world, const AvatarIds& avatar, const Avat
 // and throws bodies, would spike k times over the client's real speed.
 Pose step_towards(const Pose& current, const Pose& goal, float max_step);
 
-// The first stationary model on the segment from a to b (ignoring `ignore`), if any.
+// The first stationary model on the segment from a to b (ignoring `ignore`), if any; a null
+// model when one blocks it but more than 16 movable models on the way hide which.
 std::optional<RayHit> stationary_between(const World& world, const Vec3& a, const Vec3& b,
                                          std::span<const ModelId> ignore);
 
