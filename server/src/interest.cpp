@@ -43,24 +43,33 @@ void InterestIndex::build(std::span<const InterestEntity> entities,
   std::sort(sort_.begin(), sort_.end());
   cells.clear();
   cell_recent.clear();
+  cell_entities.clear();
+  cell_entity.clear();
+  cell_changed.clear();
   cell_of.resize(entities.size());
   for (std::size_t k = 0; k < sort_.size();) {
     Cell c;
     const std::uint64_t key = sort_[k].first;
     c.x = static_cast<std::int32_t>(static_cast<std::uint32_t>(key >> 32));
     c.z = static_cast<std::int32_t>(static_cast<std::uint32_t>(key));
+    c.key = key;
     c.phase = static_cast<std::uint32_t>((key * 0x9E3779B97F4A7C15ull) >> 40);
     c.recent_begin = static_cast<std::uint32_t>(cell_recent.size());
+    c.begin = static_cast<std::uint32_t>(cell_entities.size());
     const auto id = static_cast<std::uint32_t>(cells.size());
     for (; k < sort_.size() && sort_[k].first == key; ++k) {
       const std::uint32_t i = sort_[k].second;
       cell_of[i] = id;
+      cell_entities.push_back(i);
       const std::uint32_t ent = entities[i].entity;
+      cell_entity.push_back(ent);
+      cell_changed.push_back(ent < max_entity ? last_changed_[ent] : 0);
       if (ent < max_entity && last_changed_[ent] != 0 && builds_ - last_changed_[ent] < far_every) {
         cell_recent.push_back(i);
       }
     }
     c.recent_end = static_cast<std::uint32_t>(cell_recent.size());
+    c.end = static_cast<std::uint32_t>(cell_entities.size());
     cells.push_back(c);
   }
   // Units: their entities, and a generation that moves when a unit comes, goes or changes hands.
@@ -85,6 +94,15 @@ void InterestIndex::build(std::span<const InterestEntity> entities,
   }
   if (h != units_hash_) ++unit_generation;
   units_hash_ = h;
+}
+
+std::uint32_t InterestIndex::find_cell(std::int32_t x, std::int32_t z) const {
+  const std::uint64_t key =
+      (std::uint64_t{static_cast<std::uint32_t>(x)} << 32) | static_cast<std::uint32_t>(z);
+  const auto it = std::lower_bound(cells.begin(), cells.end(), key,
+                                   [](const Cell& c, std::uint64_t k) { return c.key < k; });
+  return it != cells.end() && it->key == key ? static_cast<std::uint32_t>(it - cells.begin())
+                                             : kNone;
 }
 
 ClientInterest::ClientInterest(const InterestConfig& config, std::uint64_t client_id)
@@ -119,7 +137,7 @@ bool ClientInterest::culled(std::uint32_t unit_key) const {
 void ClientInterest::grow(std::uint32_t max_entity, std::uint32_t max_key) {
   if (entities_.size() < max_entity) {
     entities_.resize(max_entity);
-    dirty_flag_.resize(max_entity, 0);
+    settled_at_.resize(max_entity, 0);
   }
   if (units_.size() < max_key) {
     units_.resize(max_key);
@@ -204,13 +222,14 @@ void ClientInterest::check_visibility(const InterestTick& t, const Pose& head, c
   }
 }
 
+bool ClientInterest::near_cell(const InterestIndex::Cell& c) const {
+  return std::abs(c.x - cell_x_) <= cfg_.near_cells && std::abs(c.z - cell_z_) <= cfg_.near_cells;
+}
+
 std::uint32_t ClientInterest::bucket_of(const InterestTick& t, std::uint32_t index) const {
   const InterestIndex& ix = *t.index;
   const InterestIndex::Cell& c = ix.cells[ix.cell_of[index]];
-  if (ix.far_every <= 1 ||
-      (std::abs(c.x - cell_x_) <= cfg_.near_cells && std::abs(c.z - cell_z_) <= cfg_.near_cells)) {
-    return 0;
-  }
+  if (ix.far_every <= 1 || near_cell(c)) return 0;
   // Staggered by client as well as by cell, so that the far work is spread over the ticks.
   return 1 + (c.phase + static_cast<std::uint32_t>(client_ * 0x9E3779B97F4A7C15ull >> 40)) %
                  ix.far_every;
@@ -218,12 +237,44 @@ std::uint32_t ClientInterest::bucket_of(const InterestTick& t, std::uint32_t ind
 
 void ClientInterest::mark_dirty(const InterestTick& t, std::uint32_t index) {
   const std::uint32_t ent = t.entities[index].entity;
-  if (dirty_flag_[ent]) return;
-  mark_dirty_in(ent, bucket_of(t, index));
+  settled_at_[ent] &= kQueued;
+  if (queued(ent)) return;
+  // Near: the walk finds it (unsettled); far: it waits for its cell's ticks.
+  if (const std::uint32_t b = bucket_of(t, index); b != 0) mark_dirty_in(ent, b);
+}
+
+void ClientInterest::find_near(const InterestIndex& ix) {
+  near_.clear();
+  if (ix.far_every <= 1) {
+    for (const InterestIndex::Cell& c : ix.cells) near_.emplace_back(c.begin, c.end);
+    return;
+  }
+  for (std::int32_t dx = -cfg_.near_cells; dx <= cfg_.near_cells; ++dx) {
+    for (std::int32_t dz = -cfg_.near_cells; dz <= cfg_.near_cells; ++dz) {
+      const std::uint32_t c = ix.find_cell(cell_x_ + dx, cell_z_ + dz);
+      if (c != kNone) near_.emplace_back(ix.cells[c].begin, ix.cells[c].end);
+    }
+  }
+}
+
+void ClientInterest::leave_cells(const InterestTick& t, std::int32_t old_x, std::int32_t old_z) {
+  const InterestIndex& ix = *t.index;
+  if (ix.far_every <= 1) return;
+  for (std::int32_t dx = -cfg_.near_cells; dx <= cfg_.near_cells; ++dx) {
+    for (std::int32_t dz = -cfg_.near_cells; dz <= cfg_.near_cells; ++dz) {
+      const std::uint32_t c = ix.find_cell(old_x + dx, old_z + dz);
+      if (c == kNone || near_cell(ix.cells[c])) continue;
+      const std::uint32_t b = bucket_of(t, ix.cell_entities[ix.cells[c].begin]);
+      for (std::uint32_t k = ix.cells[c].begin; k < ix.cells[c].end; ++k) {
+        const std::uint32_t ent = t.entities[ix.cell_entities[k]].entity;
+        if (!queued(ent) && unsettled(ix, ent)) mark_dirty_in(ent, b);
+      }
+    }
+  }
 }
 
 void ClientInterest::mark_dirty_in(std::uint32_t ent, std::uint32_t bucket) {
-  dirty_flag_[ent] = 1;
+  settled_at_[ent] |= kQueued;
   dirty_[bucket].push_back(ent);
   ++dirty_count_;
 }
@@ -267,8 +318,11 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
     dirty_count_ = 0;
     seeded_ = false;
   }
+  const std::int32_t old_x = cell_x_, old_z = cell_z_;
+  const bool had_cell = have_cell_;
   cell_x_ = ix.cell_coord(head.p.x);
   cell_z_ = ix.cell_coord(head.p.z);
+  have_cell_ = true;
   const std::uint32_t mark_phase = 1 + t.tick % ix.far_every;
   flipped_.clear();
   if (ix.unit_generation != unit_generation_) {
@@ -304,27 +358,30 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
 
   if (cfg_.cull_avatars || cfg_.cull_bodies) check_visibility(t, head, world, out);
 
-  // Which entities the client may need: all of them when the next snapshot is full, else those
-  // that changed lately in the cells looked at this tick (plus those still dirty from before).
+  // Which entities the client may need: all of them when the next snapshot is full (near ones
+  // unsettled, for the walk; far ones queued), else those that changed lately in this tick's far
+  // cells (plus those still queued from before). The near cells' are found by the walk below.
   const bool full = sender.full_at(t.tick);
   if (full || !seeded_) {
-    std::fill(dirty_flag_.begin(), dirty_flag_.end(), std::uint8_t{0});
+    std::fill(settled_at_.begin(), settled_at_.end(), std::uint32_t{0});
     for (auto& b : dirty_) b.clear();
     dirty_count_ = 0;
     for (std::uint32_t i = 0; i < t.entities.size(); ++i) mark_dirty(t, i);
     seeded_ = true;
   } else {
+    if (had_cell && (old_x != cell_x_ || old_z != cell_z_)) leave_cells(t, old_x, old_z);
     for (const InterestIndex::Cell& c : ix.cells) {
       if (c.recent_begin == c.recent_end) continue;
       // One bucket for the whole cell (bucket_of depends only on the cell).
       const std::uint32_t b = bucket_of(t, ix.cell_recent[c.recent_begin]);
-      if (b != 0 && b != mark_phase) continue;
+      if (b == 0 || b != mark_phase) continue;
       for (std::uint32_t k = c.recent_begin; k < c.recent_end; ++k) {
         const std::uint32_t ent = t.entities[ix.cell_recent[k]].entity;
-        if (!dirty_flag_[ent]) mark_dirty_in(ent, b);
+        if (!queued(ent) && unsettled(ix, ent)) mark_dirty_in(ent, b);
       }
     }
   }
+  find_near(ix);
   const auto& entity_index = ix.index_of;
 
   // Culled units' entities leave (and are removed on the client until it has acknowledged a
@@ -354,28 +411,32 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
   }
   std::sort(out.removed.begin(), out.removed.end());
 
-  // Saving up budget this tick: nothing to rank.
+  // Saving up budget this tick: nothing to rank. (Near candidates may wait: the last walk left
+  // some, or something in the near cells changed lately.)
+  bool near_changed = near_waiting_;
+  for (std::size_t r = 0; r < near_.size() && !near_changed; ++r) {
+    const InterestIndex::Cell& c = ix.cells[ix.cell_of[ix.cell_entities[near_[r].first]]];
+    near_changed = c.recent_begin != c.recent_end;
+  }
   const double silent = t.now - last_snapshot_;
   const double header = static_cast<double>(net::snapshot_envelope_bytes(0, out.removed.size()));
   if (tokens_ < header + static_cast<double>(cfg_.min_payload) && silent < cfg_.max_silence &&
-      dirty_count_ != 0) {
+      (dirty_count_ != 0 || near_changed)) {
     out.dirty = dirty_count_;
     out.skip = true;
     return;
   }
 
-  // Rank the dirty, relevant entities of the near cells and of this tick's far ones; forget the
-  // ones the client holds already.
-  auto settled = [&](std::uint32_t ent, const net::QuantisedPose& q) {
-    return sender.settled(ent, q);
-  };
+  // Rank the unsettled, relevant entities of the near cells (the walk) and the queued ones of
+  // this tick's far cells; forget the ones the client holds already.
+  const std::uint32_t build = ix.build_number();
   const Vec3 eye = head.p;
   const double floor_period = cfg_.floor_hz > 0 ? 1.0 / cfg_.floor_hz : 1e30;
   ranked_.clear();
   // Far buckets take turns by ranking round, not by tick: ticks skipped to save budget could
   // otherwise fall on the same bucket every time.
   phase_ = 1 + rounds_++ % ix.far_every;
-  // Nearly overdue (the floor rate) far entities wait in the near bucket, ranked every tick.
+  // Nearly overdue (the floor rate) far entities wait in bucket 0, ranked every tick.
   const double due = floor_period - 0.2;
   const std::uint32_t buckets[2] = {0, ix.far_every > 1 ? phase_ : 0};
   // What the budget can carry this tick, in records (a record is at least 3 bytes; half the
@@ -383,18 +444,36 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
   const double record_bytes = std::max(3.0, 0.5 * record_bytes_);
   const std::size_t sendable =
       static_cast<std::size_t>(static_cast<double>(out.max_bytes) / record_bytes) + 8;
-  // A crowd (every avatar near every other) is ranked in turns: a bucket of more dirty entities
-  // than this is ranked a slice a tick, each slice gaining as many ticks' priority as there are
-  // slices, so a client's cost per tick follows its budget, not the crowd.
-  // The slice is sized by the mean record itself (the margin is the head's, above): twice what
-  // the budget carries.
+  // A crowd (every avatar near every other) is ranked in turns: the walk stops at this many
+  // candidates, and a queue of more is ranked a slice a tick, each candidate gaining as many
+  // ticks' priority as a turn takes, so a client's cost per tick follows its budget, not the
+  // crowd. The slice is sized by the mean record itself (the margin is the head's, above):
+  // twice what the budget carries.
   const std::size_t carried =
       static_cast<std::size_t>(static_cast<double>(out.max_bytes) / std::max(3.0, record_bytes_)) +
       8;
   const std::size_t slice = std::max(cfg_.min_ranked_per_tick, cfg_.ranked_per_sendable * carried);
+  // A candidate's priority, gained over `scale` ticks, and its place in the ranking.
+  const auto weigh = [&](EntityState& es, std::uint32_t i, const InterestUnit& u, double waited,
+                         float scale) {
+    const InterestEntity& e = t.entities[i];
+    const Vec3 to = e.position - eye;
+    const float dist = glm::length(to);
+    float w = 1.0f / (1.0f + dist / cfg_.reference_distance);
+    w *= 1.0f + std::min(glm::length(e.position - es.sent_position), 1.0f) / 0.1f;
+    if (dist < 1e-3f || in_view(head, to)) w *= cfg_.fov_boost;
+    if (u.owner != 0) w *= cfg_.avatar_weight;
+    es.acc += w * static_cast<float>(dt) * scale;
+    // Overdue ones first (the larger the wait, the sooner), then by accumulated priority.
+    const float key =
+        waited >= floor_period ? 1e9f + static_cast<float>(std::min(waited, 1e6)) : es.acc;
+    ranked_.push_back({key, i});
+  };
+  // Queued (far) entities: bucket 0 (nearly overdue) and this tick's far phase.
   for (int pass = 0; pass < (ix.far_every > 1 ? 2 : 1); ++pass) {
     const std::uint32_t bucket = buckets[pass];
     std::vector<std::uint32_t>& waiting = dirty_[bucket];
+    if (waiting.empty()) continue;
     const std::size_t slices = std::max<std::size_t>(1, (waiting.size() + slice - 1) / slice);
     // A far cell is looked at every far_every ticks: it gains that many ticks' priority.
     const float scale =
@@ -407,42 +486,34 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
     const auto rank = [&](std::uint32_t ent) {
       EntityState& es = entities_[ent];
       const std::uint32_t i = ent < entity_index.size() ? entity_index[ent] : kNone;
-      if (i == kNone || i >= t.entities.size() || t.entities[i].entity != ent) {
-        dirty_flag_[ent] = 0;  // gone from the world
-        es.acc = 0;
+      const auto leave = [&] {
+        settled_at_[ent] &= ~kQueued;
         --dirty_count_;
         return true;
+      };
+      if (i == kNone || i >= t.entities.size() || t.entities[i].entity != ent) {
+        es.acc = 0;  // gone from the world
+        return leave();
       }
-      const InterestEntity& e = t.entities[i];
-      const InterestUnit& u = t.units[e.unit];
+      const InterestUnit& u = t.units[t.entities[i].unit];
       const bool relevant = !u.cullable || u.owner == client_ || unit_relevant_[u.key];
       if (!relevant || es.removing) return false;  // stays dirty for when it comes back
-      if (settled(ent, t.codes[i].code)) {
-        dirty_flag_[ent] = 0;
+      if (sender.settled(ent, t.codes[i].code)) {
         es.acc = 0;
         es.held = 1;
-        --dirty_count_;
-        return true;
+        settled_at_[ent] = build;
+        return leave();
       }
-      // It moved to another cell, or the client did: ranked in that cell's ticks.
+      const std::uint32_t cell_bucket = bucket_of(t, i);
+      if (cell_bucket == 0) return leave();  // it came near, or the client did: the walk's now
       const double waited = t.now - es.last_sent;
-      const std::uint32_t b = waited >= due ? 0 : bucket_of(t, i);
+      const std::uint32_t b = waited >= due ? 0 : cell_bucket;
       if (b != bucket) {
         dirty_[b].push_back(ent);
-        if (b != 0) return true;  // now far: ranked in its cell's ticks
+        if (b != 0) return true;  // ranked in its own cell's ticks
       }
-      const Vec3 to = e.position - eye;
-      const float dist = glm::length(to);
-      float w = 1.0f / (1.0f + dist / cfg_.reference_distance);
-      w *= 1.0f + std::min(glm::length(e.position - es.sent_position), 1.0f) / 0.1f;
-      if (dist < 1e-3f || in_view(head, to)) w *= cfg_.fov_boost;
-      if (u.owner != 0) w *= cfg_.avatar_weight;
-      es.acc += w * static_cast<float>(dt) * scale;
-      // Overdue ones first (the larger the wait, the sooner), then by accumulated priority.
-      const float key =
-          waited >= floor_period ? 1e9f + static_cast<float>(std::min(waited, 1e6)) : es.acc;
-      ranked_.push_back({key, i});
-      return b != bucket;  // came near: it waits in the near bucket from now on
+      weigh(es, i, u, waited, scale);
+      return b != bucket;  // nearly overdue: it waits in bucket 0 from now on
     };
     if (slices == 1) {
       std::erase_if(waiting, rank);
@@ -455,7 +526,60 @@ void ClientInterest::select(const InterestTick& t, const Pose& head,
       std::rotate(waiting.begin(), waiting.begin() + stays, waiting.end());
     }
   }
-  out.dirty = dirty_count_;
+  // The near walk: from where the last one stopped, over the near cells' entities laid end to
+  // end, until it holds a slice of candidates or has been round once. An entity is a candidate
+  // when it changed (the index's shared tick) since this client last found it settled.
+  std::size_t total = 0;
+  for (const auto& r : near_) total += r.second - r.first;
+  std::size_t found = 0, walked = 0;
+  if (total > 0) {
+    // First the cheap test on what is read in order (the index's entities and their last-changed
+    // builds, this client's settled words), then the candidates' own state, asked for at once so
+    // that the misses overlap.
+    walk_.clear();
+    std::size_t at = near_cursor_ % total, r = 0;
+    while (at >= near_[r].second - near_[r].first) {
+      at -= near_[r].second - near_[r].first;
+      ++r;
+    }
+    std::size_t k = near_[r].first + at;
+    for (; walked < total && walk_.size() < slice; ++walked, ++k) {
+      if (k == near_[r].second) {
+        r = (r + 1) % near_.size();
+        k = near_[r].first;
+      }
+      const std::uint32_t s_at = settled_at_[ix.cell_entity[k]];
+      if ((s_at & kQueued) != 0 || (s_at != 0 && ix.cell_changed[k] <= s_at)) continue;
+      walk_.push_back(ix.cell_entities[k]);
+      __builtin_prefetch(&entities_[ix.cell_entity[k]]);
+    }
+    const float scale = static_cast<float>(near_rounds_);
+    for (std::uint32_t i : walk_) {
+      const std::uint32_t ent = t.entities[i].entity;
+      const InterestUnit& u = t.units[t.entities[i].unit];
+      EntityState& es = entities_[ent];
+      const bool relevant = !u.cullable || u.owner == client_ || unit_relevant_[u.key];
+      if (!relevant || es.removing) continue;  // stays unsettled for when it comes back
+      if (sender.settled(ent, t.codes[i].code)) {
+        es.acc = 0;
+        es.held = 1;
+        settled_at_[ent] = build;
+        continue;
+      }
+      weigh(es, i, u, t.now - es.last_sent, scale);
+      ++found;
+    }
+    near_cursor_ = (near_cursor_ % total) + walked;
+    near_walked_ += walked;
+    if (near_walked_ >= total) {
+      // Round once: the next walk's candidates gain as many ticks' priority as this one took.
+      near_rounds_ = std::max<std::uint32_t>(1, rounds_ - near_round_);
+      near_round_ = rounds_;
+      near_walked_ = 0;
+    }
+  }
+  near_waiting_ = found > 0 || walked < total;
+  out.dirty = dirty_count_ + found;
   out.ranked = ranked_.size();
   // Only the head of the ranking can fit the budget: select that much in linear time, then sort
   // it.

@@ -11,7 +11,11 @@
 //     seen becomes relevant at once; one not seen for `hide_after` seconds is culled
 //     (hysteresis: nothing flickers) and the client is told to forget it (Snapshot.removed).
 //   - dirty: its current pose differs from what the client holds (the acknowledged baseline,
-//     and every snapshot sent since). Only dirty, relevant entities are listed.
+//     and every snapshot sent since). Only dirty, relevant entities are listed. The index keeps,
+//     once a tick for everyone, the tick each entity last changed (from the world's moved list);
+//     a client keeps the tick it last found each entity settled, and an entity is a candidate
+//     again only when it changed since then: nothing is pushed into every nearby client's
+//     queue when something moves.
 //   - priority accumulator: every tick a dirty entity gains
 //        weight = (1 / (1 + distance / reference_distance)) * (1 + motion / 0.1 m)
 //                 * (fov_boost inside the client's view cone) * (avatar_weight for avatars)
@@ -19,14 +23,17 @@
 //     budget_kbps) lasts; a sent entity starts again from zero. An entity not sent for
 //     1 / floor_hz seconds goes first, oldest first, so nothing starves.
 //   - cells: a uniform grid (cell_size, in x and z) over the world, rebuilt each tick from the
-//     entities (the changed ones are the world's moved list, quantised). A client looks at the
-//     cells within near_cells of its own every tick and at each farther cell every far_every
-//     ticks (staggered over cells and clients), gaining far_every ticks' priority at once. So a
-//     client's cost per tick grows with what is near it, and only by 1 / far_every with the rest
-//     of the world; far_every = 1 ranks every cell every tick (the brute-force ranking).
-//   - crowds: where more entities wait than a few times what the budget carries in a tick (every
-//     avatar near every other), they are ranked a slice a tick, round robin, each slice gaining
-//     the ticks' priority it waited: the cost per client per tick follows its budget.
+//     entities (the changed ones are the world's moved list, quantised). A client walks the
+//     entities of the cells within near_cells of its own every tick, testing each one's shared
+//     last-changed tick against its own settled tick, and looks at each farther cell every
+//     far_every ticks (staggered over cells and clients; what changed there waits in a queue per
+//     phase), gaining far_every ticks' priority at once. So a client's cost per tick grows with
+//     what is near it, and only by 1 / far_every with the rest of the world; far_every = 1
+//     ranks every cell every tick (the brute-force ranking).
+//   - crowds: the near walk stops once it holds a few times what the budget carries in a tick
+//     (every avatar near every other) and goes on from there the next tick, round robin, each
+//     candidate gaining the ticks' priority a whole walk takes: the cost per client per tick
+//     follows its budget, not the crowd. A far queue larger than that is ranked in slices.
 
 #include <cmath>
 #include <cstddef>
@@ -102,13 +109,20 @@ struct InterestIndex {
   // The grid, cells numbered 0..cells-1 this tick (numbers are not stable across ticks).
   struct Cell {
     std::int32_t x = 0, z = 0;
+    std::uint64_t key = 0;    // cells are in ascending key order (find_cell)
     std::uint32_t phase = 0;  // a hash of (x, z): which tick of far_every it is looked at
     // Into cell_recent: its entities that changed in the last far_every ticks.
     std::uint32_t recent_begin = 0, recent_end = 0;
+    // Into cell_entities: all its entities.
+    std::uint32_t begin = 0, end = 0;
   };
   std::vector<Cell> cells;
-  std::vector<std::uint32_t> cell_of;                    // entity index -> cell
-  std::vector<std::uint32_t> cell_recent;                // entity indices, grouped by cell
+  std::vector<std::uint32_t> cell_of;        // entity index -> cell
+  std::vector<std::uint32_t> cell_recent;    // entity indices, grouped by cell
+  std::vector<std::uint32_t> cell_entities;  // entity indices, grouped by cell
+  // Parallel to cell_entities, for walks that read them in order: the entity, and the build in
+  // which it last changed.
+  std::vector<std::uint32_t> cell_entity, cell_changed;
   std::vector<std::uint32_t> unit_begin, unit_entities;  // unit -> its entity indices
   std::uint32_t max_unit_key = 0;                        // one past the largest unit key
   std::uint64_t unit_generation = 0;  // changes when the units' keys or owners change
@@ -119,6 +133,14 @@ struct InterestIndex {
              std::uint32_t max_entity, float cell_size = 2.5f, std::uint32_t far_every = 4);
   std::int32_t cell_coord(float v) const {
     return static_cast<std::int32_t>(std::floor(v / cell_size));
+  }
+  // The cell at (x, z) this tick, or ~0 when it holds no entity.
+  std::uint32_t find_cell(std::int32_t x, std::int32_t z) const;
+  // Builds so far (1 after the first): the ticks of last_changed().
+  std::uint32_t build_number() const { return builds_; }
+  // The build in which the entity's quantised pose last changed (0: never, or no such entity).
+  std::uint32_t last_changed(std::uint32_t entity) const {
+    return entity < last_changed_.size() ? last_changed_[entity] : 0;
   }
 
  private:
@@ -198,17 +220,35 @@ class ClientInterest {
   void update_entities_of(const InterestTick& t, std::uint32_t unit);
   // Dirty entities wait in buckets: 0 the near cells (ranked every tick), 1 + p the far cells of
   // phase p (ranked in the ticks of that phase).
+  // The near cells' own queue is the walk (walk_near): bucket 0 holds far entities nearly
+  // overdue.
   std::uint32_t bucket_of(const InterestTick& t, std::uint32_t index) const;
   void mark_dirty(const InterestTick& t, std::uint32_t index);
   void mark_dirty_in(std::uint32_t ent, std::uint32_t bucket);  // not dirty yet
+  // Changed since this client last found it settled (or never found so).
+  bool unsettled(const InterestIndex& ix, std::uint32_t ent) const {
+    const std::uint32_t at = settled_at_[ent] & ~kQueued;
+    return at == 0 || ix.last_changed(ent) > at;
+  }
+  bool queued(std::uint32_t ent) const { return (settled_at_[ent] & kQueued) != 0; }
+  bool near_cell(const InterestIndex::Cell& c) const;
+  // The cells within near_cells of the client's (all of them when far_every is 1), as ranges of
+  // InterestIndex::cell_entities, in a fixed order.
+  void find_near(const InterestIndex& ix);
+  // Entities left behind unsettled in the cells the client just moved away from go to the far
+  // queues (only when the client changed cells).
+  void leave_cells(const InterestTick& t, std::int32_t old_x, std::int32_t old_z);
 
   InterestConfig cfg_;
   std::uint64_t client_ = 0;
   std::vector<EntityState> entities_;  // by entity
-  // By entity: waiting in a bucket. Apart from the rest, so that marking the tick's changes
-  // (every moving entity near the client) reads a byte each, not a cache line.
-  std::vector<std::uint8_t> dirty_flag_;
-  std::vector<UnitState> units_;  // by unit key
+  // By entity: the index build in which the client last found it settled (0: not since the
+  // last full snapshot or since it came back into sight), and kQueued while it waits in a bucket
+  // (the near walk passes over those). One word, so that the walk reads one small array.
+  static constexpr std::uint32_t kQueued = 1u << 31;
+  std::vector<std::uint32_t> settled_at_;
+  std::vector<std::uint32_t> walk_;  // scratch: the walk's candidates (entity indices)
+  std::vector<UnitState> units_;     // by unit key
   // By unit key: not culled. Apart from the rest, so that the ranking (every candidate's unit)
   // reads a byte each from a small array, not a cache line per unit.
   std::vector<std::uint8_t> unit_relevant_;
@@ -221,9 +261,17 @@ class ClientInterest {
   bool unknown_left_ = true;                           // units never checked may remain
   std::size_t culled_entities_ = 0;       // entities of cullable units not relevant (metrics)
   std::int32_t cell_x_ = 0, cell_z_ = 0;  // the client's cell this tick
-  std::uint32_t phase_ = 0;               // the far bucket ranked this tick
-  std::uint32_t rounds_ = 0;              // ticks ranked so far
-  std::vector<std::uint32_t> flipped_;    // units whose relevance may have changed this tick
+  bool have_cell_ = false;                // cell_x_, cell_z_ hold last tick's cell
+  // The near walk: ranges of cell_entities, where it goes on next tick (an offset into the
+  // ranges laid end to end), entries walked since it last went round, the ranking round it last
+  // went round in, and how many rounds a whole walk took (the priority each visit gains).
+  std::vector<std::pair<std::uint32_t, std::uint32_t>> near_;
+  std::size_t near_cursor_ = 0, near_walked_ = 0;
+  std::uint32_t near_round_ = 0, near_rounds_ = 1;
+  bool near_waiting_ = false;           // the last walk left candidates (or did not go round)
+  std::uint32_t phase_ = 0;             // the far bucket ranked this tick
+  std::uint32_t rounds_ = 0;            // ticks ranked so far
+  std::vector<std::uint32_t> flipped_;  // units whose relevance may have changed this tick
   double tokens_ = 0, last_now_ = -1, last_snapshot_ = -1e9;
   double record_bytes_ = 3;  // mean bytes of a pose record lately (how much of the ranking to sort)
   // Scratch, kept to avoid allocation per tick.
