@@ -58,9 +58,12 @@ std::uint64_t micros(double s) {
 // (Welcome, a catalogue of two moving bodies, their snapshots at 60 Hz).
 class SimulatedLink {
  public:
+  // `server_clock_s`: the server's clock when the client's reads 0 (their clocks differ).
   SimulatedLink(NetSimConfig udp, std::optional<net::AuthKey> key, std::uint64_t seed,
-                bool tcp_only = false)
+                bool tcp_only = false, double server_clock_s = 0)
       : key_(key),
+        server_clock_s_(server_clock_s),
+        slot_(budget_, counters_, out_, server_clock_s),
         client_(client_options(key, tcp_only)),
         up_tcp_({.latency_us = 30'000, .seed = seed}),
         down_tcp_({.latency_us = 30'000, .seed = seed + 1}),
@@ -75,16 +78,39 @@ class SimulatedLink {
     for (; now_us_ < end; now_us_ += 2000) step(client_alive);
   }
 
+  // The server's world runs at `factor` of real time (time dilation): its ticks come 1 / factor
+  // as far apart, its clock (server_time_us) stays wall time.
+  void set_time_dilation(float factor) {
+    tick_period_us_ = static_cast<std::uint64_t>(16'667 / factor);
+    sender_.set_time_dilation(factor);
+  }
+  // The next `n` connections are refused at accept as a full handshake pool refuses them; the
+  // link, as a transport would, reconnects when the session says to.
+  void refuse_joins(int n) { refusals_left_ = n; }
+  std::int64_t server_now_us() const {
+    return static_cast<std::int64_t>(now_us_) + static_cast<std::int64_t>(server_clock_s_ * 1e6);
+  }
+
   void step(bool client_alive) {
-    const double now = double(now_us_) * 1e-6;
+    const double now = double(now_us_) * 1e-6 + server_clock_s_;
     const auto t_now = static_cast<std::int64_t>(now_us_);
     if (client_alive) {
+      if (client_.retry_join(t_now)) client_.on_connected(t_now);
       client_.advance(t_now);
       if (auto b = client_.take_tcp_bytes(); !b.empty()) up_tcp_.send(std::move(b), now_us_);
       for (auto& d : client_.take_datagrams()) up_udp_.send(std::move(d), now_us_);
     }
     const net::SlotTime t{now, now, tick_};
     for (auto& chunk : up_tcp_.receive(now_us_)) {
+      if (refusals_left_ > 0) {  // this connection's Hello: refused, the connection closed
+        --refusals_left_;
+        auto refusal = net::frame(net::build_error(
+            proto::ErrorCode::ServerFull,
+            "too many handshakes in progress from your address; retry shortly", true));
+        ASSERT_TRUE(refusal);
+        down_tcp_.send(std::move(*refusal), now_us_);
+        continue;
+      }
       ASSERT_TRUE(reader_.feed(chunk));
       while (auto f = reader_.pop()) {
         const std::vector<std::uint8_t> frame(f->begin(), f->end());
@@ -93,7 +119,7 @@ class SimulatedLink {
     }
     for (auto& d : up_udp_.receive(now_us_)) handle(slot_.on_datagram(d, client_address_, t));
     if (now_us_ >= next_tick_us_) {
-      next_tick_us_ += 16'667;
+      next_tick_us_ += tick_period_us_;
       ++tick_;
       if (slot_.active() && slot_.stream_open(now)) send_snapshot(now);
     }
@@ -199,6 +225,9 @@ class SimulatedLink {
   }
 
   std::optional<net::AuthKey> key_;
+  double server_clock_s_ = 0;
+  std::uint64_t tick_period_us_ = 16'667;
+  int refusals_left_ = 0;
   std::vector<std::string> names_{kServerName};
   std::unordered_map<std::string, std::uint64_t> used_tokens_;
   net::ClientBudget budget_;
@@ -265,6 +294,90 @@ TEST(ServerSlot, ClosedServerStreamsToAClientSessionWithAToken) {
   SimulatedLink link(kLossy, net::AuthKey::random(), 23);
   expect_streams(link);
   EXPECT_EQ(link.slot().name(), "alice");  // the token's user, not Hello.client_name
+}
+
+// A join refused at accept because the handshake pool was full ("retry shortly") is tried again
+// by the session itself, 0.25 s and then 0.5 s later, and the third connection streams.
+TEST(ServerSlot, AClientSessionRetriesAJoinRefusedWithRetryShortly) {
+  SimulatedLink link(kLossy, std::nullopt, 31);
+  link.refuse_joins(2);
+  link.run(0.2);
+  EXPECT_TRUE(link.client().closed());
+  ASSERT_TRUE(link.client().join_retry_at());
+  EXPECT_NE(link.client().close_reason().find("retry shortly"), std::string::npos);
+  link.run(0.2);  // 0.25 s after the refusal: a new connection, refused again
+  EXPECT_EQ(link.client().join_attempts(), 1);
+  EXPECT_TRUE(link.client().closed());
+  expect_streams(link);
+  EXPECT_EQ(link.client().join_attempts(), 2);
+}
+
+// What is retried and how often: only "retry shortly" refusals before Welcome, join_retries
+// times, join_retry_us apart and doubling; then the refusal stands.
+TEST(ServerSlot, AJoinIsRetriedOnlyWhenTheServerSaysRetryShortly) {
+  const auto refuse = [](client::ClientSession& s, const char* why, std::int64_t now) {
+    auto f = net::frame(net::build_error(proto::ErrorCode::ServerFull, why, true));
+    ASSERT_TRUE(f);
+    s.on_tcp_bytes(*f, now);
+  };
+  client::ClientOptions o;
+  o.join_retries = 2;
+  o.join_retry_us = 100'000;
+  client::ClientSession s(o);
+  s.on_connected(0);
+  EXPECT_FALSE(s.take_tcp_bytes().empty());  // Hello
+  refuse(s, "too many handshakes in progress; retry shortly", 1000);
+  ASSERT_TRUE(s.join_retry_at());
+  EXPECT_EQ(*s.join_retry_at(), 101'000);
+  EXPECT_FALSE(s.retry_join(100'000));  // not yet
+  ASSERT_TRUE(s.retry_join(101'000));
+  EXPECT_EQ(s.state(), client::SessionState::Connecting);
+  s.on_connected(101'000);
+  EXPECT_FALSE(s.take_tcp_bytes().empty());  // a new Hello
+  refuse(s, "too many handshakes in progress from your address; retry shortly", 102'000);
+  ASSERT_TRUE(s.join_retry_at());
+  EXPECT_EQ(*s.join_retry_at(), 302'000);  // doubled
+  ASSERT_TRUE(s.retry_join(302'000));
+  s.on_connected(302'000);
+  refuse(s, "too many handshakes in progress; retry shortly", 303'000);
+  EXPECT_FALSE(s.join_retry_at()) << "retried more than join_retries times";
+  EXPECT_FALSE(s.retry_join(10'000'000));
+  EXPECT_TRUE(s.closed());
+  // Refusals that will not pass by themselves are not retried.
+  client::ClientSession full(o);
+  full.on_connected(0);
+  refuse(full, "too many connections", 1000);
+  EXPECT_TRUE(full.closed());
+  EXPECT_FALSE(full.join_retry_at());
+}
+
+// Time dilation (docs/PROTOCOL.md, Snapshot.time_dilation): the world at 0.3x, its ticks 55 ms
+// apart, but server_time_us stays wall time, so the client's clock estimate tracks the server's
+// clock (1,000 s ahead of the client's here) without drifting, and pose ages are the link's
+// latency, not the world's slower time.
+TEST(ServerSlot, TheClientsServerClockDoesNotDriftWhenTheWorldIsDilated) {
+  constexpr NetSimConfig kSteady{.latency_us = 30'000, .jitter_us = 2'000};
+  SimulatedLink link(kSteady, std::nullopt, 41, false, 1000.0);
+  link.set_time_dilation(0.3f);
+  link.run(3.0);
+  ASSERT_TRUE(link.client().streaming()) << link.client().close_reason();
+  ASSERT_TRUE(link.client().rtt().has_sample());
+  const auto error_us = [&] {
+    return static_cast<double>(link.client().server_time(link.now_us()) - link.server_now_us());
+  };
+  const double early = error_us();
+  link.run(10.0);
+  const double late = error_us();
+  EXPECT_LT(std::abs(early), 5'000) << early;
+  EXPECT_LT(std::abs(late), 5'000) << late;
+  EXPECT_LT(std::abs(late - early), 3'000) << "drifted from " << early << " to " << late << " us";
+  const auto& age = link.client().stats().pose_age;
+  EXPECT_GT(age.count(), 150u);  // 13 s at 18 ticks a second
+  EXPECT_GT(age.percentile(50), 20.0);
+  EXPECT_LT(age.percentile(50), 45.0) << "pose age p50 against a 30 ms link";
+  RecordProperty("clock_error_us_early", std::to_string(early));
+  RecordProperty("clock_error_us_late", std::to_string(late));
+  RecordProperty("pose_age_p50_ms", std::to_string(age.percentile(50)));
 }
 
 // A client that vanishes: its acks stop first (they lag what it sends), so a UDP client times

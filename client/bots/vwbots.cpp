@@ -195,9 +195,6 @@ struct Box {
   vw::Vec3 lo{0}, hi{0};
 };
 
-// Joins refused with "retry shortly" are tried again this many times (0.25 s, doubling: 7.75 s).
-constexpr int kMaxJoinRetries = 5;
-
 struct Bot {
   int index = 0;
   std::unique_ptr<Connection> conn;
@@ -673,6 +670,10 @@ int main(int argc, char** argv) {
           o.interpolate = false;  // bots do not render: no jitter buffer (memory)
           o.history_ticks = 32;
           o.handshake_timeout_us = 10'000'000;
+          // Each attempt is a new connection: the library's retry policy (join_retries,
+          // join_retry_us, doubling) goes on from the attempts made so far.
+          o.join_retries = std::max(0, o.join_retries - b.join_retries);
+          o.join_retry_us <<= b.join_retries;
           if (auth_key) {
             auto token = vw::net::mint_token(*auth_key, o.name, a.server, wall_seconds(), 600);
             if (token) o.auth_token = vw::net::encode_token(*token);
@@ -703,12 +704,11 @@ int main(int argc, char** argv) {
           b.joined = true;
           b.joined_us = now;
         }
-        if (s.closed() && !b.joined && b.join_retries < kMaxJoinRetries &&
-            s.close_reason().find("retry shortly") != std::string::npos) {
-          // As a person would: wait a moment (0.25 s, doubling) and join again.
+        if (s.closed() && !b.joined && s.join_retry_at()) {
+          // Refused with "retry shortly": join again when the session says (as a person would).
+          b.start_at_us = *s.join_retry_at();
           b.refused.push_back(std::move(b.conn));
           b.started = false;
-          b.start_at_us = now + (std::int64_t{250'000} << b.join_retries);
           ++b.join_retries;
           continue;
         }

@@ -307,6 +307,24 @@ void ClientSession::close(const std::string& reason, std::int64_t) {
   finish(proto::ErrorCode::None, reason);
 }
 
+bool ClientSession::retry_join(std::int64_t now_us) {
+  if (!closed() || !join_retry_at_ || now_us < *join_retry_at_) return false;
+  const int attempts = join_attempts_ + 1;
+  auto source = std::move(source_);
+  const auto origin = source_origin_;
+  const AvatarPose own = own_;
+  auto events = std::move(events_);
+  const SessionStats stats = stats_;
+  *this = ClientSession(opt_, cache_);
+  source_ = std::move(source);
+  source_origin_ = origin;
+  own_ = own;
+  events_ = std::move(events);  // the refusal's Disconnected stays for the caller to see
+  stats_ = stats;
+  join_attempts_ = attempts;
+  return true;
+}
+
 void ClientSession::finish(proto::ErrorCode code, const std::string& reason) {
   if (closed()) return;
   state_ = SessionState::Closed;
@@ -677,11 +695,17 @@ void ClientSession::on_correction(const proto::Correction& m) {
         m.reason() ? m.reason()->str() : std::string()});
 }
 
-void ClientSession::on_error(const proto::Error& m, std::int64_t) {
+void ClientSession::on_error(const proto::Error& m, std::int64_t now_us) {
   ++stats_.errors;
   const std::string reason = m.reason() ? m.reason()->str() : std::string();
   const std::string name = proto::EnumNameErrorCode(m.code());
   if (m.fatal()) {
+    // Refused before Welcome because the server's handshake pool was full: not this client's
+    // fault, and over soon (docs/PROTOCOL.md, limits).
+    if (state_ == SessionState::AwaitWelcome && m.code() == proto::ErrorCode::ServerFull &&
+        reason.find("retry shortly") != std::string::npos && join_attempts_ < opt_.join_retries) {
+      join_retry_at_ = now_us + (opt_.join_retry_us << std::min(join_attempts_, 20));
+    }
     return finish(m.code(), "server error " + (name.empty() ? std::string("Internal") : name) +
                                 ": " + reason);
   }

@@ -79,6 +79,10 @@ struct ClientOptions {
   InterpolationConfig interpolation{};  // tick_us is taken from Welcome.tick_rate
   std::uint32_t history_ticks = 128;    // complete snapshot ticks kept as baselines
   std::size_t max_events = 4096;        // older events are dropped beyond this
+  // A join refused with "retry shortly" (the server's handshake pool was full) is tried again,
+  // as a person would: at most this many times, join_retry_us after the refusal, doubling.
+  int join_retries = 5;
+  std::int64_t join_retry_us = 250'000;
 
   static DisplayConfig default_display();  // 1280 x 720, 90 degrees vertical
 };
@@ -199,6 +203,15 @@ class ClientSession {
   const std::array<std::uint64_t, 3>& avatar_ids() const { return avatar_; }  // head, l, r
   const ClientOptions& options() const { return opt_; }
   std::optional<std::int64_t> streaming_since_us() const { return streaming_since_; }
+
+  // ---- joining again ----
+  // Closed by a refusal that says "retry shortly", with retries left: when to try again. The
+  // transport then opens a new connection, calls retry_join() and on_connected() as at first.
+  std::optional<std::int64_t> join_retry_at() const { return join_retry_at_; }
+  // From join_retry_at() on: the session starts afresh (Connecting; the options, mesh cache and
+  // pose source kept). False, and nothing changes, when no retry is due.
+  bool retry_join(std::int64_t now_us);
+  int join_attempts() const { return join_attempts_; }  // retries made so far
 
   // ---- our own avatar ----
   // A pose source drives head and hands from the streaming start (scripted, trace); set_head
@@ -332,6 +345,8 @@ class ClientSession {
   std::deque<Event> events_;
   std::deque<CommandResult> command_results_;
   SessionStats stats_;
+  std::optional<std::int64_t> join_retry_at_;
+  int join_attempts_ = 0;
 };
 
 }  // namespace vw::client
