@@ -134,6 +134,10 @@ struct Stream {
   std::size_t bytes = 0;
   std::uint32_t tick = 0;
   std::optional<std::uint32_t> pending_ack;
+  // Entities count as changed only when their position did (as the server's moved list has it);
+  // false: every entity changes every tick.
+  bool track_changes = false;
+  std::vector<Vec3> previous;
 
   explicit Stream(server::InterestConfig c) : cfg(c), interest(c, 1) {}
 
@@ -147,8 +151,10 @@ struct Stream {
     std::vector<server::InterestEntity> ents;
     for (std::uint32_t e = 0; e < positions.size(); ++e) {
       poses.push_back({e, Pose::translation(positions[e])});
-      ents.push_back({e, positions[e], unit_of.empty() ? 0 : unit_of[e], true});
+      const bool changed = !track_changes || e >= previous.size() || previous[e] != positions[e];
+      ents.push_back({e, positions[e], unit_of.empty() ? 0 : unit_of[e], changed});
     }
+    previous = positions;
     const auto codes = net::quantise_all(sender.config().codec, poses);
     server::InterestTick t;
     t.tick = tick;
@@ -333,6 +339,40 @@ TEST(Interest, CellRankingMatchesTheBruteForceRanking) {
     RecordProperty("error_ratio_seed_" + std::to_string(seed),
                    std::to_string(cell_err / brute_err));
   }
+}
+
+// Bodies that stop while the client still lacks their last poses (a budget too small for them),
+// and a client that then walks off: the cells it left are no longer walked and nothing there
+// changes again, yet every body's last pose reaches it (handed to the far cells' queues; at 16
+// kbit/s all 600 take 9 - 24 s; without the hand-over 586 never arrive).
+TEST(Interest, BodiesLeftBehindUnsettledStillArrive) {
+  auto world = walled_world(false);
+  server::InterestConfig cfg;
+  cfg.budget_kbps = 16;
+  Stream s(cfg);
+  s.track_changes = true;
+  const std::vector<server::InterestUnit> units{{}};
+  constexpr int kBodies = 600;
+  std::vector<Vec3> pos(kBodies);
+  for (int k = 0; k < 60 * 25; ++k) {
+    const double now = k / 60.0;
+    const double moving = std::min(now, 1.0);  // they stop after 1 s
+    for (int e = 0; e < kBodies; ++e) {
+      const float r = 0.2f + 1.8f * static_cast<float>(e) / kBodies;
+      const float a = static_cast<float>(moving) + static_cast<float>(e);
+      pos[e] = Vec3(r * std::cos(a), 1, r * std::sin(a));
+    }
+    // From 1.25 s on the client is 12 m away, its old cells far behind it.
+    const Vec3 eye = now < 1.25 ? Vec3(0, 1.7f, 0) : Vec3(12, 1.7f, 0);
+    s.run(*world, pos, Pose::translation(eye), now, units, {});
+  }
+  int stale = 0;
+  for (int e = 0; e < kBodies; ++e) {
+    const auto p = s.receiver.pose(static_cast<std::uint32_t>(e));
+    if (!p || glm::length(p->p - pos[e]) > 0.02f) ++stale;
+  }
+  EXPECT_EQ(stale, 0) << "bodies whose last pose never reached the client";
+  RecordProperty("stale", stale);
 }
 
 // A still world: after the first snapshot only keepalives go out, under 4 kbit/s with the
