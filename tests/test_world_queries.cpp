@@ -325,6 +325,47 @@ TEST(WorldQueries, IgnoreFilterGivesTheNextHit) {
   EXPECT_LE(grazing, 10);
 }
 
+// stationary_only: every query answers as if each movable model were ignored (raycast,
+// line_of_sight and closest_point once ignored it; visibility alone honoured it).
+TEST(WorldQueries, StationaryOnlyIgnoresEveryMovableModel) {
+  Scene s(7);
+  const vw::QueryFilter only{{}, true};
+  const vw::QueryFilter skip_movable{s.movable, false};
+  std::mt19937 rng(47);
+  int hits = 0, movable_first = 0, blocked = 0, closest = 0;
+  for (const auto& [o, d] : random_rays(rng, 1500)) {
+    const auto a = s.w.raycast(o, d, 40.0f, only);
+    const auto b = s.w.raycast(o, d, 40.0f, skip_movable);
+    ASSERT_EQ(a.has_value(), b.has_value());
+    if (a) {
+      EXPECT_EQ(a->model, b->model);
+      EXPECT_EQ(a->triangle, b->triangle);
+      EXPECT_FLOAT_EQ(a->distance, b->distance);
+      EXPECT_EQ(s.w.info(a->model)->kind, ModelKind::Stationary);
+      ++hits;
+    }
+    const auto any = s.w.raycast(o, d, 40.0f);
+    movable_first += any && s.w.info(any->model)->kind != ModelKind::Stationary;
+    const Vec3 to = o + glm::normalize(d) * 12.0f;
+    const bool clear = s.w.line_of_sight(o, to, only);
+    EXPECT_EQ(clear, s.w.line_of_sight(o, to, skip_movable));
+    blocked += clear && !s.w.line_of_sight(o, to);
+    const auto ca = s.w.closest_point(o, 6.0f, only);
+    const auto cb = s.w.closest_point(o, 6.0f, skip_movable);
+    ASSERT_EQ(ca.has_value(), cb.has_value());
+    if (ca) {
+      EXPECT_EQ(ca->model, cb->model);
+      EXPECT_FLOAT_EQ(ca->distance, cb->distance);
+      ++closest;
+    }
+  }
+  // The scene makes the filter matter: movable models are often in the way.
+  EXPECT_GT(hits, 200);
+  EXPECT_GT(movable_first, 50);
+  EXPECT_GT(blocked, 50);
+  EXPECT_GT(closest, 200);
+}
+
 TEST(WorldQueries, LineOfSightAndVisibilityMatchBruteForce) {
   Scene s(5);
   const auto tris = world_triangles(s.w);

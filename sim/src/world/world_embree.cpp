@@ -165,6 +165,7 @@ Vec3 closest_on_triangle(const Vec3& p, const Vec3& a, const Vec3& b, const Vec3
 struct ClosestQuery {
   const World::Impl* world;
   std::span<const ModelId> ignore;
+  bool stationary_only = false;
   float best = kInf;
   std::uint32_t slot = kNone, triangle = 0;
   Vec3 point{0.0f};  // world frame
@@ -179,6 +180,7 @@ bool closest_callback(RTCPointQueryFunctionArguments* args) {
   if (args->context->instStackSize == 0) return false;  // top holds only instances
   const std::uint32_t slot = hit_slot(w, args->context->instID[0], args->geomID);
   if (slot == kNone || ignored(w, cq->ignore, slot)) return false;
+  if (cq->stationary_only && args->context->instID[0] != w.static_instance) return false;
   const Pose& pose = w.states[slot].pose;
   const Mesh& mesh = w.meshes[w.slots[slot].mesh.slot()].mesh;
   const Triangle& t = mesh.triangles[args->primID];
@@ -497,7 +499,16 @@ std::optional<RayHit> World::raycast(const Vec3& origin, const Vec3& direction, 
   rh.ray = make_ray(origin, dir, 0.0f, max_distance);
   rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
   rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
-  rtcIntersect1(w.top, &qc.rtc, &rh);
+  if (filter.stationary_only) {
+    // The stationary models alone: their own scene, traced directly (as visibility() does).
+    if (w.static_scene == nullptr) return std::nullopt;
+    RTCIntersectContext plain;
+    rtcInitIntersectContext(&plain);
+    rtcIntersect1(w.static_scene, &plain, &rh);
+    rh.hit.instID[0] = w.static_instance;  // as a hit through the top scene's instance reads
+  } else {
+    rtcIntersect1(w.top, &qc.rtc, &rh);
+  }
   if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID) return std::nullopt;
   const std::uint32_t slot = hit_slot(w, rh.hit.instID[0], rh.hit.geomID);
   if (slot == kNone) return std::nullopt;
@@ -529,7 +540,14 @@ bool World::line_of_sight(const Vec3& from, const Vec3& to, const QueryFilter& f
   QueryContext qc;
   init_context(qc, w, filter);
   RTCRay ray = make_ray(from, d / dist, margin, dist - margin);
-  rtcOccluded1(w.top, &qc.rtc, &ray);
+  if (filter.stationary_only) {
+    if (w.static_scene == nullptr) return true;
+    RTCIntersectContext plain;
+    rtcInitIntersectContext(&plain);
+    rtcOccluded1(w.static_scene, &plain, &ray);
+  } else {
+    rtcOccluded1(w.top, &qc.rtc, &ray);
+  }
   return ray.tfar >= 0;  // Embree sets tfar to -inf when occluded
 }
 
@@ -589,7 +607,8 @@ std::optional<ClosestPoint> World::closest_point(const Vec3& p, float radius,
   if (!finite(p) || !(radius >= 0)) return std::nullopt;
   ClosestQuery cq;
   cq.world = &w;
-  cq.ignore = filter.ignore;
+  cq.ignore = filter.stationary_only ? std::span<const ModelId>() : filter.ignore;
+  cq.stationary_only = filter.stationary_only;
   cq.best = radius;
   RTCPointQuery q;
   q.x = p.x;
