@@ -1,6 +1,7 @@
 // Snapshot deltas (snapshot.hpp): a sequence of Snapshot envelopes into one SnapshotReceiver
 // (baselines, parts, removals, the pending window), and each part decoded on its own.
-// Input: records (fuzz_input.hpp); the first record's tag picks the codec (bit 0: exact poses).
+// Input: records (fuzz_input.hpp); the first record's tag picks the codec (bit 0: exact poses)
+// and the receiver (bit 1: ReceiverConfig::as_of, which reads Snapshot.repeated).
 #include <cstdint>
 #include <utility>
 #include <vector>
@@ -20,6 +21,7 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   while (auto rec = records.next()) {
     if (first) {
       rc.codec.exact = (rec->tag & 1) != 0;
+      rc.as_of = (rec->tag & 2) != 0;
       receiver.emplace(rc);
       first = false;
     }

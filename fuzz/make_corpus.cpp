@@ -69,6 +69,21 @@ std::vector<Bytes> snapshot_parts(bool exact) {
   return out;
 }
 
+// Welcome.snapshot_as_of: entity 0 at A, sent at C in tick 2 (never acknowledged), back at A in
+// tick 3, which lists it in Snapshot.repeated.
+std::vector<Bytes> repeated_parts() {
+  SnapshotSender sender({.repeat_baseline = true});
+  std::vector<Bytes> out;
+  for (std::uint32_t tick = 1; tick <= 3; ++tick) {
+    const std::vector<EntityPose> poses = {{0, pose_at(tick == 2 ? 2.0f : 1.0f, 0)},
+                                           {1, pose_at(float(tick), 1)}};
+    auto parts = sender.encode(tick, tick * 16'667, poses, kMaxDatagramPayload);
+    for (auto& p : *parts) out.push_back(std::move(p));
+    if (tick == 1) sender.acknowledge(tick);
+  }
+  return out;
+}
+
 std::vector<Bytes> sample_envelopes() {
   std::vector<Bytes> out;
   out.push_back(build_hello({.client_name = "bot-1", .auth_token = "secret"}));
@@ -170,6 +185,9 @@ void snapshots() {
     for (const auto& p : snapshot_parts(exact)) append_record(script, exact ? 1 : 0, p);
     write("snapshot", exact ? "exact" : "quantised", script);
   }
+  Bytes script;  // the first record's tag: bit 1, an as-of receiver (fuzz_snapshot.cpp)
+  for (const auto& p : repeated_parts()) append_record(script, 2, p);
+  write("snapshot", "as_of", script);
 }
 
 void pose_codec() {

@@ -80,7 +80,7 @@ TEST(FuzzCorpus, DatagramSeedsOpenWithTheFuzzKey) {
 
 TEST(FuzzCorpus, SnapshotSeedsCompleteEveryTick) {
   const auto seeds = inputs("corpus", "snapshot");
-  ASSERT_EQ(seeds.size(), 2u);
+  ASSERT_EQ(seeds.size(), 3u);
   for (const auto& p : seeds) {
     const Bytes b = read_bytes(p);
     vwfuzz::Records records(b);
@@ -89,6 +89,7 @@ TEST(FuzzCorpus, SnapshotSeedsCompleteEveryTick) {
       if (!receiver) {
         vw::net::ReceiverConfig rc;
         rc.codec.exact = (rec->tag & 1) != 0;  // fuzz_snapshot.cpp's layout
+        rc.as_of = (rec->tag & 2) != 0;
         receiver.emplace(rc);
       }
       const Bytes envelope(rec->bytes.begin(), rec->bytes.end());  // aligned, as received

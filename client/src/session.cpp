@@ -498,6 +498,7 @@ void ClientSession::on_welcome(const proto::Welcome& m, std::int64_t now_us) {
   net::ReceiverConfig rc;
   rc.codec = codec_;
   rc.history_ticks = opt_.history_ticks;
+  rc.as_of = m.snapshot_as_of();
   receiver_.emplace(rc);
   auto ic = opt_.interpolation;
   ic.tick_us = 1'000'000 / tick_rate_;
@@ -642,13 +643,25 @@ void ClientSession::on_snapshot(const proto::Snapshot& m, std::int64_t now_us) {
       model_event(EventKind::ModelHidden, e);
     }
   }
-  for (std::size_t k = 0; k < hidden_list_.size();) {
-    const std::uint32_t e = hidden_list_[k];
-    if (st->has(e)) {
-      unhide(e);  // swaps the last one into k
-      model_event(EventKind::ModelShown, e);
-    } else {
-      ++k;
+  // As of (Welcome.snapshot_as_of): only what this tick set is newer than what was shown; a
+  // value it inherited from its baseline may be older than one a newer tick already gave.
+  const bool as_of = receiver_->config().as_of;
+  const auto show = [&](std::uint32_t e) {
+    unhide(e);
+    model_event(EventKind::ModelShown, e);
+  };
+  if (as_of) {
+    for (std::uint32_t e : st->set_by_tick) {
+      if (entity_hidden(e) && st->has(e)) show(e);
+    }
+  } else {
+    for (std::size_t k = 0; k < hidden_list_.size();) {
+      const std::uint32_t e = hidden_list_[k];
+      if (st->has(e)) {
+        show(e);  // unhide swaps the last one into k
+      } else {
+        ++k;
+      }
     }
   }
   if (!opt_.interpolate) return;
@@ -658,12 +671,24 @@ void ClientSession::on_snapshot(const proto::Snapshot& m, std::int64_t now_us) {
     pushed_present_.resize(st->present.size(), 0);
   }
   changed_.clear();
-  for (std::uint32_t e = 0; e < st->present.size(); ++e) {
-    if (!st->present[e]) continue;
-    if (pushed_present_[e] && pushed_[e] == st->poses[e]) continue;
+  const auto push = [&](std::uint32_t e) {
+    if (pushed_present_[e] && pushed_[e] == st->poses[e]) return;
     pushed_present_[e] = 1;
     pushed_[e] = st->poses[e];
     changed_.push_back({e, net::dequantise(codec_, st->poses[e])});
+  };
+  if (as_of) {
+    for (std::uint32_t e : st->set_by_tick) {
+      if (st->has(e)) push(e);
+    }
+    // New ones (an entity index reused by another model) that are shown, as of any tick.
+    for (std::uint32_t e = 0; e < st->present.size(); ++e) {
+      if (st->present[e] && !pushed_present_[e] && !entity_hidden(e)) push(e);
+    }
+  } else {
+    for (std::uint32_t e = 0; e < st->present.size(); ++e) {
+      if (st->present[e]) push(e);
+    }
   }
   buffer_.push(*tick, static_cast<std::int64_t>(st->server_time_us), changed_, now_us);
 }

@@ -94,6 +94,7 @@ std::vector<std::uint8_t> build_welcome(const WelcomeInfo& m) {
   b.add_rotation_bits(m.codec.rotation_bits);
   b.add_position_bits(m.codec.position_bits);
   b.add_exact_poses(m.codec.exact_poses);
+  b.add_snapshot_as_of(m.snapshot_as_of);
   return finish(fbb, proto::Message::Welcome, b.Finish());
 }
 
@@ -140,12 +141,16 @@ std::vector<std::uint8_t> build_snapshot(const SnapshotInfo& m) {
   const auto data = fbb.CreateVector(m.data.data(), m.data.size());
   fb::Offset<fb::Vector<std::uint32_t>> removed;
   if (!m.removed.empty()) removed = fbb.CreateVector(m.removed.data(), m.removed.size());
-  return finish(fbb, proto::Message::Snapshot,
-                proto::CreateSnapshot(fbb, m.tick, m.baseline_tick, m.server_time_us, m.part,
-                                      m.part_count, m.body_count, data, removed, m.time_dilation));
+  fb::Offset<fb::Vector<std::uint32_t>> repeated;
+  if (!m.repeated.empty()) repeated = fbb.CreateVector(m.repeated.data(), m.repeated.size());
+  return finish(
+      fbb, proto::Message::Snapshot,
+      proto::CreateSnapshot(fbb, m.tick, m.baseline_tick, m.server_time_us, m.part, m.part_count,
+                            m.body_count, data, removed, m.time_dilation, repeated));
 }
 
-std::size_t snapshot_envelope_bytes(std::size_t data_bytes, std::size_t removed) {
+std::size_t snapshot_envelope_bytes(std::size_t data_bytes, std::size_t removed,
+                                    std::size_t repeated) {
   // Measured on the largest header (every field non-default); +8 covers alignment padding.
   static const std::size_t overhead = [] {
     const std::uint8_t one = 0;
@@ -159,8 +164,9 @@ std::size_t snapshot_envelope_bytes(std::size_t data_bytes, std::size_t removed)
                                        .time_dilation = 0.5f});
     return bytes.size() - 1;
   }();
-  // A removed list adds its vector (length word + entries) and one more vtable slot and offset.
-  return overhead + data_bytes + 8 + (removed == 0 ? 0 : 4 * removed + 16);
+  // A list (removed, repeated) adds its vector (length word + entries), a vtable slot and offset.
+  const auto list = [](std::size_t n) { return n == 0 ? std::size_t{0} : 4 * n + 16; };
+  return overhead + data_bytes + 8 + list(removed) + list(repeated);
 }
 
 std::vector<std::uint8_t> build_ack(std::uint32_t tick) {
@@ -421,6 +427,20 @@ Result<void> check_snapshot(const proto::Snapshot& m) {
     for (flatbuffers::uoffset_t i = 1; i < removed->size(); ++i) {
       if (removed->Get(i) <= removed->Get(i - 1)) {
         return fail("Snapshot.removed is not strictly ascending at index " + std::to_string(i));
+      }
+    }
+  }
+  if (const auto* repeated = m.repeated(); repeated != nullptr && repeated->size() > 0) {
+    if (repeated->size() > kMaxRepeatedPerPart) {
+      return fail("Snapshot.repeated has " + std::to_string(repeated->size()) +
+                  " entities; at most " + std::to_string(kMaxRepeatedPerPart) + " per part");
+    }
+    if (m.baseline_tick() == 0) {
+      return fail("Snapshot.repeated in a full snapshot (baseline_tick 0): nothing to repeat");
+    }
+    for (flatbuffers::uoffset_t i = 1; i < repeated->size(); ++i) {
+      if (repeated->Get(i) <= repeated->Get(i - 1)) {
+        return fail("Snapshot.repeated is not strictly ascending at index " + std::to_string(i));
       }
     }
   }

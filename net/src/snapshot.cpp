@@ -163,6 +163,7 @@ std::optional<TickState> SnapshotSender::state(std::uint32_t tick) const {
 
 bool SnapshotSender::settled(std::uint32_t entity, const QuantisedPose& q) const {
   if (acked_ == 0 || full_pending_ != 0) return false;
+  if (entity < unsure_.size() && unsure_[entity] != 0) return false;  // it awaits a repeat
   if (!acked_state_.has(entity) || acked_state_.poses[entity] != q) return false;
   if (entity >= mentions_.size() || mentions_[entity] == 0) return true;
   for (const Delta& d : pending_) {
@@ -173,6 +174,31 @@ bool SnapshotSender::settled(std::uint32_t entity, const QuantisedPose& q) const
     }
   }
   return true;
+}
+
+void SnapshotSender::mark_unsure(const Delta& d) {
+  for (const Entry& e : d.entries) {
+    if (e.inherited) continue;
+    if (e.present && acked_state_.has(e.entity) && acked_state_.poses[e.entity] == e.q) continue;
+    if (e.entity >= unsure_.size()) unsure_.resize(std::size_t{e.entity} + 1, 0);
+    unsure_[e.entity] = 1;
+  }
+}
+
+bool SnapshotSender::sent_otherwise(std::uint32_t entity, const QuantisedPose& q) const {
+  if (entity < unsure_.size() && unsure_[entity] != 0) return true;
+  const bool mentioned = entity < mentions_.size() && mentions_[entity] != 0;
+  if (!mentioned && full_pending_ == 0) return false;
+  for (const Delta& d : pending_) {
+    if (!d.full && !mentioned) continue;
+    const auto it = std::lower_bound(d.entries.begin(), d.entries.end(), entity,
+                                     [](const Entry& e, std::uint32_t v) { return e.entity < v; });
+    if (it != d.entries.end() && it->entity == entity && !it->inherited &&
+        (!it->present || it->q != q)) {
+      return true;
+    }
+  }
+  return false;
 }
 
 void SnapshotSender::add_entries(const Delta& d, int sign) {
@@ -193,6 +219,26 @@ bool SnapshotSender::acknowledge(std::uint32_t tick) {
   if (it == pending_.end() || it->tick != tick) return false;
   rebase(*it);
   acked_ = tick;
+  if (cfg_.repeat_baseline) {
+    // What older ticks sent and the acknowledged state does not hold, the client may still show
+    // (a part of a tick that never completed, or one whose ack was lost), and so what the state
+    // acknowledged before held where this tick inherited an older value from its own baseline:
+    // unsure until a tick it acknowledges sets it. What this tick set is as of it, newer.
+    if (it->full) {
+      std::fill(unsure_.begin(), unsure_.end(), std::uint8_t{0});
+    } else {
+      for (auto d = pending_.begin(); d != it; ++d) mark_unsure(*d);
+      for (std::size_t k = 0; k < it->entries.size(); ++k) {
+        const Entry& e = it->entries[k];
+        if (e.entity >= unsure_.size()) unsure_.resize(std::size_t{e.entity} + 1, 0);
+        if (!e.inherited) {
+          unsure_[e.entity] = 0;
+        } else if (const Entry& was = undo_[k]; e.present && (!was.present || was.q != e.q)) {
+          unsure_[e.entity] = 1;  // undo_: what the previous acknowledged state held (rebase)
+        }
+      }
+    }
+  }
   // Ticks up to the acknowledged one will never be a baseline again.
   const auto end = it + 1;
   for (auto d = pending_.begin(); d != end; ++d) {
@@ -217,13 +263,21 @@ void SnapshotSender::rebase(Delta& acked) {
       if (d.tick <= acked.tick || d.full) continue;
       const TickState& target = later[k++];
       add_entries(d, -1);
+      // The entities the tick itself sent (the rest it inherited from its baseline).
+      set_by_.clear();
+      for (const Entry& e : d.entries) {
+        if (!e.inherited) set_by_.push_back(e.entity);
+      }
       d.entries.clear();
       const std::size_t n = std::max(target.present.size(), acked_state_.present.size());
       for (std::uint32_t e = 0; e < n; ++e) {
         const bool want = target.has(e), have = acked_state_.has(e);
         if (want != have || (want && target.poses[e] != acked_state_.poses[e])) {
-          d.entries.push_back(
-              {e, static_cast<std::uint8_t>(want), want ? target.poses[e] : QuantisedPose{}});
+          d.entries.push_back({.entity = e,
+                               .present = static_cast<std::uint8_t>(want),
+                               .inherited = static_cast<std::uint8_t>(
+                                   !std::binary_search(set_by_.begin(), set_by_.end(), e)),
+                               .q = want ? target.poses[e] : QuantisedPose{}});
         }
       }
       add_entries(d, +1);
@@ -236,8 +290,10 @@ void SnapshotSender::rebase(Delta& acked) {
   undo_.clear();
   for (const Entry& e : acked.entries) {
     const bool had = acked_state_.has(e.entity);
-    undo_.push_back({e.entity, static_cast<std::uint8_t>(had),
-                     had ? acked_state_.poses[e.entity] : QuantisedPose{}});
+    undo_.push_back({.entity = e.entity,
+                     .present = static_cast<std::uint8_t>(had),
+                     .inherited = 1,
+                     .q = had ? acked_state_.poses[e.entity] : QuantisedPose{}});
     if (e.present) {
       acked_state_.set(e.entity, e.q);
     } else {
@@ -276,6 +332,7 @@ void SnapshotSender::reset() {
   for (Delta& d : pending_) spare_.push_back(std::move(d));
   pending_.clear();
   mentions_.clear();
+  unsure_.clear();
   full_pending_ = 0;
 }
 
@@ -287,6 +344,7 @@ void SnapshotSender::drop_pending(std::uint32_t newest) {
     ++n;
   }
   for (std::size_t k = 0; k < n; ++k) {
+    if (cfg_.repeat_baseline) mark_unsure(pending_[k]);
     add_entries(pending_[k], -1);
     spare_.push_back(std::move(pending_[k]));
   }
@@ -333,7 +391,9 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
                   " is out of range or not in ascending order");
     }
   }
-  const std::size_t removed_bytes = removed.empty() ? 0 : 4 * removed.size() + 16;
+  // A list's bytes in the envelope: its vector (length word + entries), vtable slot and offset.
+  const auto list_bytes = [](std::size_t n) { return n == 0 ? std::size_t{0} : 4 * n + 16; };
+  const std::size_t removed_bytes = list_bytes(removed.size());
   if (max_part_bytes < snapshot_envelope_bytes(64, removed.size())) {
     return fail("snapshot: max_part_bytes " + std::to_string(max_part_bytes) +
                 " is too small for " + std::to_string(removed.size()) + " removed entities");
@@ -346,6 +406,13 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
   // Changed entities, in the caller's (priority) order, within the budget.
   std::vector<Change>& changes = changes_;  // kept across calls, as seen_
   changes.clear();
+  // Snapshot.repeated goes in part 0, beside `removed`: as many as fit it and the per-part limit.
+  const std::size_t part0_room =
+      max_part_bytes - snapshot_envelope_bytes(64, removed.size());  // >= 0: checked above
+  const std::size_t repeat_cap =
+      base == nullptr ? 0
+                      : std::min(kMaxRepeatedPerPart, part0_room > 16 ? (part0_room - 16) / 4 : 0);
+  std::size_t repeats = 0;
   // Kept across calls, stamped with the call (no allocation, nor a clearing pass, per tick).
   std::vector<std::uint32_t>& seen = seen_;
   if (++seen_stamp_ == 0) {
@@ -366,8 +433,15 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
       return fail("snapshot: entity " + std::to_string(ep.entity) + " is both sent and removed");
     }
     const QuantisedPose& q = ep.code;
-    if (base != nullptr && base->has(ep.entity) && base->poses[ep.entity] == q) continue;
-    changes.push_back({ep.entity, q});
+    if (base != nullptr && base->has(ep.entity) && base->poses[ep.entity] == q) {
+      // Back at its baseline pose, which the delta form cannot say: Snapshot.repeated does.
+      if (cfg_.repeat_baseline && repeats < repeat_cap && sent_otherwise(ep.entity, q)) {
+        changes.push_back({ep.entity, q, true});
+        ++repeats;
+      }
+      continue;
+    }
+    changes.push_back({ep.entity, q, false});
   }
 
   const std::size_t part_overhead = snapshot_envelope_bytes(0);
@@ -379,16 +453,21 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
     BitWriter& scratch = scratch_;
     const std::size_t largest_record = 41 + 224;  // the longest index code + an exact pose
     const std::size_t usable = part_data_bits - std::min(part_data_bits / 2, largest_record);
-    std::size_t bits = 0;
+    std::size_t bits = 0, listed = 0;
     std::size_t n = 0;
     for (; n < selected; ++n) {
+      const bool repeat = changes[n].repeat;
       const std::size_t b =
-          record_bits_bound(cfg_.codec, changes[n].entity, base, changes[n].q, scratch);
+          repeat ? 0
+                 : record_bits_bound(cfg_.codec, changes[n].entity, base, changes[n].q, scratch);
       const std::size_t parts = std::max<std::size_t>(1, (bits + b + usable - 1) / usable);
-      if ((bits + b + 7) / 8 + parts * (part_overhead + 1) + removed_bytes > limits.max_bytes) {
+      if ((bits + b + 7) / 8 + parts * (part_overhead + 1) + removed_bytes +
+              list_bytes(listed + (repeat ? 1 : 0)) >
+          limits.max_bytes) {
         break;
       }
       bits += b;
+      listed += repeat ? 1 : 0;
     }
     selected = n;
   }
@@ -407,15 +486,17 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
   next.removed.assign(removed.begin(), removed.end());
   next.entries.clear();
   last_sent_.clear();
+  repeated_.clear();
   std::size_t r = 0;
   for (std::size_t i = 0; i < selected; ++i) {
     for (; r < removed.size() && removed[r] < changes[i].entity; ++r) {
-      next.entries.push_back({removed[r], 0, {}});
+      next.entries.push_back({.entity = removed[r], .present = 0});
     }
-    next.entries.push_back({changes[i].entity, 1, changes[i].q});
+    next.entries.push_back({.entity = changes[i].entity, .present = 1, .q = changes[i].q});
     last_sent_.push_back(changes[i].entity);
+    if (changes[i].repeat) repeated_.push_back(changes[i].entity);
   }
-  for (; r < removed.size(); ++r) next.entries.push_back({removed[r], 0, {}});
+  for (; r < removed.size(); ++r) next.entries.push_back({.entity = removed[r], .present = 0});
   last_removed_.assign(removed.begin(), removed.end());
 
   // Records into parts, each part restarting the index chain so that it decodes on its own.
@@ -428,8 +509,10 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
   std::uint32_t bodies = 0;
   std::int64_t prev = -1;
   std::size_t data_bits = 0;
-  const std::size_t part0_data_bits = part_data_bits - std::min(part_data_bits, removed_bytes * 8);
+  const std::size_t part0_lists = removed_bytes + list_bytes(repeated_.size());
+  const std::size_t part0_data_bits = part_data_bits - std::min(part_data_bits, part0_lists * 8);
   for (std::size_t i = 0; i < selected; ++i) {
+    if (changes[i].repeat) continue;
     const std::size_t mark = w.bit_count();
     write_record(w, cfg_.codec, prev, changes[i].entity, base, changes[i].q);
     const std::size_t capacity = parts.empty() ? part0_data_bits : part_data_bits;
@@ -461,7 +544,9 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
                                   .body_count = parts[i].bodies,
                                   .data = parts[i].data,
                                   .removed = i == 0 ? removed : std::span<const std::uint32_t>(),
-                                  .time_dilation = time_dilation_}));
+                                  .time_dilation = time_dilation_,
+                                  .repeated = i == 0 ? std::span<const std::uint32_t>(repeated_)
+                                                     : std::span<const std::uint32_t>()}));
     bytes += out.back().size();
   }
 
@@ -471,10 +556,11 @@ Result<std::vector<std::vector<std::uint8_t>>> SnapshotSender::encode(
   drop_pending(tick);
   stats_ = EncodeStats{.tick = tick,
                        .baseline_tick = baseline_tick,
-                       .changed = changes.size(),
-                       .sent = selected,
-                       .deferred = changes.size() - selected,
+                       .changed = changes.size() - repeats,
+                       .sent = selected - repeated_.size(),
+                       .deferred = changes.size() - repeats - (selected - repeated_.size()),
                        .removed = removed.size(),
+                       .repeated = repeated_.size(),
                        .parts = out.size(),
                        .bytes = bytes,
                        .data_bits = data_bits};
@@ -565,10 +651,15 @@ void SnapshotReceiver::complete(std::uint32_t tick) {
   TickState& st = complete_[tick] = std::move(node.mapped().state);
   latest_complete_ = tick;
   ++stats_.completed;
-  for (std::uint32_t e = 0; e < st.present.size(); ++e) {
-    if (st.present[e]) update_current(tick, e, st.poses[e]);
+  // As of: every value the tick set went into current_ as its part came; an inherited one is as
+  // of an older tick, whose part did, so there is nothing newer to take. Otherwise (an older
+  // server, whose ticks cannot say a pose is back at the baseline's) the whole state is newest.
+  if (!cfg_.as_of) {
+    for (std::uint32_t e = 0; e < st.present.size(); ++e) {
+      if (st.present[e]) update_current(tick, e, st.poses[e]);
+    }
+    for (std::uint32_t e : st.removed) remove_current(tick, e);
   }
-  for (std::uint32_t e : st.removed) remove_current(tick, e);
   // Older incomplete ticks can no longer matter; old complete ones fall out of the window.
   while (!pending_.empty() && pending_.begin()->first < tick) {
     pending_.erase(pending_.begin());
@@ -627,6 +718,24 @@ PartStatus SnapshotReceiver::apply(const proto::Snapshot& part) {
       }
     }
   }
+  // Snapshot.repeated (ascending: check_snapshot): only an as-of receiver reads it.
+  const auto* repeated = cfg_.as_of ? part.repeated() : nullptr;
+  if (repeated != nullptr) {
+    std::size_t k = 0;
+    for (std::uint32_t e : *repeated) {
+      if (base == nullptr || !base->has(e)) {
+        return malformed("Snapshot.repeated names entity " + std::to_string(e) +
+                         ", which its baseline tick " + std::to_string(part.baseline_tick()) +
+                         " does not hold");
+      }
+      while (k < records.size() && records[k].first < e) ++k;
+      if ((k < records.size() && records[k].first == e) ||
+          (removed != nullptr && std::binary_search(removed->begin(), removed->end(), e))) {
+        return malformed("Snapshot.repeated names entity " + std::to_string(e) +
+                         ", which the same part also sends or removes");
+      }
+    }
+  }
 
   if (it == pending_.end()) {
     if (pending_.size() >= cfg_.max_pending_ticks) {
@@ -640,6 +749,7 @@ PartStatus SnapshotReceiver::apply(const proto::Snapshot& part) {
     Pending p;
     p.state = base ? *base : TickState{};
     p.state.removed.clear();
+    p.state.set_by_tick.clear();
     p.state.tick = tick;
     p.state.server_time_us = part.server_time_us();
     p.baseline_tick = part.baseline_tick();
@@ -657,7 +767,15 @@ PartStatus SnapshotReceiver::apply(const proto::Snapshot& part) {
   }
   for (const auto& [e, q] : records) {
     p.state.set(e, q);
+    p.state.set_by_tick.push_back(e);
     update_current(tick, e, q);
+  }
+  if (repeated != nullptr) {
+    for (std::uint32_t e : *repeated) {
+      if (!p.state.has(e)) continue;  // another part of the tick removed it
+      p.state.set_by_tick.push_back(e);
+      update_current(tick, e, p.state.poses[e]);
+    }
   }
   p.received[part.part()] = 1;
   ++p.received_count;

@@ -361,6 +361,7 @@ void ServerCore::on_hello(Session& s, const proto::Hello& m, double now) {
   net::SenderConfig sc;
   sc.codec = net::default_codec();
   sc.codec.exact = m.exact_poses();
+  sc.repeat_baseline = true;  // announced below: Welcome.snapshot_as_of
   s.sender = std::make_unique<net::SnapshotSender>(sc);
 
   net::WelcomeInfo w;
@@ -378,6 +379,7 @@ void ServerCore::on_hello(Session& s, const proto::Hello& m, double now) {
   w.codec.position_bits = sc.codec.position_bits;
   w.codec.rotation_bits = sc.codec.rotation_bits;
   w.codec.exact_poses = sc.codec.exact;
+  w.snapshot_as_of = sc.repeat_baseline;
   send(s, net::build_welcome(w));
   s.slot.activate();
   s.joined = true;

@@ -51,9 +51,11 @@ void check_throws(const std::vector<std::unique_ptr<vwtest::Thrower>>& throwers,
   std::size_t pairs = 0, across = 0;  // steps checked, and those from one side to the other
   float worst = 0, largest = 0;       // the largest step as a fraction of its bound, and in m
   std::size_t reverted = 0;           // poses shown that were an older one again (see below)
-  std::size_t reverted_far = 0;       // of those, a step of over 1 cm
+  std::size_t reverted_own = 0;       // of those, by the server simulating it, over 1 mm
+  std::size_t reverted_ghost = 0;     // by the other server (its ghost of the body)
   for (std::size_t i = 0; i < throwers.size(); ++i) {
     const auto& t = *throwers[i];
+    const bool west = !t.thrown().empty() && t.thrown()[0].from.x < border;  // its server's side
     EXPECT_GT(t.thrown().size(), 0u)
         << "thrower " << i << " threw nothing (of " << t.candidates() << " bodies by its door, "
         << t.grabs_refused() << " grabs refused)";
@@ -77,18 +79,25 @@ void check_throws(const std::vector<std::unique_ptr<vwtest::Thrower>>& throwers,
         const auto& c = shown[k];
         EXPECT_GT(c.p.y, kFloor) << name << " below the floor, tick " << c.tick;
         if (fresh && c.port != fresh->port) fresh = nullptr;  // another server's ticks
-        // A known fault, not the handoff's: an entity the server leaves out of a snapshot (the
-        // interest budget defers it) keeps its baseline value in that tick's state, an older
-        // pose than the client's newest, and the session shows it again for a tick. Such a
-        // return to exactly a pose shown before is counted and stepped over (compared with the
-        // pose before it); see docs/PROTOCOL.md section 7.
+        // A return to exactly a pose shown before. Shown by the server that simulates the body
+        // (its side of the border), checked as any other step: a deferred entity's older
+        // baseline value did it before snapshot values were kept as of the tick that set them
+        // (docs/PROTOCOL.md section 7); what is left is a body at rest that bots push about
+        // going back to a quantised pose it had (0-1 a run over 1 mm). The neighbour's ghost of
+        // a body does it often (tens a run, with or without as-of snapshots: a region matter,
+        // not the snapshots'): counted and stepped over (compared with the pose before it).
         if (fresh && c.p != fresh->p &&
             std::any_of(shown.begin() + static_cast<std::ptrdiff_t>(k > 64 ? k - 64 : 0),
                         shown.begin() + static_cast<std::ptrdiff_t>(k),
                         [&](const auto& e) { return e.port == c.port && e.p == c.p; })) {
           ++reverted;
-          reverted_far += glm::length(c.p - fresh->p) > 0.01f;
-          continue;
+          if (std::abs(c.p.x - border) > kNear && (c.p.x < border) != west) {
+            ++reverted_ghost;
+            continue;
+          }
+          if (std::abs(c.p.x - border) > kNear && glm::length(c.p - fresh->p) > 1e-3f) {
+            ++reverted_own;
+          }
         }
         const auto* a = std::exchange(fresh, &c);
         if (!a || std::abs(a->p.x - border) > kNear || std::abs(c.p.x - border) > kNear) continue;
@@ -113,14 +122,15 @@ void check_throws(const std::vector<std::unique_ptr<vwtest::Thrower>>& throwers,
   EXPECT_GT(crossed_east, 0) << "no body thrown west -> centre ended in centre";
   EXPECT_GT(crossed_west, 0) << "no body thrown centre -> west ended in west";
   EXPECT_GT(across, 0u) << "no thrown body was seen crossing the border";
+  EXPECT_LE(reverted_own, 4u) << "thrown bodies shown returning to an older pose by their owner";
   std::printf(
       "thrown: %zu east, %zu west; crossed east %d, west %d; %zu pose steps near the border "
       "checked (%zu across it), the largest %.2f of its bound, the largest in one tick %.3f m, "
-      "%zu returns to an older pose stepped over (%zu of over 1 cm); "
+      "%zu returns to an older pose (%zu by the owner over 1 mm, %zu by the neighbour's ghost); "
       "grabs refused %llu + %llu, "
       "corrections %llu + %llu\n",
       throwers[0]->thrown().size(), throwers[1]->thrown().size(), crossed_east, crossed_west, pairs,
-      across, double(worst), double(largest), reverted, reverted_far,
+      across, double(worst), double(largest), reverted, reverted_own, reverted_ghost,
       static_cast<unsigned long long>(throwers[0]->grabs_refused()),
       static_cast<unsigned long long>(throwers[1]->grabs_refused()),
       static_cast<unsigned long long>(throwers[0]->corrections()),

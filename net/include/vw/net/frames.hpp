@@ -63,6 +63,7 @@ inline constexpr std::size_t kMaxRedirectTokenBytes = 2048;  // Redirect.token (
 inline constexpr std::size_t kSessionKeyBytes = 32;          // each direction's key
 inline constexpr std::size_t kKeyExchangeBytes = 32;         // Hello/Accept.key_exchange (X25519)
 inline constexpr std::uint32_t kMaxEntities = 1u << 20;      // CatalogueEntry.entity, snapshots
+inline constexpr std::size_t kMaxRepeatedPerPart = 256;      // Snapshot.repeated
 
 // ---- Framing ----------------------------------------------------------------------------------
 
@@ -190,6 +191,8 @@ struct WelcomeInfo {
   std::uint64_t avatar_right_hand = 0;
   Pose spawn{};
   WelcomeCodec codec{};
+  // Welcome.snapshot_as_of: this server lists Snapshot.repeated (docs/PROTOCOL.md, section 7).
+  bool snapshot_as_of = false;
 };
 
 struct CatalogueEntryInfo {
@@ -216,9 +219,10 @@ struct SnapshotInfo {
   std::uint16_t part = 0;
   std::uint16_t part_count = 1;
   std::uint32_t body_count = 0;
-  std::span<const std::uint8_t> data{};      // the bit-packed records (snapshot.hpp)
-  std::span<const std::uint32_t> removed{};  // entities to forget (part 0 only), ascending
-  float time_dilation = 1.0f;                // world seconds per wall second
+  std::span<const std::uint8_t> data{};       // the bit-packed records (snapshot.hpp)
+  std::span<const std::uint32_t> removed{};   // entities to forget (part 0 only), ascending
+  float time_dilation = 1.0f;                 // world seconds per wall second
+  std::span<const std::uint32_t> repeated{};  // at their baseline pose as of this tick, ascending
 };
 
 struct InputInfo {
@@ -296,6 +300,7 @@ std::vector<std::uint8_t> build_redirect(std::string_view address, std::string_v
 
 // The envelope size of a Snapshot with `data_bytes` bytes of data and `removed` entities
 // removed, an upper bound (the snapshot sender sizes its parts with it).
-std::size_t snapshot_envelope_bytes(std::size_t data_bytes, std::size_t removed = 0);
+std::size_t snapshot_envelope_bytes(std::size_t data_bytes, std::size_t removed = 0,
+                                    std::size_t repeated = 0);
 
 }  // namespace vw::net

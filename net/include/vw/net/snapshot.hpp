@@ -57,6 +57,9 @@ struct TickState {
   std::vector<std::uint8_t> present{};
   std::size_t count = 0;                 // entities present
   std::vector<std::uint32_t> removed{};  // entities this tick removed (Snapshot.removed)
+  // The entities whose value is as of this tick: set by its records or Snapshot.repeated (the
+  // receiver fills it; every other value is as of an older tick, inherited from the baseline).
+  std::vector<std::uint32_t> set_by_tick{};
 
   bool has(std::uint32_t e) const { return e < present.size() && present[e] != 0; }
   void set(std::uint32_t e, const QuantisedPose& q);
@@ -76,6 +79,9 @@ struct SenderConfig {
   PoseCodecConfig codec{};
   std::uint32_t history_ticks = 64;  // baselines older than tick - history_ticks: full snapshot
   std::uint32_t max_entities = kMaxEntities;
+  // List Snapshot.repeated (Welcome.snapshot_as_of): an entity back at its baseline pose while a
+  // pending (sent, unacknowledged) tick gave it another is told so. Off: as servers before it.
+  bool repeat_baseline = false;
 };
 
 struct EncodeStats {
@@ -85,6 +91,7 @@ struct EncodeStats {
   std::size_t sent = 0;             // of those, within the budget
   std::size_t deferred = 0;         // changed - sent
   std::size_t removed = 0;          // entities in Snapshot.removed
+  std::size_t repeated = 0;         // entities in Snapshot.repeated (not counted in sent)
   std::size_t parts = 0;
   std::size_t bytes = 0;      // envelope bytes of all parts
   std::size_t data_bits = 0;  // pose records only
@@ -121,12 +128,13 @@ class SnapshotSender {
 
   std::uint32_t acknowledged_tick() const { return acked_; }  // 0: none
   const EncodeStats& last_stats() const { return stats_; }
-  // The entities the last encode() sent, ascending.
+  // The entities the last encode() sent (records and Snapshot.repeated), ascending.
   std::span<const std::uint32_t> last_sent() const { return last_sent_; }
   // An entity is settled at `q` when the acknowledged state and every state encoded since hold
   // it with that pose: whichever of them the client acknowledges next, it has that pose, so the
   // entity need not be listed again until it changes (interest management checks many entities
-  // at once). Never settled without an acknowledged baseline.
+  // at once). Never settled without an acknowledged baseline, nor (repeat_baseline) while the
+  // client may show another pose an older tick sent it: it waits to be repeated.
   bool settled(std::uint32_t entity, const QuantisedPose& q) const;
   // The next encode() at `tick` has no baseline (none acknowledged, or too old): a full snapshot.
   bool full_at(std::uint32_t tick) const {
@@ -145,6 +153,9 @@ class SnapshotSender {
   struct Entry {
     std::uint32_t entity = 0;
     std::uint8_t present = 0;  // 0: the tick removed it (or, after a rebase, the client lacks it)
+    // 1: not sent in this tick, the value its baseline held, written in by a rebase (so the
+    // client cannot show it as of this tick).
+    std::uint8_t inherited = 0;
     QuantisedPose q{};
   };
   struct Delta {
@@ -155,6 +166,11 @@ class SnapshotSender {
     std::vector<std::uint32_t> removed;
   };
   const Delta* pending(std::uint32_t tick) const;
+  // Some pending tick sent `entity` another value than `q` (or removed it): a client may show
+  // that one, so a return to the baseline's `q` must be told (Snapshot.repeated).
+  bool sent_otherwise(std::uint32_t entity, const QuantisedPose& q) const;
+  // Marks unsure_ the entities `d` (a tick no longer pending) sent otherwise than acked_state_.
+  void mark_unsure(const Delta& d);
   void materialise(const Delta& d, TickState& out) const;
   void add_entries(const Delta& d, int sign);
   void drop_pending(std::uint32_t newest);
@@ -165,19 +181,24 @@ class SnapshotSender {
   TickState acked_state_;                // what the client holds at acked_ (empty before any ack)
   std::vector<Delta> pending_;           // encoded after acked_, ascending tick
   std::vector<std::uint16_t> mentions_;  // per entity: the non-full pending deltas listing it
+  // Per entity (repeat_baseline): a tick no longer pending sent it another value than the
+  // acknowledged state's, which the client may show; cleared when an acknowledged tick sets it.
+  std::vector<std::uint8_t> unsure_;
   std::size_t full_pending_ = 0;
   std::uint32_t last_tick_ = 0;
   std::uint32_t acked_ = 0;
   float time_dilation_ = 1.0f;
   EncodeStats stats_;
-  std::vector<std::uint32_t> last_sent_, last_removed_;
+  std::vector<std::uint32_t> last_sent_, last_removed_, repeated_;
   std::vector<Delta> spare_;         // dropped deltas whose buffers the next encodes reuse
   std::vector<std::uint32_t> seen_;  // entity -> the encode() that listed it (seen_stamp_)
   std::uint32_t seen_stamp_ = 0;
   std::vector<Entry> undo_, merged_;
+  std::vector<std::uint32_t> set_by_;  // rebase()'s scratch
   struct Change {
     std::uint32_t entity;
     QuantisedPose q;
+    bool repeat;  // at its baseline pose: listed in Snapshot.repeated, not as a record
   };
   std::vector<Change> changes_;  // encode()'s scratch, kept to avoid allocation per tick
   BitWriter scratch_;
@@ -211,6 +232,10 @@ struct ReceiverConfig {
   std::uint32_t history_ticks = 128;  // complete ticks kept as baselines (>= the server's)
   std::uint32_t max_pending_ticks = 8;
   std::uint32_t max_entities = kMaxEntities;
+  // Welcome.snapshot_as_of: each value is as of the tick that set it (a complete tick does not
+  // take back a newer pose a part of a newer tick gave) and Snapshot.repeated is applied.
+  // Off (older servers): a complete tick's whole state is the newest.
+  bool as_of = false;
 };
 
 class SnapshotReceiver {
@@ -254,7 +279,7 @@ class SnapshotReceiver {
   void remove_current(std::uint32_t tick, std::uint32_t e);
 
   std::vector<QuantisedPose> current_{};
-  std::vector<std::uint32_t> current_tick_{};    // 0: unknown
+  std::vector<std::uint32_t> current_tick_{};    // the as-of tick of current_; 0: unknown
   std::vector<std::uint8_t> current_present_{};  // 0: unknown or removed as of current_tick_
   ReceiverStats stats_;
   std::string last_error_{};
