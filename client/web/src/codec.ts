@@ -187,6 +187,25 @@ export function readPoseDelta(r: BitReader, cfg: CodecConfig, base: Quantised): 
   return q;
 }
 
+// Snapshot.repeated, checked: ascending, at most 256, each held by the baseline, none also in
+// the part's records or removed (docs/PROTOCOL.md, section 7).
+function checkRepeated(part: SnapshotPart, base: TickState | null,
+                       records: Array<[number, Quantised]>): Uint32Array {
+  const repeated = part.repeated ?? new Uint32Array(0);
+  if (repeated.length > 256) fail(`Snapshot.repeated has ${repeated.length} entities; at most 256`);
+  let k = 0;
+  for (let i = 0; i < repeated.length; ++i) {
+    const e = repeated[i];
+    if (i > 0 && e <= repeated[i - 1]) fail(`Snapshot.repeated is not strictly ascending at index ${i}`);
+    if (!base?.has(e)) fail(`Snapshot.repeated names entity ${e}, which its baseline does not hold`);
+    while (k < records.length && records[k][0] < e) ++k;
+    if ((k < records.length && records[k][0] === e) || part.removed.includes(e)) {
+      fail(`Snapshot.repeated names entity ${e}, which the same part also sends or removes`);
+    }
+  }
+  return repeated;
+}
+
 // One Snapshot part, as the envelope gives it.
 export interface SnapshotPart {
   tick: number;
@@ -197,6 +216,8 @@ export interface SnapshotPart {
   bodyCount: number;
   data: Uint8Array;
   removed: Uint32Array;
+  // Snapshot.repeated: entities at their baseline pose as of this tick (absent: none).
+  repeated?: Uint32Array;
 }
 
 // A complete tick's state: the quantised pose of every entity the client holds.
@@ -226,6 +247,7 @@ export type PartStatus = "applied" | "completed" | "duplicate" | "stale" | "no-b
 
 interface Pending {
   state: TickState;
+  setByTick: number[]; // the entities this tick's records and repeats set (as of this tick)
   removed: number[];
   baselineTick: number;
   partCount: number;
@@ -242,29 +264,53 @@ interface Pending {
 // bodies cost one comparison, not a dequantise). Removed entities are forgotten.
 export class ChangedPoses {
   private pushed = new Map<number, Quantised>();
-  take(cfg: CodecConfig, state: TickState, removed: Iterable<number>): Array<[number, Pose]> {
-    for (const e of removed) this.pushed.delete(e);
+  private hidden = new Set<number>(); // as of: removed, and not set by a tick since
+  // setByTick (Welcome.snapshot_as_of): only those entities, and ones never taken (nor removed
+  // since), are newer than what was taken; an inherited value may be older than one a newer tick
+  // already gave.
+  take(cfg: CodecConfig, state: TickState, removed: Iterable<number>,
+       setByTick: readonly number[] | null = null): Array<[number, Pose]> {
+    for (const e of removed) {
+      this.pushed.delete(e);
+      if (setByTick !== null) this.hidden.add(e);
+    }
     const out: Array<[number, Pose]> = [];
-    for (const [e, q] of state) {
+    const takeOne = (e: number, q: Quantised) => {
       const last = this.pushed.get(e);
-      if (last === q || (last && last.length === q.length && last.every((x, i) => x === q[i]))) continue;
+      if (last === q || (last && last.length === q.length && last.every((x, i) => x === q[i]))) return;
       this.pushed.set(e, q);
       out.push([e, dequantise(cfg, q)]);
+    };
+    if (setByTick === null) {
+      for (const [e, q] of state) takeOne(e, q);
+      return out;
     }
+    for (const e of setByTick) {
+      const q = state.get(e);
+      if (!q) continue;
+      this.hidden.delete(e);
+      takeOne(e, q);
+    }
+    for (const [e, q] of state) if (!this.pushed.has(e) && !this.hidden.has(e)) takeOne(e, q);
     return out;
   }
 }
 
+// asOf (Welcome.snapshot_as_of): Snapshot.repeated is applied and each completed tick reports the
+// entities it set (`setByTick`); off (older servers), a complete tick's whole state is newest.
 export class SnapshotReceiver {
   private complete = new Map<number, TickState>();
   private pending = new Map<number, Pending>();
   latestComplete = 0;
   latestServerTimeUs = 0;
-  constructor(public cfg: CodecConfig, private readonly historyTicks = 128) {}
+  constructor(public cfg: CodecConfig, private readonly historyTicks = 128, readonly asOf = false) {}
 
-  // Throws on a malformed part (the session should end: the server sent nonsense).
-  apply(part: SnapshotPart): { status: PartStatus; changed: Array<[number, Quantised]>; removed: number[] } {
-    const none = { changed: [], removed: [] };
+  // Throws on a malformed part (the session should end: the server sent nonsense). `setByTick`:
+  // on completion in asOf mode, the entities the tick's records and repeats set; else null.
+  apply(part: SnapshotPart): {
+    status: PartStatus; changed: Array<[number, Quantised]>; removed: number[]; setByTick: number[] | null;
+  } {
+    const none = { changed: [], removed: [], setByTick: null };
     if (part.partCount === 0 || part.part >= part.partCount) fail("Snapshot: part outside part_count");
     if (part.baselineTick >= part.tick && part.baselineTick !== 0) fail("Snapshot: baseline_tick not below tick");
     if (this.complete.has(part.tick)) return { status: "duplicate", ...none };
@@ -280,9 +326,11 @@ export class SnapshotReceiver {
     }
     if (p?.received[part.part]) return { status: "duplicate", ...none };
     const records = decodePart(this.cfg, part, base);
+    const repeated = this.asOf ? checkRepeated(part, base, records) : [];
     if (!p) {
       p = {
         state: new Map(base ?? []),
+        setByTick: [],
         removed: [],
         baselineTick: part.baselineTick,
         partCount: part.partCount,
@@ -294,20 +342,24 @@ export class SnapshotReceiver {
     }
     p.received[part.part] = true;
     ++p.got;
-    for (const [e, q] of records) p.state.set(e, q);
+    for (const [e, q] of records) {
+      p.state.set(e, q);
+      p.setByTick.push(e);
+    }
     const removed = Array.from(part.removed);
     for (const e of removed) {
       p.state.delete(e);
       p.removed.push(e);
     }
-    if (p.got < p.partCount) return { status: "applied", changed: records, removed };
+    for (const e of repeated) if (p.state.has(e)) p.setByTick.push(e);
+    if (p.got < p.partCount) return { status: "applied", changed: records, removed, setByTick: null };
     this.pending.delete(part.tick);
     this.complete.set(part.tick, p.state);
     this.latestComplete = part.tick;
     this.latestServerTimeUs = p.serverTimeUs;
     for (const t of [...this.pending.keys()]) if (t < part.tick) this.pending.delete(t);
     for (const t of [...this.complete.keys()]) if (part.tick - t >= this.historyTicks) this.complete.delete(t);
-    return { status: "completed", changed: records, removed };
+    return { status: "completed", changed: records, removed, setByTick: this.asOf ? p.setByTick : null };
   }
 
   state(tick: number): TickState | undefined {

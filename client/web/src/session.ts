@@ -220,7 +220,7 @@ class Link {
           positionStep: w.positionStep(), positionBits: w.positionBits(), rotationBits: w.rotationBits(),
           exact: w.exactPoses(),
         };
-        this.receiver = new SnapshotReceiver(codec);
+        this.receiver = new SnapshotReceiver(codec, 128, w.snapshotAsOf());
         this.changed = new ChangedPoses();
         this.offsetUs = Number(w.serverTimeUs()) - nowUs();
         this.connected = true;
@@ -342,12 +342,13 @@ class Link {
     const result = this.receiver.apply({
       tick: s.tick(), baselineTick: s.baselineTick(), serverTimeUs: Number(s.serverTimeUs()), part: s.part(),
       partCount: s.partCount(), bodyCount: s.bodyCount(), data: s.dataArray() ?? new Uint8Array(0), removed,
+      repeated: s.repeatedArray() ?? undefined,
     });
     if (result.status !== "completed") return;
     ++this.snapshots;
     this.timeDilation = s.timeDilation();
     const tick = s.tick();
-    const poses = this.changed.take(this.receiver.cfg, this.receiver.state(tick)!, removed);
+    const poses = this.changed.take(this.receiver.cfg, this.receiver.state(tick)!, removed, result.setByTick);
     this.buffer.push(tick, Number(s.serverTimeUs()), poses);
     for (const e of removed) this.buffer.remove(e);
     if (!this.haveOffset) this.offsetUs = Number(s.serverTimeUs()) - nowUs();

@@ -4,7 +4,7 @@
 import { test } from "node:test";
 import assert from "node:assert/strict";
 import { execFileSync } from "node:child_process";
-import { SnapshotReceiver, dequantise } from "./dist/lib.mjs";
+import { ChangedPoses, SnapshotReceiver, dequantise } from "./dist/lib.mjs";
 
 const tool = process.env.VW_WEB_VECTORS;
 
@@ -66,3 +66,39 @@ test("a corrupted part is refused, not misread", { skip: !tool && "VW_WEB_VECTOR
   assert.throws(() => new SnapshotReceiver(cfg).apply({ tick: p.tick, baselineTick: 0, serverTimeUs: 0, part: 0,
     partCount: p.part_count, bodyCount: p.body_count, data: padded, removed: new Uint32Array(0) }));
 });
+
+// Welcome.snapshot_as_of: a body deferred while a newer, unacknowledged tick's pose of it was
+// shown keeps that pose (no step back), one back at its baseline pose is told by
+// Snapshot.repeated; without the switch, today's behaviour (the C++ receiver's, either way).
+for (const asOf of [true, false]) {
+  test(`as-of snapshots (snapshot_as_of ${asOf})`, { skip: !tool && "VW_WEB_VECTORS unset" }, () => {
+    const v = run(["asof"]);
+    const f = Math.fround;
+    const cfg = {
+      worldMin: v.codec.world_min.map(f), positionStep: f(v.codec.position_step),
+      positionBits: v.codec.position_bits, rotationBits: v.codec.rotation_bits, exact: false,
+    };
+    const receiver = new SnapshotReceiver(cfg, 128, asOf);
+    const changed = new ChangedPoses();
+    const shown = new Map();
+    let repeats = 0;
+    for (const t of v.ticks) {
+      let result;
+      for (const p of t.parts) {
+        repeats += p.repeated.length;
+        result = receiver.apply({
+          tick: p.tick, baselineTick: p.baseline_tick, serverTimeUs: p.server_time_us, part: p.part,
+          partCount: p.part_count, bodyCount: p.body_count, data: fromHex(p.data), removed: new Uint32Array(0),
+          repeated: Uint32Array.from(p.repeated),
+        });
+      }
+      assert.equal(result.status, "completed", `tick ${t.tick}`);
+      for (const [e, pose] of changed.take(cfg, receiver.state(t.tick), [], result.setByTick)) shown.set(e, pose.p[0]);
+      const want = asOf ? t.as_of : t.old;
+      assert.deepEqual([0, 1, 2].map((e) => shown.get(e)), want.map(f), `tick ${t.tick}`);
+    }
+    assert.equal(repeats, 1, "the return to the baseline pose is repeated once");
+    const last = v.ticks[v.ticks.length - 1];
+    assert.notDeepEqual(last.as_of, last.old, "the vectors must show the fault the rule removes");
+  });
+}
