@@ -13,8 +13,8 @@
 //   auto parts = sender.encode(tick, now_us, poses, vw::net::kMaxDatagramPayload);
 //   for (auto& p : *parts) send(seal(key, ServerToClient, id, seq++, p));   // or frame(p)
 //   on Ack / Input.ack_tick:  sender.acknowledge(tick);
-//   // client
-//   vw::net::SnapshotReceiver receiver({.codec = codec_from(welcome)});
+//   // client (.as_of = Welcome.snapshot_as_of, with SenderConfig::repeat_baseline on the server)
+//   vw::net::SnapshotReceiver receiver({.codec = codec_from(welcome), .as_of = as_of});
 //   receiver.apply(*env->message_as_Snapshot());
 //   if (auto t = receiver.latest_complete_tick()) send(build_ack(*t));
 //   auto pose = receiver.pose(entity);   // the newest pose known for the entity
