@@ -243,3 +243,66 @@ TEST(PhysicsSleep, SlowPushBuildUpSurvivesSnapshotAndRestore) {
 }
 
 }  // namespace
+
+// A row of six crates side by side on the floor with a seventh on the first, all settled and
+// asleep, and a kinematic paddle 2 cm short of the first.
+struct RowScene {
+  World w;
+  std::vector<ModelId> row;
+  ModelId top, paddle;
+  RowScene() {
+    physics_test::add_slab(w, "floor", {10, 0.5f, 10}, {0, -0.5f, 0});
+    const MeshId cube = physics_test::box_mesh(w, Vec3(0.1f), "crate");
+    for (int i = 0; i < 6; ++i) {
+      row.push_back(physics_test::add_model(
+          w, "crate" + std::to_string(i), cube,
+          Pose::translation({0.2f * static_cast<float>(i), 0.1f, 0}), ModelKind::Dynamic));
+    }
+    top = physics_test::add_model(w, "top", cube, Pose::translation({0, 0.3f, 0}),
+                                  ModelKind::Dynamic);
+    paddle = physics_test::add_model(w, "paddle",
+                                     physics_test::box_mesh(w, {0.05f, 0.3f, 0.3f}, "paddle"),
+                                     Pose::translation({-0.17f, 0.3f, 0}), ModelKind::Kinematic);
+  }
+  // Steps until every crate sleeps (at most 3 s); whether they all do.
+  bool settle() {
+    for (int i = 0; i < 180; ++i) {
+      w.step(1.0f / 60.0f);
+      if (asleep(w) == 7) return true;
+    }
+    return false;
+  }
+};
+
+// The paddle coming on slowly (0.05 m/s) at the settled row wakes the crate it touches and the
+// one resting on that, not the crates beside it: those stay asleep until pushed in turn.
+TEST(PhysicsSleep, MovingKinematicWakesWhatItTouchesAndWhatRestsOnIt) {
+  RowScene scene;
+  World& w = scene.w;
+  ASSERT_TRUE(scene.settle()) << asleep(w) << " of 7 crates asleep after 3 s";
+  const float x0 = w.info(scene.paddle)->pose.p.x;
+  std::vector<ModelId> first_woken;
+  for (int i = 0; i < 120 && first_woken.empty(); ++i) {
+    const float x = x0 + 0.05f * static_cast<float>(i + 1) / 60.0f;
+    ASSERT_TRUE(w.set_kinematic_target(scene.paddle, Pose::translation({x, 0.3f, 0})).has_value());
+    w.step(1.0f / 60.0f);
+    first_woken.assign(w.woke().begin(), w.woke().end());
+  }
+  std::sort(first_woken.begin(), first_woken.end());
+  std::vector<ModelId> expected{scene.row[0], scene.top};
+  std::sort(expected.begin(), expected.end());
+  EXPECT_EQ(first_woken, expected) << "the touched crate and the one on it, nothing beside";
+  for (std::size_t i = 2; i < scene.row.size(); ++i) {
+    EXPECT_TRUE(w.info(scene.row[i])->sleeping) << "crate" << i;
+  }
+  // The paddle goes on 5 cm more and stops: what it pushed sleeps again within 3 s, on the floor.
+  const float x1 = w.info(scene.paddle)->pose.p.x;
+  for (int i = 0; i < 60; ++i) {
+    const float x = x1 + 0.05f * static_cast<float>(i + 1) / 60.0f;
+    ASSERT_TRUE(w.set_kinematic_target(scene.paddle, Pose::translation({x, 0.3f, 0})).has_value());
+    w.step(1.0f / 60.0f);
+  }
+  EXPECT_TRUE(scene.settle()) << asleep(w) << " of 7 crates asleep 3 s after the paddle stopped";
+  for (ModelId id : scene.row) EXPECT_GT(w.info(id)->pose.p.y, 0.09f) << w.info(id)->name;
+  EXPECT_GT(w.info(scene.top)->pose.p.y, 0.29f);
+}

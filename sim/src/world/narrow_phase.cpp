@@ -1055,10 +1055,14 @@ void Step::add_frozen(std::uint32_t slot) {
   b.q_sub = b.q;
 }
 
-// Wakes what an awake or moving body touches while it sleeps: a moving kinematic or a held
-// body wakes the sleeper's island (the touching pairs remembered from the last step); an awake
-// dynamic body that runs into it faster than wake_speed wakes the sleeper alone (it wakes its
-// own neighbours in turn if it moves). Slower ones leave it asleep: narrow_phase freezes it.
+// Wakes what an awake or moving body touches while it sleeps. An awake dynamic body that runs
+// into it faster than wake_speed wakes the sleeper alone (it wakes its own neighbours in turn
+// if it moves); slower ones leave it asleep: narrow_phase freezes it. A moving kinematic or a
+// held body wakes the sleepers it touches and those resting on them, transitively upwards
+// (the touching pairs remembered from the last step whose other body's centre of mass is
+// higher, by half the lower one's bounding radius): they lose their support if it pushes the
+// sleeper away. Not the whole touching group: an avatar brushing a settled pile woke all of it
+// (the broad phase pairs a kinematic body with a sleeper only while it moves).
 
 bool Step::wake_touched() {
   std::vector<std::uint32_t> to_wake, flood;
@@ -1066,8 +1070,8 @@ bool Step::wake_touched() {
     const bool sa = w.slots[a].sleeping, sb = w.slots[b].sleeping;
     if (sa == sb) continue;
     const std::uint32_t sleeper = sa ? a : b, other = sa ? b : a;
-    const bool pusher =
-        w.slots[other].kind == ModelKind::Dynamic && w.slots[other].held_by == kNone;
+    const Slot& o = w.slots[other];
+    const bool pusher = o.kind == ModelKind::Dynamic && o.held_by == kNone;
     if (pusher && !runs_into(other)) continue;
     raw.clear();
     const std::size_t m0 = manifolds.size(), p0 = points.size(), c0 = built.size();
@@ -1083,17 +1087,34 @@ bool Step::wake_touched() {
   }
   if (to_wake.empty() && flood.empty()) return false;
   for (std::uint32_t s : to_wake) w.wake(s);
-  // Flood over the remembered touching pairs.
+  if (flood.empty()) return true;
+  // The remembered touching pairs as adjacency lists (both directions, by slot), once.
+  auto& edges = w.scratch->wake_edges;
+  edges.clear();
+  for (std::uint64_t k : w.contacts->touching) {
+    const auto a = static_cast<std::uint32_t>(k >> 32), b = static_cast<std::uint32_t>(k);
+    if (a >= w.slots.size() || b >= w.slots.size()) continue;
+    edges.emplace_back(a, b);
+    edges.emplace_back(b, a);
+  }
+  std::sort(edges.begin(), edges.end());
+  const float g = glm::length(w.def.gravity);
+  const Vec3 up = g > 0 ? -w.def.gravity / g : Vec3(0.0f);
   while (!flood.empty()) {
     const std::uint32_t s = flood.back();
     flood.pop_back();
     if (!w.slots[s].sleeping) continue;
     w.wake(s);
-    for (std::uint64_t k : w.contacts->touching) {
-      const auto a = static_cast<std::uint32_t>(k >> 32), b = static_cast<std::uint32_t>(k);
-      const std::uint32_t other = a == s ? b : b == s ? a : kNone;
-      if (other != kNone && other < w.slots.size() && w.slots[other].alive &&
-          w.slots[other].sleeping) {
+    if (g == 0) continue;  // nothing rests on anything
+    // Resting on it: a centre of mass higher by over half its bounding radius (its neighbours
+    // side by side in a layer differ by millimetres).
+    const float height = glm::dot(com(s), up) + 0.5f * w.meshes[w.slots[s].mesh.slot()].radius;
+    auto it = std::lower_bound(edges.begin(), edges.end(), std::make_pair(s, 0u));
+    for (; it != edges.end() && it->first == s; ++it) {
+      const std::uint32_t other = it->second;
+      const Slot& so = w.slots[other];
+      if (so.alive && so.sleeping && so.kind == ModelKind::Dynamic &&
+          glm::dot(com(other), up) > height) {
         flood.push_back(other);
       }
     }

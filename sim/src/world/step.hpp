@@ -218,6 +218,7 @@ struct DynamicsScratch {  // world_impl.hpp holds it
   std::vector<std::pair<std::uint32_t, std::uint32_t>> awake_pairs;  // neither side asleep
   std::vector<ContactLane> lanes;                                    // their tasks' outputs
   std::vector<std::pair<std::uint32_t, Vec3>> pushed_across;         // wake_pushed: per sleeper
+  std::vector<std::pair<std::uint32_t, std::uint32_t>> wake_edges;   // wake_touched: touching
   // sleep(): per solver body, and the islands of ready bodies.
   std::vector<std::uint8_t> keep_awake, ready, supported, blocked;
   std::vector<std::uint32_t> parent;
