@@ -306,3 +306,48 @@ TEST(PhysicsSleep, MovingKinematicWakesWhatItTouchesAndWhatRestsOnIt) {
   for (ModelId id : scene.row) EXPECT_GT(w.info(id)->pose.p.y, 0.09f) << w.info(id)->name;
   EXPECT_GT(w.info(scene.top)->pose.p.y, 0.29f);
 }
+
+// Balls thrown at 8 m/s into the settled large world (scenes::build_large_world, 5,000 bodies
+// in stacks, as the server's bots throw them): they wake the bodies they disturb, not waves
+// through the rooms; those sleep again within seconds; nothing ends below the floor. Prints the
+// distinct bodies woken (a figure for docs/PERFORMANCE.md).
+TEST(PhysicsSleep, BallsThrownIntoTheSettledLargeWorldWakeWhatTheyHit) {
+  World w;
+  ASSERT_TRUE(scenes::build_large_world(w).has_value());
+  for (int i = 0; i < 60; ++i) w.step(1.0f / 60.0f);
+  const int settled = asleep(w);
+  ASSERT_GE(settled, 4900) << "the large world settles within 1 s";
+  // Every 400th sleeping box: a ball 1 m beside it, thrown at it level.
+  const MeshId ball = physics_test::ball_mesh(w, 0.1f);
+  std::vector<ModelId> targets;
+  int k = 0;
+  for (ModelId id : w.models()) {
+    const auto i = *w.info(id);
+    if (i.kind == ModelKind::Dynamic && i.sleeping && k++ % 400 == 0) targets.push_back(id);
+  }
+  for (std::size_t t = 0; t < targets.size(); ++t) {
+    const Vec3 at = w.info(targets[t])->pose.p;
+    const ModelId b =
+        physics_test::add_model(w, "thrown" + std::to_string(t), ball,
+                                Pose::translation(at - Vec3(1, 0, 0)), ModelKind::Dynamic);
+    ASSERT_TRUE(w.set_velocity(b, {8, 0, 0}, Vec3(0.0f)).has_value());
+  }
+  std::vector<ModelId> woken;
+  for (int i = 0; i < 240; ++i) {
+    w.step(1.0f / 60.0f);
+    woken.insert(woken.end(), w.woke().begin(), w.woke().end());
+  }
+  std::sort(woken.begin(), woken.end());
+  woken.erase(std::unique(woken.begin(), woken.end()), woken.end());
+  std::printf("  %zu balls thrown: %zu bodies woken in 4 s, %d of %d asleep after (%d before)\n",
+              targets.size(), woken.size(), asleep(w), 5000 + static_cast<int>(targets.size()),
+              settled);
+  EXPECT_LT(woken.size(), 30 * targets.size()) << "the balls woke waves of bodies";
+  EXPECT_GE(asleep(w), settled - 54) << "what the balls disturbed sleeps again";
+  for (ModelId id : w.models()) {
+    const auto i = *w.info(id);
+    if (i.kind == ModelKind::Dynamic) {
+      EXPECT_GT(i.pose.p.y, 0.0f) << i.name << " below the floor";
+    }
+  }
+}
