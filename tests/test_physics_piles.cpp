@@ -351,3 +351,34 @@ TEST(PhysicsSleep, BallsThrownIntoTheSettledLargeWorldWakeWhatTheyHit) {
     }
   }
 }
+
+// A kinematic walker (an avatar's size, 0.4 x 1.8 x 0.4 m) wading at 0.3 m/s for 2 s into the
+// settled 1,000-body pile, whose bodies all touch one another: it wakes what it pushes and what
+// rests on that (116 at most at once), not the pile (the old flood over the touching group:
+// 855); nothing ends below the floor. Prints the figures.
+TEST(PhysicsSleep, AWalkerIntoTheSettledPileWakesWhatItPushes) {
+  World w;
+  ASSERT_TRUE(scenes::build_pile(w, 1000, 7).has_value());
+  for (int i = 0; i < 360; ++i) w.step(1.0f / 60.0f);
+  const int settled = asleep(w);
+  ASSERT_GE(settled, 900);
+  const MeshId body = physics_test::box_mesh(w, {0.2f, 0.9f, 0.2f}, "walker");
+  const ModelId walker = physics_test::add_model(
+      w, "walker", body, Pose::translation({-3.0f, 0.95f, 0}), ModelKind::Kinematic);
+  std::vector<ModelId> woken;
+  int most_awake = 0, checked = 0;
+  for (int i = 0; i < 120; ++i) {
+    const float x = -3.0f + 0.3f * static_cast<float>(i + 1) / 60.0f;
+    ASSERT_TRUE(w.set_kinematic_target(walker, Pose::translation({x, 0.95f, 0})).has_value());
+    w.step(1.0f / 60.0f);
+    woken.insert(woken.end(), w.woke().begin(), w.woke().end());
+    most_awake = std::max(most_awake, 1000 - asleep(w));
+    if (i % 10 == 9) expect_inside_room(w, i, checked);
+  }
+  std::sort(woken.begin(), woken.end());
+  woken.erase(std::unique(woken.begin(), woken.end()), woken.end());
+  std::printf("  %d of 1000 asleep before; %zu woken, at most %d awake at once, %d asleep after\n",
+              settled, woken.size(), most_awake, asleep(w));
+  EXPECT_GT(woken.size(), 0u) << "the walker pushes into the pile";
+  EXPECT_LT(most_awake, 300) << "the walker woke the pile";
+}
