@@ -243,3 +243,142 @@ TEST(PhysicsSleep, SlowPushBuildUpSurvivesSnapshotAndRestore) {
 }
 
 }  // namespace
+
+// A row of six crates side by side on the floor with a seventh on the first, all settled and
+// asleep, and a kinematic paddle 2 cm short of the first.
+struct RowScene {
+  World w;
+  std::vector<ModelId> row;
+  ModelId top, paddle;
+  RowScene() {
+    physics_test::add_slab(w, "floor", {10, 0.5f, 10}, {0, -0.5f, 0});
+    const MeshId cube = physics_test::box_mesh(w, Vec3(0.1f), "crate");
+    for (int i = 0; i < 6; ++i) {
+      row.push_back(physics_test::add_model(
+          w, "crate" + std::to_string(i), cube,
+          Pose::translation({0.2f * static_cast<float>(i), 0.1f, 0}), ModelKind::Dynamic));
+    }
+    top = physics_test::add_model(w, "top", cube, Pose::translation({0, 0.3f, 0}),
+                                  ModelKind::Dynamic);
+    paddle = physics_test::add_model(w, "paddle",
+                                     physics_test::box_mesh(w, {0.05f, 0.3f, 0.3f}, "paddle"),
+                                     Pose::translation({-0.17f, 0.3f, 0}), ModelKind::Kinematic);
+  }
+  // Steps until every crate sleeps (at most 3 s); whether they all do.
+  bool settle() {
+    for (int i = 0; i < 180; ++i) {
+      w.step(1.0f / 60.0f);
+      if (asleep(w) == 7) return true;
+    }
+    return false;
+  }
+};
+
+// The paddle coming on slowly (0.05 m/s) at the settled row wakes the crate it touches and the
+// one resting on that, not the crates beside it: those stay asleep until pushed in turn.
+TEST(PhysicsSleep, MovingKinematicWakesWhatItTouchesAndWhatRestsOnIt) {
+  RowScene scene;
+  World& w = scene.w;
+  ASSERT_TRUE(scene.settle()) << asleep(w) << " of 7 crates asleep after 3 s";
+  const float x0 = w.info(scene.paddle)->pose.p.x;
+  std::vector<ModelId> first_woken;
+  for (int i = 0; i < 120 && first_woken.empty(); ++i) {
+    const float x = x0 + 0.05f * static_cast<float>(i + 1) / 60.0f;
+    ASSERT_TRUE(w.set_kinematic_target(scene.paddle, Pose::translation({x, 0.3f, 0})).has_value());
+    w.step(1.0f / 60.0f);
+    first_woken.assign(w.woke().begin(), w.woke().end());
+  }
+  std::sort(first_woken.begin(), first_woken.end());
+  std::vector<ModelId> expected{scene.row[0], scene.top};
+  std::sort(expected.begin(), expected.end());
+  EXPECT_EQ(first_woken, expected) << "the touched crate and the one on it, nothing beside";
+  for (std::size_t i = 2; i < scene.row.size(); ++i) {
+    EXPECT_TRUE(w.info(scene.row[i])->sleeping) << "crate" << i;
+  }
+  // The paddle goes on 5 cm more and stops: what it pushed sleeps again within 3 s, on the floor.
+  const float x1 = w.info(scene.paddle)->pose.p.x;
+  for (int i = 0; i < 60; ++i) {
+    const float x = x1 + 0.05f * static_cast<float>(i + 1) / 60.0f;
+    ASSERT_TRUE(w.set_kinematic_target(scene.paddle, Pose::translation({x, 0.3f, 0})).has_value());
+    w.step(1.0f / 60.0f);
+  }
+  EXPECT_TRUE(scene.settle()) << asleep(w) << " of 7 crates asleep 3 s after the paddle stopped";
+  for (ModelId id : scene.row) EXPECT_GT(w.info(id)->pose.p.y, 0.09f) << w.info(id)->name;
+  EXPECT_GT(w.info(scene.top)->pose.p.y, 0.29f);
+}
+
+// Balls thrown at 8 m/s into the settled large world (scenes::build_large_world, 5,000 bodies
+// in stacks, as the server's bots throw them): they wake the bodies they disturb, not waves
+// through the rooms; those sleep again within seconds; nothing ends below the floor. Prints the
+// distinct bodies woken (a figure for docs/PERFORMANCE.md).
+TEST(PhysicsSleep, BallsThrownIntoTheSettledLargeWorldWakeWhatTheyHit) {
+  World w;
+  ASSERT_TRUE(scenes::build_large_world(w).has_value());
+  for (int i = 0; i < 60; ++i) w.step(1.0f / 60.0f);
+  const int settled = asleep(w);
+  ASSERT_GE(settled, 4900) << "the large world settles within 1 s";
+  // Every 400th sleeping box: a ball 1 m beside it, thrown at it level.
+  const MeshId ball = physics_test::ball_mesh(w, 0.1f);
+  std::vector<ModelId> targets;
+  int k = 0;
+  for (ModelId id : w.models()) {
+    const auto i = *w.info(id);
+    if (i.kind == ModelKind::Dynamic && i.sleeping && k++ % 400 == 0) targets.push_back(id);
+  }
+  for (std::size_t t = 0; t < targets.size(); ++t) {
+    const Vec3 at = w.info(targets[t])->pose.p;
+    const ModelId b =
+        physics_test::add_model(w, "thrown" + std::to_string(t), ball,
+                                Pose::translation(at - Vec3(1, 0, 0)), ModelKind::Dynamic);
+    ASSERT_TRUE(w.set_velocity(b, {8, 0, 0}, Vec3(0.0f)).has_value());
+  }
+  std::vector<ModelId> woken;
+  for (int i = 0; i < 240; ++i) {
+    w.step(1.0f / 60.0f);
+    woken.insert(woken.end(), w.woke().begin(), w.woke().end());
+  }
+  std::sort(woken.begin(), woken.end());
+  woken.erase(std::unique(woken.begin(), woken.end()), woken.end());
+  std::printf("  %zu balls thrown: %zu bodies woken in 4 s, %d of %d asleep after (%d before)\n",
+              targets.size(), woken.size(), asleep(w), 5000 + static_cast<int>(targets.size()),
+              settled);
+  EXPECT_LT(woken.size(), 30 * targets.size()) << "the balls woke waves of bodies";
+  EXPECT_GE(asleep(w), settled - 54) << "what the balls disturbed sleeps again";
+  for (ModelId id : w.models()) {
+    const auto i = *w.info(id);
+    if (i.kind == ModelKind::Dynamic) {
+      EXPECT_GT(i.pose.p.y, 0.0f) << i.name << " below the floor";
+    }
+  }
+}
+
+// A kinematic walker (an avatar's size, 0.4 x 1.8 x 0.4 m) wading at 0.3 m/s for 2 s into the
+// settled 1,000-body pile, whose bodies all touch one another: it wakes what it pushes and what
+// rests on that (116 at most at once), not the pile (the old flood over the touching group:
+// 855); nothing ends below the floor. Prints the figures.
+TEST(PhysicsSleep, AWalkerIntoTheSettledPileWakesWhatItPushes) {
+  World w;
+  ASSERT_TRUE(scenes::build_pile(w, 1000, 7).has_value());
+  for (int i = 0; i < 360; ++i) w.step(1.0f / 60.0f);
+  const int settled = asleep(w);
+  ASSERT_GE(settled, 900);
+  const MeshId body = physics_test::box_mesh(w, {0.2f, 0.9f, 0.2f}, "walker");
+  const ModelId walker = physics_test::add_model(
+      w, "walker", body, Pose::translation({-3.0f, 0.95f, 0}), ModelKind::Kinematic);
+  std::vector<ModelId> woken;
+  int most_awake = 0, checked = 0;
+  for (int i = 0; i < 120; ++i) {
+    const float x = -3.0f + 0.3f * static_cast<float>(i + 1) / 60.0f;
+    ASSERT_TRUE(w.set_kinematic_target(walker, Pose::translation({x, 0.95f, 0})).has_value());
+    w.step(1.0f / 60.0f);
+    woken.insert(woken.end(), w.woke().begin(), w.woke().end());
+    most_awake = std::max(most_awake, 1000 - asleep(w));
+    if (i % 10 == 9) expect_inside_room(w, i, checked);
+  }
+  std::sort(woken.begin(), woken.end());
+  woken.erase(std::unique(woken.begin(), woken.end()), woken.end());
+  std::printf("  %d of 1000 asleep before; %zu woken, at most %d awake at once, %d asleep after\n",
+              settled, woken.size(), most_awake, asleep(w));
+  EXPECT_GT(woken.size(), 0u) << "the walker pushes into the pile";
+  EXPECT_LT(most_awake, 300) << "the walker woke the pile";
+}
