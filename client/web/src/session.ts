@@ -515,17 +515,19 @@ export class Session {
     if (webAddress && !this.known.includes(webAddress)) this.known.push(webAddress);
   }
 
-  // GET /directory of the known servers in turn (the shown one first) until one answers.
-  private async askDirectory(): Promise<Listing[] | null> {
+  // GET /directory of the known servers in turn (the shown one first) until one answers; `self`
+  // is the region of the shown server when it answered (its own "self" field).
+  private async askDirectory(): Promise<(Listing[] & { self?: string }) | null> {
     const own = webAddressOf(this.url);
     const scheme = this.url.startsWith("wss:") ? "https" : "http";
     for (const address of [own, ...this.known.filter((a) => a !== own)]) {
       try {
         const r = await fetch(`${scheme}://${address}/directory`, { cache: "no-store", signal: AbortSignal.timeout(1000) });
         if (!r.ok) continue;
-        const d = (await r.json()) as { regions?: Listing[]; worlds?: Listing[] };
-        const listed = [...(d.regions ?? []), ...(d.worlds ?? [])];
+        const d = (await r.json()) as { regions?: Listing[]; worlds?: Listing[]; self?: string };
+        const listed: Listing[] & { self?: string } = [...(d.regions ?? []), ...(d.worlds ?? [])];
         for (const e of listed) this.know(e.web_address);
+        if (address === own && d.self) listed.self = d.self;
         return listed;
       } catch {
         // down or not a region server: the next one
@@ -541,7 +543,8 @@ export class Session {
     const link = this.link;
     void this.askDirectory().then((listed) => {
       if (link !== this.link || !link.connected || this.region) return;
-      this.region = listed?.find((e) => e.web_address === webAddressOf(this.url))?.name ?? "";
+      // The server's own word first: the page may be open at another name of its host.
+      this.region = listed?.self ?? listed?.find((e) => e.web_address === webAddressOf(this.url))?.name ?? "";
       if (!this.region && listed && tries > 1) this.learning = setTimeout(() => this.learnRegion(tries - 1), 1000);
     });
   }

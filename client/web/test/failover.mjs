@@ -45,6 +45,7 @@ const listed = await until(async () => {
   return d && d.regions?.length === 2 ? d : null;
 }, 10000);
 check(listed !== null, `both regions in the directory (${JSON.stringify(listed)})`);
+check(listed?.self === "east", `east's /directory names its own region as "self" (${listed?.self})`);
 const clientsOf = async (port) => {
   const text = await (await fetch(`http://127.0.0.1:${port}/metrics`).catch(() => null))?.text().catch(() => "");
   return Number(/^vw_clients (\d+)/m.exec(text ?? "")?.[1] ?? NaN);
@@ -53,7 +54,9 @@ const clientsOf = async (port) => {
 const W = 480, H = 270;
 const browser = await launch(chromium, W, H);
 try {
-  const page = await openPage(browser, t, `http://127.0.0.1:${westHttp}/`, W, H);
+  // Opened at another name of the host than the directory lists (localhost, not 127.0.0.1): the
+  // page learns its region from the server's own "self", not by matching its address.
+  const page = await openPage(browser, t, `http://localhost:${westHttp}/`, W, H);
   const joined = await until(async () => { const v = await stats(page); return v.connected && v.snapshots > 10 ? v : null; }, 10000);
   check(joined !== null, `the page joined west (${JSON.stringify(joined ?? (await stats(page)))})`);
   check(await until(async () => (await clientsOf(westHttp)) === 1, 3000), "west has the page as its client");

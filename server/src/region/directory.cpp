@@ -154,8 +154,10 @@ Result<void> Directory::release() {
   return {};
 }
 
-Result<std::string> directory_json(Bus& bus, double lapse_seconds, std::int64_t now_ns) {
+Result<std::string> directory_json(Bus& bus, double lapse_seconds, std::int64_t now_ns,
+                                   const std::string& self) {
   nlohmann::json out{{"regions", nlohmann::json::array()}, {"worlds", nlohmann::json::array()}};
+  if (!self.empty()) out["self"] = self;
   for (const auto& [prefix, field] : {std::pair{kRegionKeys, "regions"}, {kWorldKeys, "worlds"}}) {
     Directory view(bus, "", lapse_seconds, prefix);
     auto entries = view.list(now_ns);

@@ -288,7 +288,7 @@ void RegionNode::after_steps(World& world, double now) {
       spdlog::error("region {}: {}", s.config.region, r.error().message);
       s.fenced = r.error().message.find("taken over") != std::string::npos;
     }
-    if (auto j = directory_json(*s.bus, s.config.lapse, wall_ns())) {
+    if (auto j = directory_json(*s.bus, s.config.lapse, wall_ns(), s.config.region)) {
       s.directory_json = std::move(*j);
     }
   }

@@ -95,8 +95,11 @@ class Directory {
 // GET /directory (docs/OPERATIONS.md "Regions", "Finding a region"): every region and whole
 // world in the bucket, as JSON: {"regions": [{"name", "address", "web_address", "load", "owner",
 // "age", "serving"}...], "worlds": [...]}; "serving" is false for a lapsed or released one,
-// "web_address" "" for a server without an HTTP listener.
-Result<std::string> directory_json(Bus& bus, double lapse_seconds, std::int64_t now_ns);
+// "web_address" "" for a server without an HTTP listener. `self`, when not empty, is added as
+// "self": the region the answering server serves, so that a page opened at another name of the
+// same host (localhost for 127.0.0.1) still knows which entry is its own.
+Result<std::string> directory_json(Bus& bus, double lapse_seconds, std::int64_t now_ns,
+                                   const std::string& self = {});
 
 // A whole-world vwserver (no --regions) listed in the directory under a name (--instance), so
 // that a fleet of small worlds can be found by name. Called on the tick thread only.
