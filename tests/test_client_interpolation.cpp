@@ -1,6 +1,7 @@
 // The client's jitter buffer: interpolation, shorter-arc slerp, capped extrapolation, adaptive
 // delay, bounded memory and deltas that carry only changed entities.
 #include <cmath>
+#include <limits>
 #include <random>
 #include <vector>
 
@@ -281,6 +282,29 @@ TEST(ClientInterp, RenderTimeAtTheEndsOfTheClockDoesNotOverflow) {
   const std::int64_t r = buf.render_time(hi);
   EXPECT_LE(r, hi);
   EXPECT_EQ(buf.render_time(lo), std::numeric_limits<std::int64_t>::min());
+}
+
+// Found fuzzing (fuzz/regressions/client_session/server_time_past_int64): a snapshot's
+// server_time_us past INT64_MAX reaches the buffer as a large negative time, and the next
+// snapshot's spacing from it overflowed int64 (UBSan). Times at the ends of the clock are pushed,
+// sampled and extrapolated without overflow, and a sane later snapshot still moves the entity.
+TEST(ClientInterp, SnapshotTimesAtTheEndsOfTheClockDoNotOverflow) {
+  vw::client::InterpolationBuffer buf;
+  const std::int64_t lo = std::numeric_limits<std::int64_t>::min() + 16667;
+  const EntityPose a{3, Pose::translation({0, 0, 0})};
+  const EntityPose b{3, Pose::translation({1, 0, 0})};
+  const EntityPose c{3, Pose::translation({2, 0, 0})};
+  ASSERT_TRUE(buf.push(1, lo, {&a, 1}, 1'000));
+  ASSERT_TRUE(buf.push(2, 33'334, {&b, 1}, 2'000));
+  ASSERT_TRUE(buf.push(3, 50'000, {&c, 1}, 3'000));
+  for (std::int64_t t :
+       {lo, std::int64_t{0}, std::int64_t{40'000}, std::numeric_limits<std::int64_t>::max()}) {
+    const auto p = buf.pose_at(3, t);
+    ASSERT_TRUE(p.has_value());
+    EXPECT_TRUE(std::isfinite(p->p.x)) << t;
+  }
+  EXPECT_NEAR(buf.pose_at(3, 41'667)->p.x, 1.5f, 1e-3f);
+  (void)buf.sample(std::numeric_limits<std::int64_t>::max());
 }
 
 }  // namespace

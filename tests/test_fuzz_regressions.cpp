@@ -159,7 +159,8 @@ TEST(FuzzCorpus, HttpSeedsParseComplete) {
 // the odd-address case is rebuilt for protocol 2 below.
 TEST(FuzzRegressions, ClientSessionCrashInputsAreHandled) {
   const auto input = inputs("regressions", "client_session");
-  ASSERT_EQ(input.size(), 5u);  // and render_time_overflow: test_client_interpolation.cpp
+  // and render_time_overflow, server_time_past_int64: test_client_interpolation.cpp
+  ASSERT_EQ(input.size(), 6u);
   for (const auto& p : input) (void)vwfuzz::run_session_script(read_bytes(p));
 }
 

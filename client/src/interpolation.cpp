@@ -30,8 +30,11 @@ bool InterpolationBuffer::push(std::uint32_t tick, std::int64_t server_time_us,
   if (have_snapshot_) {
     // Transit-time variation: how much later (or earlier) this one came than the server's
     // spacing says it should have; independent of the clock offset.
-    const double deviation = static_cast<double>((arrival_local_us - last_arrival_us_) -
-                                                 (server_time_us - newest_time_us_));
+    // In double: a server's clock is the peer's word, and int64 differences of any two can
+    // overflow.
+    const double deviation =
+        (static_cast<double>(arrival_local_us) - static_cast<double>(last_arrival_us_)) -
+        (static_cast<double>(server_time_us) - static_cast<double>(newest_time_us_));
     jitter_us_ += config_.jitter_gain * (std::fabs(deviation) - jitter_us_);
   }
   const bool had_previous = have_snapshot_;
@@ -121,8 +124,8 @@ Pose InterpolationBuffer::evaluate(const Track& tr, std::int64_t t, SampleKind& 
     const Sample& a = *(it - 1);
     const Sample& b = *it;
     kind = SampleKind::Interpolated;
-    const double alpha =
-        static_cast<double>(t - a.time_us) / static_cast<double>(b.time_us - a.time_us);
+    const double alpha = (static_cast<double>(t) - static_cast<double>(a.time_us)) /
+                         (static_cast<double>(b.time_us) - static_cast<double>(a.time_us));
     return interpolate(a.pose, b.pose, static_cast<float>(alpha));
   }
   const Sample& last = s.back();
@@ -132,11 +135,14 @@ Pose InterpolationBuffer::evaluate(const Track& tr, std::int64_t t, SampleKind& 
     return last.pose;
   }
   const Sample& prev = s[s.size() - 2];
-  const std::int64_t ahead = t - last.time_us;
+  std::int64_t ahead = 0;
+  if (__builtin_sub_overflow(t, last.time_us, &ahead))
+    ahead = std::numeric_limits<std::int64_t>::max();
   const std::int64_t capped = std::min(ahead, config_.max_extrapolation_us);
   kind = ahead > config_.max_extrapolation_us ? SampleKind::Held : SampleKind::Extrapolated;
-  const float ratio = static_cast<float>(static_cast<double>(capped) /
-                                         static_cast<double>(last.time_us - prev.time_us));
+  const float ratio =
+      static_cast<float>(static_cast<double>(capped) /
+                         (static_cast<double>(last.time_us) - static_cast<double>(prev.time_us)));
   // World-frame rotation per interval, on the shorter arc, scaled by the time ahead.
   const AxisAngle turn = to_axis_angle(canonical(last.pose.q * conjugate(prev.pose.q)));
   const Quat q = normalize_fast(from_unit_axis_angle(turn.axis, turn.angle * ratio) * last.pose.q);
