@@ -100,4 +100,9 @@ if(VW_BUILD_TESTS)
   add_test(NAME web_crowd COMMAND ${VW_NODE} ${VW_WEB_DIR}/test/crowd.mjs)
   set_tests_properties(web_crowd PROPERTIES LABELS web TIMEOUT 150 SKIP_RETURN_CODE 77
     ENVIRONMENT "VWSERVER=$<TARGET_FILE:vwserver>;VWBOTS=$<TARGET_FILE:vwbots>;VWTOKEN=$<TARGET_FILE:vwtoken>;VW_WEB_ROOT=${VW_WEB_OUT};VW_CROWD_WORLD=${VW_WEB_DIR}/test/crowd_world.json")
+  # One browser at a time: each page test drives chromium and one to three servers in real time,
+  # and two side by side on 2 cores made their servers drop steps (a thrown ball flew at half its
+  # speed, a crossing went 349 ms without a pose).
+  set_tests_properties(web_browser web_xr web_regions web_regions_closed web_failover
+    web_regions_throw web_crowd PROPERTIES RESOURCE_LOCK chromium)
 endif()
