@@ -7,21 +7,11 @@
 // last heartbeat). Checks that the page streams from the standby within 10 s of the kill and that
 // its status line said what it was doing meanwhile. Exit 77 (CTest: skipped) only when chromium or
 // nats-server is absent.
-import { mkdtempSync, rmSync } from "node:fs";
-import { tmpdir } from "node:os";
-import { join } from "node:path";
-import { Checks, chromiumOrSkip, env, freePort, launch, openPage, run, sleep, startServer, stats, statusLine, stopAll, until } from "./harness.mjs";
-import { natsOrSkip, startNats, stopServers, twoRegions } from "./regions_harness.mjs";
+import { freePort, launch, openPage, run, sleep, startServer, stats, statusLine, stopAll, until } from "./harness.mjs";
+import { regionPageTest, startNats, stopServers, twoRegions } from "./regions_harness.mjs";
 
-const chromium = chromiumOrSkip("web_failover");
-const [vwserver] = env("VWSERVER", "VW_WEB_ROOT"); // vwserver serves the bundle from beside itself
-const nats = natsOrSkip("web_failover");
-const t = new Checks();
-const check = t.check.bind(t);
-const deadline = setTimeout(() => { console.error("failover.mjs: over 60 s, giving up"); stopAll(); process.exit(1); }, 60000);
-
-const dir = mkdtempSync(join(tmpdir(), "vw-web-failover-"));
-process.on("exit", () => rmSync(dir, { recursive: true, force: true }));
+// vwserver serves the bundle from beside itself.
+const { chromium, vwserver, nats, t, check, deadline, dir } = regionPageTest("web_failover", "failover");
 const map = twoRegions(dir, {
   version: 1, name: "two",
   meshes: { slab: { primitive: "box", half_extents: [6, 0.25, 3] }, crate: { primitive: "box", half_extents: [0.25, 0.25, 0.25] } },

@@ -10,23 +10,14 @@
 // the page joins west with a connect token from vwtoken, and west's Redirect carries one east
 // minted. Exit 77 (CTest: skipped) only when chromium or nats-server is absent.
 import { execFileSync } from "node:child_process";
-import { mkdtempSync, rmSync } from "node:fs";
-import { tmpdir } from "node:os";
 import { join } from "node:path";
-import { Checks, chromiumOrSkip, env, freePort, launch, openPage, sleep, startServer, stats, statusLine, stopAll, until } from "./harness.mjs";
-import { natsOrSkip, startNats, stopServers, twoRegions } from "./regions_harness.mjs";
+import { env, freePort, launch, openPage, sleep, startServer, stats, statusLine, stopAll, until } from "./harness.mjs";
+import { regionPageTest, startNats, stopServers, twoRegions } from "./regions_harness.mjs";
 
-const chromium = chromiumOrSkip(process.argv[2] === "closed" ? "web_regions_closed" : "web_regions");
-const [vwserver, webRoot] = env("VWSERVER", "VW_WEB_ROOT");
-const nats = natsOrSkip(process.argv[2] === "closed" ? "web_regions_closed" : "web_regions");
 const closed = process.argv[2] === "closed";
+const { chromium, vwserver, webRoot, nats, t, check, deadline, dir } =
+  regionPageTest(closed ? "web_regions_closed" : "web_regions", "regions");
 const [vwtoken] = closed ? env("VWTOKEN") : [];
-const t = new Checks();
-const check = t.check.bind(t);
-const deadline = setTimeout(() => { console.error("regions.mjs: over 60 s, giving up"); stopAll(); process.exit(1); }, 60000);
-
-const dir = mkdtempSync(join(tmpdir(), "vw-web-regions-"));
-process.on("exit", () => rmSync(dir, { recursive: true, force: true }));
 const map = twoRegions(dir, {
   version: 1, name: "walk",
   meshes: { slab: { primitive: "box", half_extents: [7, 0.25, 2] }, wall: { primitive: "box", half_extents: [0.1, 1.5, 2] },

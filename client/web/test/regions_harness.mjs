@@ -1,10 +1,11 @@
-// What the region tests of the page share (regions.mjs, failover.mjs): nats-server with
-// JetStream on a free loopback port (a child process of harness.mjs's, stopped with the rest),
-// and a world file split into two regions at x = 0 (west, east).
-import { existsSync, writeFileSync } from "node:fs";
+// What the region tests of the page share (regions.mjs, failover.mjs, throw.mjs): their start,
+// nats-server with JetStream on a free loopback port (a child process of harness.mjs's, stopped
+// with the rest), and a world file split into two regions at x = 0 (west, east).
+import { existsSync, mkdtempSync, rmSync, writeFileSync } from "node:fs";
 import { createConnection } from "node:net";
+import { tmpdir } from "node:os";
 import { join } from "node:path";
-import { freePort, run, until } from "./harness.mjs";
+import { Checks, chromiumOrSkip, env, freePort, run, stopAll, until } from "./harness.mjs";
 
 // Exit 77 (CTest: skipped) when nats-server is absent; its path otherwise.
 export function natsOrSkip(test) {
@@ -14,6 +15,20 @@ export function natsOrSkip(test) {
     process.exit(77);
   }
   return nats;
+}
+
+// What each region page test starts with: chromium and nats-server (or exit 77, skipped, naming
+// `test`), vwserver and the bundle's directory from VWSERVER and VW_WEB_ROOT, its checks, a 60 s
+// limit (`deadline`, cleared when it ends) and a run directory `vw-web-NAME-*` removed at exit.
+export function regionPageTest(test, name) {
+  const chromium = chromiumOrSkip(test);
+  const [vwserver, webRoot] = env("VWSERVER", "VW_WEB_ROOT");
+  const nats = natsOrSkip(test);
+  const t = new Checks();
+  const deadline = setTimeout(() => { console.error(`${name}.mjs: over 60 s, giving up`); stopAll(); process.exit(1); }, 60000);
+  const dir = mkdtempSync(join(tmpdir(), `vw-web-${name}-`));
+  process.on("exit", () => rmSync(dir, { recursive: true, force: true }));
+  return { chromium, vwserver, webRoot, nats, t, check: t.check.bind(t), deadline, dir };
 }
 
 // Started with its store in `dir`; its port once it takes a connection (checked).

@@ -6,21 +6,11 @@
 // walking and stops. Checks that the ball was handed from west to east (their handoff counters)
 // and that the page draws it in east, on the floor (when it has settled, or after 6 s). Exit 77 (CTest: skipped) only when chromium or
 // nats-server is absent.
-import { mkdtempSync, rmSync } from "node:fs";
-import { tmpdir } from "node:os";
-import { join } from "node:path";
-import { Checks, chromiumOrSkip, env, freePort, launch, openPage, positionOf, settled, sleep, startServer, stats, statusLine, stopAll, until } from "./harness.mjs";
-import { natsOrSkip, startNats, stopServers, twoRegions } from "./regions_harness.mjs";
+import { freePort, launch, openPage, positionOf, settled, sleep, startServer, stats, statusLine, stopAll, until } from "./harness.mjs";
+import { regionPageTest, startNats, stopServers, twoRegions } from "./regions_harness.mjs";
 
-const chromium = chromiumOrSkip("web_regions_throw");
-const [vwserver] = env("VWSERVER", "VW_WEB_ROOT"); // vwserver serves the bundle from beside itself
-const nats = natsOrSkip("web_regions_throw");
-const t = new Checks();
-const check = t.check.bind(t);
-const deadline = setTimeout(() => { console.error("throw.mjs: over 60 s, giving up"); stopAll(); process.exit(1); }, 60000);
-
-const dir = mkdtempSync(join(tmpdir(), "vw-web-throw-"));
-process.on("exit", () => rmSync(dir, { recursive: true, force: true }));
+// vwserver serves the bundle from beside itself.
+const { chromium, vwserver, nats, t, check, deadline, dir } = regionPageTest("web_regions_throw", "throw");
 // The ball on a plate 1 m ahead of the spawn (towards +x), below the eye (as in browser.mjs).
 const spawn = [-2, 1.6, 0], ball = [-1, 1.151, 0];
 const map = twoRegions(dir, {
